@@ -1,0 +1,1 @@
+"""LoCoMo grasp planner (Adjigble et al.): pure core + ROS node."""

@@ -1,0 +1,1 @@
+"""pybullet robot driver: the simulated cell (arm, hand, camera, basket, objects)."""
