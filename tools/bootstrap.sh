@@ -21,6 +21,11 @@ hash_of() { (cd "$repo" && { find "$@" -type f ! -name '*.pyc' ! -path '*/__pyca
 stamp_ok() { [ -f "$stamps/$1" ] && [ "$(cat "$stamps/$1")" = "$2" ]; }
 stamp_set() { mkdir -p "$stamps"; echo "$2" > "$stamps/$1"; }
 
+# One bootstrap at a time per venv (parallel test runs would race in pip).
+mkdir -p "$(dirname "$venv")"
+exec 9>"$venv.bootstrap.lock"
+flock 9
+
 # 1. Debian packages -------------------------------------------------------------------------
 apt_needed=()
 for pkg in cmake g++ make libusb-1.0-0; do
