@@ -68,6 +68,7 @@ class BasketModel:
     def rim_corners(self) -> np.ndarray:
         """(4, 3) world coordinates of the inner rim corners."""
         half_l, half_w = self.inner_length / 2.0, self.inner_width / 2.0
-        local = np.array([[-half_l, -half_w, self.wall_height], [half_l, -half_w, self.wall_height],
-                          [half_l, half_w, self.wall_height], [-half_l, half_w, self.wall_height]])
+        height = self.wall_height
+        local = np.array([[-half_l, -half_w, height], [half_l, -half_w, height],
+                          [half_l, half_w, height], [-half_l, half_w, height]])
         return transform_points(self.pose, local)

@@ -1,8 +1,9 @@
 """``bin-picking``: the offline command line (no ROS graph needed).
 
 Subcommands live in the modules named below; each module defines
-``configure(parser, command_name)`` and ``run(args) -> int`` and is imported only when its subcommand runs, so ``bin-picking --help``
-stays fast. ``bin-picking bench <what>`` dispatches the same way.
+``configure(parser, command_name)`` and ``run(args) -> int`` and is imported only when its
+subcommand runs, so ``bin-picking --help`` stays fast. ``bin-picking bench <what>``
+dispatches the same way.
 """
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from typing import Dict, Optional, Sequence, Tuple
 
 # name -> (module, one-line help)
 COMMANDS: Dict[str, Tuple[str, str]] = {
-    'plan': ('bin_picking.offline_plan', 'plan grasps on a .pcd/.ply/.npy cloud, write JSON + PNG'),
+    'plan': ('bin_picking.offline_plan',
+             'plan grasps on a .pcd/.ply/.npy cloud, write JSON + PNG'),
     'haf-dataset': ('bin_picking.haf_grasping.dataset_cli',
                     'generate HAF training data in the simulated cell'),
     'haf-train': ('bin_picking.haf_grasping.train_cli',
