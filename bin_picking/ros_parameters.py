@@ -10,9 +10,12 @@ from typing import Optional, Type, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import ParameterType
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from bin_picking.settings import default_values, field_specs, settings_from_mapping
+from bin_picking.settings import SettingsError
 
 T = TypeVar('T')
 
@@ -54,9 +57,15 @@ def declare_settings(node: Node, settings_type: Type[T],
         default = defaults.get(name)
         if spec['type'] is float and default is not None:
             default = [float(v) for v in default] if spec['sequence'] else float(default)
-        if default is None:
-            node.declare_parameter(name, descriptor.type, descriptor)
-        else:
-            node.declare_parameter(name, default, descriptor)
-        values[name] = node.get_parameter(name).value
+        try:
+            if default is None or (spec['sequence'] and len(default) == 0):
+                # an empty list has no ROS type of its own: declare by type, read back as []
+                node.declare_parameter(name, Parameter.Type(descriptor.type), descriptor)
+            else:
+                node.declare_parameter(name, default, descriptor)
+        except (InvalidParameterValueException, InvalidParameterTypeException) as error:
+            raise SettingsError(f'parameter {name!r} ({spec["description"]}): {error}') \
+                from error
+        value = node.get_parameter_or(name, Parameter(name, value=None)).value
+        values[name] = [] if value is None and spec['sequence'] else value
     return settings_from_mapping(settings_type, values)

@@ -6,4 +6,4 @@ repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 "$repo/tools/bootstrap.sh" --quiet
 source "$repo/tools/env.sh"
 cd "$repo"
-exec python -m pytest tests "$@"
+exec python -m pytest "$@"
