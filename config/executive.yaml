@@ -1,0 +1,45 @@
+# Parameters of the executive node (the empty-the-basket loop). Units: m, rad, s.
+# The one source of defaults: the node reads it through --params-file and declare_settings,
+# tools and tests through bin_picking.executive.settings.load_executive_settings().
+executive:
+  ros__parameters:
+    planner: locomo
+    allow_fallback: true
+    max_attempts: 40
+    max_consecutive_failures: 8
+    time_limit: 900.0
+    empty_height: 0.01
+    empty_point_tolerance: 30
+    empty_confirmations: 1
+    cluster_voxel: 0.01
+    cluster_min_points: 30
+    capture_service: /robot_driver/capture
+    execute_service: /robot_driver/execute_grasp
+    scene_state_service: /robot_driver/scene_state
+    detect_basket_service: /basket_detector/detect_basket
+    haf_service: /haf_grasp_planner/plan_grasps
+    locomo_service: /locomo_grasp_planner/plan_grasps
+    service_wait: 5.0
+    driver_timeout: 30.0
+    execute_timeout: 120.0
+    detect_timeout: 30.0
+    planner_timeout: 60.0
+    max_grasps: 20
+    max_tilt: -1.0
+    max_candidates: 20
+    hand_profile: pg70
+    pre_grasp_distance: 0.07
+    path_step: 0.01
+    octree_resolution: 0.004
+    hand_padding: -0.002
+    cloud_contact_tolerance: 2
+    check_reachability: true
+    perturbation_approach_angle: 0.17453292519943295   # 10 degrees (HAF paper)
+    perturbation_roll_angle: 0.1308996938995747        # 7.5 degrees (HAF paper)
+    perturbation_steps: 2
+    max_variations: 25
+    max_reachability_checks: 6
+    failure_radius: 0.015
+    failure_angle: 0.35
+    max_failures_per_grasp: 1
+    log_directory: ''

@@ -1,0 +1,274 @@
+"""Feasibility of a grasp before it is executed: collisions (python-fcl) and reachability.
+
+The hand's collision boxes (palm and both fingers, opened to the grasp's width) come from
+``bin_picking.hand_geometry``, the one source of hand geometry. They are swept along the
+straight approach from the pre-grasp pose to the grasp in steps of ``path_step`` and tested
+against the basket's floor and walls (``BasketModel.boxes()``) and an ``fcl.OcTree`` built
+from the observed object cloud. A few occupied cells may be touched (sensor noise) before a
+box counts as colliding with the cloud. Reachability is asked of a callable (the driver's
+``execute_grasp`` with ``check_only``). When a hypothesis is infeasible its approach and
+roll are varied (see :mod:`perturbation`) before it is dropped.
+
+World frame, metres, radians. No rclpy.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable, List, Optional, Sequence, Tuple
+
+import fcl
+import numpy as np
+import octomap
+
+from bin_picking.basket_model import BasketModel
+from bin_picking.executive.perturbation import perturbation_offsets, perturbed_poses
+from bin_picking.grasp import GraspCandidate
+from bin_picking.hand_geometry import HandGeometry, OrientedBox
+
+# reachable(pose 4x4, opening m, pre-grasp distance m) -> (reachable, message)
+ReachabilityCheck = Callable[[np.ndarray, float, float], Tuple[bool, str]]
+
+
+def octree_from_points(points: np.ndarray, resolution: float) -> Optional[fcl.OcTree]:
+    """An ``fcl.OcTree`` whose occupied cells hold the (N, 3) ``points`` (m); None if empty.
+
+    Built with octomap (every point marks its cell occupied, no ray casting) and handed to
+    python-fcl as octomap's binary stream (its header stripped: fcl reads the data part).
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    points = points[np.isfinite(points).all(axis=1)]
+    if points.shape[0] == 0:
+        return None
+    tree = octomap.OcTree(float(resolution))
+    tree.updateNodes(np.ascontiguousarray(points), True)
+    tree.updateInnerOccupancy()
+    stream = tree.writeBinary()
+    data = stream[stream.index(b'data\n') + len(b'data\n'):]
+    return fcl.OcTree(float(resolution), data=np.frombuffer(data, np.int8).tolist())
+
+
+def _box_object(box: OrientedBox, padding: float = 0.0) -> fcl.CollisionObject:
+    half = np.maximum(np.asarray(box.half_extents, dtype=float) + padding, 1e-4)
+    geometry = fcl.Box(*(2.0 * half))
+    return fcl.CollisionObject(geometry, fcl.Transform(np.asarray(box.rotation, dtype=float),
+                                                       np.asarray(box.centre, dtype=float)))
+
+
+@dataclass
+class CollisionReport:
+    """Result of sweeping the hand along one approach: where and with what it collided."""
+
+    collides: bool
+    obstacle: str = ''          # 'basket:<box name>' or 'cloud'
+    hand_box: str = ''          # 'palm', 'finger_neg', 'finger_pos'
+    path_distance: float = 0.0  # m back from the grasp along the approach (0 = at the grasp)
+
+    def describe(self) -> str:
+        """Short sentence for logs and feedback."""
+        if not self.collides:
+            return 'collision-free'
+        where = 'at the grasp' if self.path_distance < 1e-9 else \
+            f'{self.path_distance * 100:.1f} cm before the grasp'
+        return f'{self.hand_box} hits {self.obstacle} {where}'
+
+
+class CollisionScene:
+    """The obstacles of one perception (basket boxes, object-cloud octree) and the hand."""
+
+    def __init__(self, hand: HandGeometry, basket: Optional[BasketModel],
+                 object_points: Optional[np.ndarray], octree_resolution: float = 0.004,
+                 hand_padding: float = 0.0, cloud_contact_tolerance: int = 0) -> None:
+        self.hand = hand
+        self.hand_padding = float(hand_padding)
+        self.cloud_contact_tolerance = int(cloud_contact_tolerance)
+        self.basket_objects: List[Tuple[str, fcl.CollisionObject]] = []
+        if basket is not None:
+            self.basket_objects = [(box.name, _box_object(box)) for box in basket.boxes()]
+        tree = None
+        if object_points is not None:
+            tree = octree_from_points(object_points, octree_resolution)
+        self.cloud_object = None if tree is None else fcl.CollisionObject(tree, fcl.Transform())
+        self._request = fcl.CollisionRequest()
+        self._contact_request = fcl.CollisionRequest(
+            num_max_contacts=self.cloud_contact_tolerance + 1, enable_contact=True)
+
+    def _hand_objects(self, opening: float) -> List[Tuple[str, OrientedBox, fcl.CollisionObject]]:
+        boxes = self.hand.collision_boxes(opening)
+        return [(box.name, box, _box_object(box, self.hand_padding)) for box in boxes]
+
+    def _collides_with_cloud(self, hand_object: fcl.CollisionObject) -> bool:
+        if self.cloud_object is None:
+            return False
+        if self.cloud_contact_tolerance <= 0:
+            return fcl.collide(hand_object, self.cloud_object, self._request,
+                               fcl.CollisionResult()) > 0
+        result = fcl.CollisionResult()
+        count = fcl.collide(hand_object, self.cloud_object, self._contact_request, result)
+        return count > self.cloud_contact_tolerance
+
+    def sweep(self, pose: np.ndarray, opening: float, pre_grasp_distance: float,
+              path_step: float) -> CollisionReport:
+        """Check the opened hand at ``pose`` and back along -approach to the pre-grasp pose.
+
+        ``pose``: 4x4 world_T_grasp; ``opening``: pad distance (m); the pre-grasp pose lies
+        ``pre_grasp_distance`` m back along the approach; checks every ``path_step`` m from
+        the grasp outwards (the grasp itself first: it is where most collisions are).
+        """
+        pose = np.asarray(pose, dtype=float)
+        hand_objects = self._hand_objects(opening)
+        count = int(np.ceil(pre_grasp_distance / path_step)) if pre_grasp_distance > 0 else 0
+        distances = np.linspace(0.0, pre_grasp_distance, count + 1) if count else np.zeros(1)
+        rotation, approach = pose[:3, :3], pose[:3, 2]
+        for distance in distances:
+            origin = pose[:3, 3] - distance * approach
+            for name, box, hand_object in hand_objects:
+                centre = rotation @ np.asarray(box.centre) + origin
+                hand_object.setTransform(fcl.Transform(rotation @ np.asarray(box.rotation),
+                                                       centre))
+                for basket_name, basket_object in self.basket_objects:
+                    if fcl.collide(hand_object, basket_object, self._request,
+                                   fcl.CollisionResult()) > 0:
+                        return CollisionReport(True, f'basket:{basket_name}', name,
+                                               float(distance))
+                if self._collides_with_cloud(hand_object):
+                    return CollisionReport(True, 'cloud', name, float(distance))
+        return CollisionReport(False)
+
+
+@dataclass
+class FeasibilityResult:
+    """Outcome of checking one hypothesis and its variations."""
+
+    feasible: bool
+    grasp: Optional[GraspCandidate]          # the (possibly varied) grasp to execute
+    reason: str
+    variations_checked: int = 0
+    reachability_checks: int = 0
+    offset: Tuple[float, float, float] = (0.0, 0.0, 0.0)   # rad, of the chosen variation
+    duration: float = 0.0                    # s wall
+    rejections: List[str] = field(default_factory=list)
+
+
+class FeasibilityChecker:
+    """Collision sweep + reachability with the paper's approach/roll variations."""
+
+    def __init__(self, hand: HandGeometry, pre_grasp_distance: float, path_step: float,
+                 max_approach_change: float, max_roll_change: float, steps: int,
+                 max_variations: int, max_reachability_checks: int,
+                 reachable: Optional[ReachabilityCheck] = None) -> None:
+        self.hand = hand
+        self.pre_grasp_distance = float(pre_grasp_distance)
+        self.path_step = float(path_step)
+        self.offsets = perturbation_offsets(max_approach_change, max_roll_change, steps,
+                                            max_variations)
+        self.max_reachability_checks = int(max_reachability_checks)
+        self.reachable = reachable
+
+    def opening_of(self, grasp: GraspCandidate) -> float:
+        """Opening (m) the hand uses for ``grasp``: its width, or the full stroke when 0."""
+        width = float(grasp.opening_width)
+        if not np.isfinite(width) or width <= 0:
+            return self.hand.max_opening
+        return self.hand.validate_opening(min(width, self.hand.max_opening))
+
+    def check(self, grasp: GraspCandidate, scene: CollisionScene,
+              offsets: Optional[Sequence] = None) -> FeasibilityResult:
+        """First feasible variation of ``grasp`` (the original first), or why there is none.
+
+        Collision-free variations are asked for reachability, at most
+        ``max_reachability_checks`` times. Raises ValueError for a grasp pose that is not a
+        finite rigid transform or an opening beyond the stroke.
+        """
+        started = time.perf_counter()
+        pose = np.asarray(grasp.pose, dtype=float)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError('grasp pose must be a finite 4x4 matrix')
+        opening = self.opening_of(grasp)
+        offsets = self.offsets if offsets is None else np.asarray(offsets, dtype=float)
+        poses = perturbed_poses(pose, offsets)
+        distance = grasp.pre_grasp_distance if grasp.pre_grasp_distance > 0 \
+            else self.pre_grasp_distance
+        rejections: List[str] = []
+        reach_checks = 0
+        last_collision = ''
+        last_unreachable = ''
+        for index, (offset, candidate_pose) in enumerate(zip(offsets, poses)):
+            report = scene.sweep(candidate_pose, opening, distance, self.path_step)
+            if report.collides:
+                last_collision = report.describe()
+                rejections.append(last_collision)
+                continue
+            if self.reachable is not None:
+                if reach_checks >= self.max_reachability_checks:
+                    break
+                reach_checks += 1
+                ok, message = self.reachable(candidate_pose, opening, distance)
+                if not ok:
+                    last_unreachable = message or 'unreachable'
+                    rejections.append(f'unreachable: {last_unreachable}')
+                    continue
+            varied = replace(grasp, pose=candidate_pose, pre_grasp_distance=distance,
+                             roll=float(grasp.roll + offset[2]),
+                             details=dict(grasp.details, perturbation=[float(v) for v in offset]))
+            reason = 'feasible' if index == 0 else (
+                f'feasible after varying approach by '
+                f'{np.degrees(np.hypot(offset[0], offset[1])):.1f} deg and roll by '
+                f'{np.degrees(offset[2]):.1f} deg')
+            return FeasibilityResult(True, varied, reason, index + 1, reach_checks,
+                                     tuple(float(v) for v in offset),
+                                     time.perf_counter() - started, rejections)
+        parts = []
+        if last_collision:
+            parts.append(f'collision ({last_collision})')
+        if last_unreachable:
+            parts.append(f'unreachable ({last_unreachable})')
+        reason = (f'infeasible in all {len(rejections)} variations checked: '
+                  + ' / '.join(parts)) if parts else 'infeasible'
+        return FeasibilityResult(False, None, reason, len(rejections), reach_checks,
+                                 duration=time.perf_counter() - started, rejections=rejections)
+
+
+class PerceptionFeasibility:
+    """``check(grasp, perception)`` for the loop: one CollisionScene per perception.
+
+    ``perception`` is anything with ``object_points`` ((N, 3) world, m) and ``basket``
+    (BasketModel or None); the octree is built once per perception object and reused for
+    every hypothesis and variation checked against it.
+    """
+
+    def __init__(self, checker: FeasibilityChecker, octree_resolution: float,
+                 hand_padding: float, cloud_contact_tolerance: int) -> None:
+        self.checker = checker
+        self.octree_resolution = float(octree_resolution)
+        self.hand_padding = float(hand_padding)
+        self.cloud_contact_tolerance = int(cloud_contact_tolerance)
+        self._perception = None
+        self._scene: Optional[CollisionScene] = None
+        self.scene_build_time = 0.0
+
+    def scene_for(self, perception) -> CollisionScene:
+        """The collision scene of ``perception`` (built on first use)."""
+        if self._scene is None or perception is not self._perception:
+            started = time.perf_counter()
+            self._scene = CollisionScene(self.checker.hand, perception.basket,
+                                         perception.object_points, self.octree_resolution,
+                                         self.hand_padding, self.cloud_contact_tolerance)
+            self._perception = perception
+            self.scene_build_time = time.perf_counter() - started
+        return self._scene
+
+    def __call__(self, grasp: GraspCandidate, perception) -> FeasibilityResult:
+        return self.checker.check(grasp, self.scene_for(perception))
+
+
+def feasibility_from_settings(settings, hand: HandGeometry,
+                              reachable: Optional[ReachabilityCheck]) -> PerceptionFeasibility:
+    """The loop's feasibility check configured from ExecutiveSettings."""
+    checker = FeasibilityChecker(
+        hand, settings.pre_grasp_distance, settings.path_step,
+        settings.perturbation_approach_angle, settings.perturbation_roll_angle,
+        settings.perturbation_steps, settings.max_variations, settings.max_reachability_checks,
+        reachable if settings.check_reachability else None)
+    return PerceptionFeasibility(checker, settings.octree_resolution, settings.hand_padding,
+                                 settings.cloud_contact_tolerance)

@@ -1,0 +1,456 @@
+"""The empty-the-basket loop (HAF paper, Algorithm 1) as a pure core.
+
+capture + detect basket (``perceive``) -> plan (``plan``: HAF, LoCoMo or both merged and
+re-ranked) -> feasibility (``check``: collisions, reachability, approach/roll variations) ->
+execute (``execute``) -> verify with a fresh capture -> repeat, until the basket is empty
+(confirmed by fresh captures), the planners find nothing feasible, or a limit is reached.
+
+The stages are callables passed in, so the same loop runs against the ROS services (the
+executive node) and against fakes in tests. Failures of a stage are signalled with the
+exceptions below; a planner that is down or times out is reported and, when allowed, the
+other planner takes over; the driver failing ends the run with ``stop_reason='error'``.
+Every attempt is appended to the :class:`~bin_picking.executive.records.AttemptLog` before
+the next motion starts. World frame, metres, seconds. No rclpy.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from bin_picking.basket_model import BasketModel
+from bin_picking.executive.failure_memory import FailureMemory
+from bin_picking.executive.feasibility import FeasibilityResult
+from bin_picking.executive.records import AttemptLog, REMOVAL_OUTCOMES, RunSummary
+from bin_picking.executive.records import summarise_attempts
+from bin_picking.executive.scene_analysis import basket_is_empty, count_objects
+from bin_picking.executive.settings import ExecutiveSettings, PLANNERS
+from bin_picking.grasp import GraspCandidate
+
+STOP_REASONS = ('emptied', 'no_grasps', 'max_attempts', 'max_consecutive_failures',
+                'time_limit', 'canceled', 'error')
+SINGLE_PLANNERS = ('haf', 'locomo')
+
+
+class StageError(RuntimeError):
+    """A stage could not be carried out (service down, timed out, refused)."""
+
+
+class PlannerUnavailable(StageError):
+    """The planner did not answer (not running or timed out)."""
+
+
+class DriverFailure(StageError):
+    """The robot driver did not answer or failed: the run cannot go on."""
+
+
+class PerceptionFailure(StageError):
+    """Capture or basket detection failed: the run cannot go on."""
+
+
+@dataclass
+class Perception:
+    """What one capture + basket detection yields (world frame)."""
+
+    object_points: np.ndarray              # (N, 3) m, inside the basket above its floor
+    basket: Optional[BasketModel]          # None in table-top mode
+    support_height: float = 0.0            # m, basket floor / table height
+    objects_seen: int = -1                 # -1: counted by the loop from object_points
+    duration: float = 0.0                  # s wall
+    message: str = ''
+
+
+@dataclass
+class PlanResult:
+    """Grasps of one planner (best first) and how long it took."""
+
+    planner: str
+    grasps: List[GraspCandidate]
+    planning_time: float = 0.0
+    message: str = ''
+
+
+@dataclass
+class ExecutionResult:
+    """What the driver reports after one grasp execution."""
+
+    outcome: str                            # ExecuteGrasp OUTCOME_* value
+    held_objects: List[str] = field(default_factory=list)
+    message: str = ''
+    duration: float = 0.0
+    reachable: bool = True
+
+
+@dataclass
+class RunRequest:
+    """One EmptyBasket goal with the executive's defaults filled in."""
+
+    planner: str
+    allow_fallback: bool
+    max_attempts: int
+    max_consecutive_failures: int
+    time_limit: float
+
+    @classmethod
+    def from_goal(cls, settings: ExecutiveSettings, planner: str = '',
+                  allow_fallback: Optional[bool] = None, max_attempts: int = 0,
+                  max_consecutive_failures: int = 0, time_limit: float = 0.0) -> 'RunRequest':
+        """Goal fields, 0/'' meaning the settings' value. Raises ValueError for a bad planner
+        or a negative limit."""
+        planner = planner or settings.planner
+        if planner not in PLANNERS:
+            raise ValueError(f'unknown planner {planner!r}: use one of {list(PLANNERS)}')
+        if max_attempts < 0 or max_consecutive_failures < 0 or not np.isfinite(time_limit) \
+                or time_limit < 0:
+            raise ValueError('limits must be >= 0 (0 = the executive\'s parameter)')
+        return cls(planner=planner,
+                   allow_fallback=settings.allow_fallback if allow_fallback is None
+                   else bool(allow_fallback),
+                   max_attempts=int(max_attempts or settings.max_attempts),
+                   max_consecutive_failures=int(max_consecutive_failures
+                                                or settings.max_consecutive_failures),
+                   time_limit=float(time_limit or settings.time_limit))
+
+
+@dataclass
+class RunResult:
+    """How a run ended: the summary (Table II/III form) and where the log is."""
+
+    summary: RunSummary
+    stop_reason: str
+    message: str
+    log_file: str
+
+
+def merge_ranked(results: Sequence[PlanResult]) -> List[GraspCandidate]:
+    """All planners' grasps in one list, re-ranked on a common scale.
+
+    Scores of different planners are not comparable (HAF's are weighted vote counts,
+    LoCoMo's products of probabilities), so each grasp gets a merged score in [0, 1]: half
+    its score divided by its planner's best score (when that is positive), half its rank
+    within its planner (1 for the best, towards 0 for the last). Sorted by merged score;
+    ties keep the planners' order. The merged score is stored in ``details['merged_score']``.
+    """
+    scored: List[Tuple[float, int, int, GraspCandidate]] = []
+    for planner_index, result in enumerate(results):
+        grasps = list(result.grasps)
+        if not grasps:
+            continue
+        scores = np.array([g.score for g in grasps], dtype=float)
+        best = float(np.max(scores))
+        count = len(grasps)
+        for rank, grasp in enumerate(grasps):
+            relative = grasp.score / best if best > 0 and np.isfinite(grasp.score) else 0.0
+            merged = 0.5 * float(np.clip(relative, 0.0, 1.0)) + 0.5 * (1.0 - rank / count)
+            grasp.details = dict(grasp.details, merged_score=merged)
+            scored.append((merged, rank, planner_index, grasp))
+    scored.sort(key=lambda item: (-item[0], item[1], item[2]))
+    return [item[3] for item in scored]
+
+
+class EmptyBasketLoop:
+    """Algorithm 1 with feasibility checks, retries, failure memory, limits and records.
+
+    ``perceive() -> Perception``; ``plan(planner, perception) -> PlanResult`` (raises
+    PlannerUnavailable); ``check(grasp, perception) -> FeasibilityResult``;
+    ``execute(grasp) -> ExecutionResult`` (raises DriverFailure). Optional:
+    ``feedback(dict)`` after every attempt and event, ``should_stop() -> bool`` (cancel),
+    ``identify(grasp, result) -> str`` names the object a failed grasp aimed at (evaluation
+    only), ``truth() -> dict | None`` ground-truth counts (``objects_in_basket``,
+    ``objects_removed``) for the summary.
+    """
+
+    def __init__(self, settings: ExecutiveSettings,
+                 perceive: Callable[[], Perception],
+                 plan: Callable[[str, Perception], PlanResult],
+                 check: Callable[[GraspCandidate, Perception], FeasibilityResult],
+                 execute: Callable[[GraspCandidate], ExecutionResult],
+                 log: AttemptLog,
+                 feedback: Optional[Callable[[Dict], None]] = None,
+                 should_stop: Optional[Callable[[], bool]] = None,
+                 identify: Optional[Callable[[GraspCandidate, ExecutionResult], str]] = None,
+                 truth: Optional[Callable[[], Optional[Dict]]] = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.settings = settings
+        self._perceive = perceive
+        self._plan = plan
+        self._check = check
+        self._execute = execute
+        self.log = log
+        self._feedback = feedback or (lambda message: None)
+        self._should_stop = should_stop or (lambda: False)
+        self._identify = identify
+        self._truth = truth
+        self._clock = clock
+        self.memory = FailureMemory(settings.failure_radius, settings.failure_angle,
+                                    settings.max_failures_per_grasp)
+        self.attempt_records: List[Dict] = []
+        self._started = 0.0
+        self._objects_seen = 0
+        self._attempt = 0
+
+    # ------------------------------------------------------------------------------------
+    def _elapsed(self) -> float:
+        return self._clock() - self._started
+
+    def _perception(self) -> Perception:
+        perception = self._perceive()
+        if perception.objects_seen < 0:
+            perception.objects_seen = count_objects(
+                perception.object_points, self.settings.cluster_voxel,
+                self.settings.cluster_min_points)
+        self._objects_seen = perception.objects_seen
+        return perception
+
+    def _is_empty(self, perception: Perception) -> bool:
+        return basket_is_empty(perception.object_points, perception.support_height,
+                               self.settings.empty_height, self.settings.empty_point_tolerance,
+                               perception.basket)
+
+    def _event(self, kind: str, reason: str, planner: str = '', **extra) -> None:
+        record = dict(type='event', event=kind, attempt=self._attempt, planner=planner,
+                      reason=reason, objects_seen_left=self._objects_seen,
+                      elapsed=self._elapsed(), **extra)
+        self.log.write(record)
+        self._feedback(dict(attempt=self._attempt, planner=planner, score=0.0, outcome=kind,
+                            reason=reason, object_name='', objects_seen_left=self._objects_seen,
+                            elapsed=record['elapsed']))
+
+    def _plan_all(self, request: RunRequest, perception: Perception
+                  ) -> Tuple[List[GraspCandidate], List[PlanResult], float]:
+        """Ask the requested planner(s); fall back when allowed. Raises StageError when no
+        planner answered."""
+        wanted = list(SINGLE_PLANNERS) if request.planner == 'both' else [request.planner]
+        started = self._clock()
+        results: List[PlanResult] = []
+        down: Dict[str, str] = {}
+        for planner in wanted:
+            try:
+                results.append(self._plan(planner, perception))
+            except PlannerUnavailable as error:
+                down[planner] = str(error)
+                self._event('planner_unavailable', f'planner {planner} is unavailable: {error}',
+                            planner)
+        if down and request.allow_fallback:
+            for planner in SINGLE_PLANNERS:
+                if planner in wanted or results:
+                    continue
+                try:
+                    results.append(self._plan(planner, perception))
+                    self._event('planner_fallback', f'using planner {planner} instead of '
+                                f'{", ".join(down)}', planner)
+                except PlannerUnavailable as error:
+                    down[planner] = str(error)
+                    self._event('planner_unavailable',
+                                f'fallback planner {planner} is unavailable too: {error}',
+                                planner)
+        if down and not request.allow_fallback:
+            raise StageError('planner ' + '; '.join(f'{p} unavailable ({m})'
+                                                    for p, m in down.items())
+                             + ' and fallback is not allowed')
+        if not results:
+            raise StageError('no planner answered: ' + '; '.join(f'{p}: {m}'
+                                                                 for p, m in down.items()))
+        return merge_ranked(results), results, self._clock() - started
+
+    def _choose(self, candidates: List[GraspCandidate], perception: Perception
+                ) -> Tuple[Optional[GraspCandidate], Optional[FeasibilityResult], Dict]:
+        """The first hypothesis that repeats no failure and is feasible (after variations)."""
+        started = self._clock()
+        blocked_count = 0
+        reasons: List[str] = []
+        checked = 0
+        if candidates:
+            blocked = self.memory.blocked(np.stack([g.pose for g in candidates]))
+        else:
+            blocked = np.zeros(0, dtype=bool)
+        for grasp, is_blocked in zip(candidates, blocked):
+            if is_blocked:
+                blocked_count += 1
+                continue
+            if checked >= self.settings.max_candidates:
+                break
+            checked += 1
+            try:
+                result = self._check(grasp, perception)
+            except ValueError as error:
+                reasons.append(f'invalid hypothesis: {error}')
+                continue
+            if result.feasible:
+                return result.grasp, result, dict(
+                    check_time=self._clock() - started, hypotheses_checked=checked,
+                    hypotheses_blocked=blocked_count)
+            reasons.append(result.reason)
+        summary = dict(check_time=self._clock() - started, hypotheses_checked=checked,
+                       hypotheses_blocked=blocked_count, rejections=reasons[:10])
+        return None, None, summary
+
+    # ------------------------------------------------------------------------------------
+    def run(self, request: RunRequest) -> RunResult:
+        """Empty the basket; returns how the run ended. Never raises for a stage failure:
+        it ends the run with ``stop_reason='error'`` and the message."""
+        self._started = self._clock()
+        self._attempt = 0
+        failures = consecutive = removed = 0
+        stop_reason, message = 'error', ''
+        truth_start = self._call_truth()
+        self.log.write(dict(type='run_start', planner=request.planner,
+                            allow_fallback=request.allow_fallback,
+                            max_attempts=request.max_attempts,
+                            max_consecutive_failures=request.max_consecutive_failures,
+                            time_limit=request.time_limit, ground_truth=truth_start))
+        objects_initial = 0
+        try:
+            perception = self._perception()
+            objects_initial = perception.objects_seen
+            while True:
+                if self._is_empty(perception):
+                    confirmed, perception = self._confirm_empty(perception)
+                    if confirmed:
+                        stop_reason = 'emptied'
+                        message = (f'basket empty after {self._attempt} attempts, confirmed '
+                                   f'by {self.settings.empty_confirmations} fresh capture(s)')
+                        break
+                    continue
+                stop = self._limits(request, failures, consecutive)
+                if stop:
+                    stop_reason, message = stop
+                    break
+                candidates, plan_results, plan_time = self._plan_all(request, perception)
+                if not candidates:
+                    stop_reason = 'no_grasps'
+                    message = 'the planners found no grasp: ' + '; '.join(
+                        f'{r.planner}: {r.message or "nothing"}' for r in plan_results)
+                    break
+                if self._should_stop():
+                    stop_reason, message = 'canceled', 'canceled before the next motion'
+                    break
+                grasp, feasibility, check_info = self._choose(candidates, perception)
+                if grasp is None:
+                    stop_reason = 'no_grasps'
+                    message = self._no_feasible_message(len(candidates), check_info)
+                    self._event('no_feasible_grasp', message, request.planner, **check_info)
+                    break
+                if self._should_stop():
+                    stop_reason, message = 'canceled', 'canceled before the next motion'
+                    break
+                self._attempt += 1
+                result = self._execute(grasp)   # DriverFailure ends the run
+                success = result.outcome in REMOVAL_OUTCOMES
+                object_name = result.held_objects[0] if success and result.held_objects \
+                    else self._name_target(grasp, result)
+                if success:
+                    removed += max(1, len(result.held_objects))
+                    consecutive = 0
+                else:
+                    failures += 1
+                    consecutive += 1
+                    self.memory.remember(grasp.pose, result.outcome, self._attempt)
+                verify_started = self._clock()
+                perception_used = perception
+                perception = self._perception()      # verify: fresh capture
+                record = dict(
+                    type='attempt', attempt=self._attempt, planner=grasp.planner,
+                    requested_planner=request.planner, score=float(grasp.score),
+                    merged_score=float(grasp.details.get('merged_score', grasp.score)),
+                    grasp=grasp.to_dict(), pre_grasp_distance=float(grasp.pre_grasp_distance),
+                    feasibility=dict(reason=feasibility.reason,
+                                     variations_checked=feasibility.variations_checked,
+                                     reachability_checks=feasibility.reachability_checks,
+                                     offset=list(feasibility.offset), **check_info),
+                    timings=dict(perceive=perception_used.duration, plan=plan_time,
+                                 planner_core={r.planner: r.planning_time for r in plan_results},
+                                 check=check_info['check_time'], execute=result.duration,
+                                 verify=self._clock() - verify_started),
+                    outcome=result.outcome, reason=result.message,
+                    held_objects=list(result.held_objects), object_name=object_name,
+                    objects_seen_left=perception.objects_seen, elapsed=self._elapsed(),
+                    failures_remembered=len(self.memory))
+                self.log.write(record)
+                self.attempt_records.append(record)
+                self._feedback(dict(attempt=self._attempt, planner=grasp.planner,
+                                    score=float(grasp.score), outcome=result.outcome,
+                                    reason=result.message, object_name=object_name,
+                                    objects_seen_left=perception.objects_seen,
+                                    elapsed=record['elapsed']))
+        except StageError as error:
+            stop_reason = 'error'
+            message = f'{type(error).__name__}: {error}'
+            try:
+                self._event('stage_error', message)
+            except Exception:  # the log must not hide the original error
+                pass
+        return self._finish(request, stop_reason, message, objects_initial, truth_start)
+
+    # ------------------------------------------------------------------------------------
+    def _limits(self, request: RunRequest, failures: int,
+                consecutive: int) -> Optional[Tuple[str, str]]:
+        if self._should_stop():
+            return 'canceled', 'canceled'
+        if self._attempt >= request.max_attempts:
+            return 'max_attempts', f'reached the limit of {request.max_attempts} attempts'
+        if consecutive >= request.max_consecutive_failures:
+            return ('max_consecutive_failures',
+                    f'{consecutive} failed attempts in a row (limit '
+                    f'{request.max_consecutive_failures})')
+        if self._elapsed() >= request.time_limit:
+            return 'time_limit', f'time limit of {request.time_limit:.0f} s reached'
+        return None
+
+    def _confirm_empty(self, perception: Perception) -> Tuple[bool, Perception]:
+        for _ in range(self.settings.empty_confirmations):
+            perception = self._perception()
+            if not self._is_empty(perception):
+                return False, perception
+        return True, perception
+
+    def _name_target(self, grasp: GraspCandidate, result: ExecutionResult) -> str:
+        if self._identify is None:
+            return ''
+        try:
+            return self._identify(grasp, result) or ''
+        except StageError:
+            return ''
+
+    def _call_truth(self) -> Optional[Dict]:
+        if self._truth is None:
+            return None
+        try:
+            return self._truth()
+        except StageError:
+            return None
+
+    @staticmethod
+    def _no_feasible_message(count: int, info: Dict) -> str:
+        parts = [f'none of the {count} hypotheses is feasible']
+        if info.get('hypotheses_blocked'):
+            parts.append(f'{info["hypotheses_blocked"]} repeat grasps that already failed')
+        if info.get('rejections'):
+            parts.append('first rejection: ' + info['rejections'][0])
+        return '; '.join(parts)
+
+    def _finish(self, request: RunRequest, stop_reason: str, message: str,
+                objects_initial: int, truth_start: Optional[Dict]) -> RunResult:
+        total_time = self._elapsed()
+        truth_end = self._call_truth() if stop_reason != 'error' or truth_start else None
+        ground_truth = bool(truth_start) and bool(truth_end)
+        emptied = stop_reason == 'emptied'
+        removed = None
+        if ground_truth:
+            objects_initial = int(truth_start['objects_in_basket'])
+            removed = int(objects_initial - truth_end['objects_in_basket'])
+            emptied = emptied and int(truth_end['objects_in_basket']) == 0
+        summary = summarise_attempts(
+            self.attempt_records, run=self.log.path.stem, planner=request.planner,
+            objects_initial=objects_initial, basket_emptied=emptied, stop_reason=stop_reason,
+            message=message, total_time=total_time, objects_removed=removed,
+            ground_truth=ground_truth, log_file=str(self.log.path))
+        try:
+            self.log.write(dict(type='run_end', stop_reason=stop_reason, message=message,
+                                summary=summary.to_dict(), ground_truth=truth_end))
+        except OSError:
+            pass
+        return RunResult(summary=summary, stop_reason=stop_reason, message=message,
+                         log_file=str(self.log.path))

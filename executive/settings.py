@@ -1,0 +1,99 @@
+"""Tunables of the executive (the empty-the-basket loop), defaults in config/executive.yaml.
+
+Pure Python (no rclpy): the node declares these fields as ROS parameters with
+``bin_picking.ros_parameters.declare_settings``; tests and tools load them with
+:func:`load_executive_settings`. Units: metres, radians, seconds.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from bin_picking.settings import load_settings, setting
+
+NODE_NAME = 'executive'
+PLANNERS = ('haf', 'locomo', 'both')
+
+
+@dataclass(frozen=True)
+class ExecutiveSettings:
+    """Every parameter of the ``executive`` node (see config/executive.yaml)."""
+
+    # --- which planner, limits of a run --------------------------------------------------
+    planner: str = setting('default planner when the goal leaves it empty: haf, locomo or '
+                           'both (merged and re-ranked)', choices=PLANNERS)
+    allow_fallback: bool = setting('default for goals: use the other planner when the chosen '
+                                   'one is down or times out')
+    max_attempts: int = setting('grasp executions per run before giving up', 1, 10000)
+    max_consecutive_failures: int = setting('failed executions in a row before giving up',
+                                            1, 10000)
+    time_limit: float = setting('wall time of a run before giving up, s', 1.0, 1e6)
+    # --- emptiness -------------------------------------------------------------------------
+    empty_height: float = setting('object points count only above this height over the '
+                                  'basket floor (or table), m', 0.0, 0.2)
+    empty_point_tolerance: int = setting('the basket counts as empty with at most this many '
+                                         'object points left', 0, 100000)
+    empty_confirmations: int = setting('fresh captures that must agree that the basket is '
+                                       'empty before the run ends', 1, 10)
+    cluster_voxel: float = setting('voxel size of the connected-component count of objects '
+                                   'seen, m', 0.002, 0.05)
+    cluster_min_points: int = setting('smallest point cluster counted as an object', 1, 100000)
+    # --- services --------------------------------------------------------------------------
+    capture_service: str = setting('Capture service of the robot driver')
+    execute_service: str = setting('ExecuteGrasp service of the robot driver')
+    scene_state_service: str = setting('SceneState service of the driver (ground truth, used '
+                                       'only to name objects in the records); empty = unused')
+    detect_basket_service: str = setting('DetectBasket service of the basket detector')
+    haf_service: str = setting('PlanGrasps service of the HAF planner')
+    locomo_service: str = setting('PlanGrasps service of the LoCoMo planner')
+    service_wait: float = setting('how long to wait for a service to appear, s', 0.1, 600.0)
+    driver_timeout: float = setting('reply timeout of capture and scene state, s', 0.5, 600.0)
+    execute_timeout: float = setting('reply timeout of one grasp execution, s', 1.0, 600.0)
+    detect_timeout: float = setting('reply timeout of the basket detector, s', 0.5, 600.0)
+    planner_timeout: float = setting('reply timeout of a planner, s', 0.5, 600.0)
+    # --- planning request ------------------------------------------------------------------
+    max_grasps: int = setting('grasps asked of each planner (0 = its own setting)', 0, 1000)
+    max_tilt: float = setting('largest approach tilt from straight down asked of the '
+                              'planners, rad (negative = their own setting)', -1.0, 1.6)
+    max_candidates: int = setting('hypotheses checked for feasibility per plan', 1, 1000)
+    # --- feasibility -----------------------------------------------------------------------
+    hand_profile: str = setting('hand geometry profile (bin_picking.hand_geometry); must be '
+                                'the driver\'s', choices=('pg70', 'sensorhand'))
+    pre_grasp_distance: float = setting('straight approach from the pre-grasp pose, m',
+                                        0.0, 0.5)
+    path_step: float = setting('spacing of the collision checks along the approach, m',
+                               0.001, 0.1)
+    octree_resolution: float = setting('cell size of the octree built from the observed '
+                                       'object cloud, m', 0.001, 0.05)
+    hand_padding: float = setting('added to every half extent of the hand boxes in the '
+                                  'checks, m (negative shrinks them: tolerance to noise)',
+                                  -0.01, 0.05)
+    cloud_contact_tolerance: int = setting('occupied octree cells a hand box may touch '
+                                           'before it counts as a collision with the cloud',
+                                           0, 1000)
+    check_reachability: bool = setting('ask the driver (execute_grasp check_only) whether '
+                                       'the arm reaches the grasp')
+    perturbation_approach_angle: float = setting('largest change of the approach direction '
+                                                 'when a hypothesis is infeasible, rad',
+                                                 0.0, 0.8)
+    perturbation_roll_angle: float = setting('largest change of the roll about the approach '
+                                             'when a hypothesis is infeasible, rad', 0.0, 0.8)
+    perturbation_steps: int = setting('steps per side of each perturbation angle', 0, 10)
+    max_variations: int = setting('variations (incl. the original) checked per hypothesis',
+                                  1, 10000)
+    max_reachability_checks: int = setting('reachability queries per hypothesis', 1, 1000)
+    # --- memory of failures ----------------------------------------------------------------
+    failure_radius: float = setting('a grasp whose TCP is this close to a failed one is the '
+                                    'same grasp, m', 0.0, 0.5)
+    failure_angle: float = setting('... and whose approach and closing axes are this close, '
+                                   'rad', 0.0, 3.2)
+    max_failures_per_grasp: int = setting('failures of the same grasp before it is not tried '
+                                          'again', 1, 1000)
+    # --- records ---------------------------------------------------------------------------
+    log_directory: str = setting('folder for the JSON Lines attempt logs and summaries; empty '
+                                 '= $ROS_LOG_DIR/bin_picking_runs (or ~/.ros/log/...)')
+
+
+def load_executive_settings(**overrides: Any) -> ExecutiveSettings:
+    """Executive settings: defaults from config/executive.yaml with ``overrides`` applied."""
+    return load_settings(ExecutiveSettings, NODE_NAME, overrides)

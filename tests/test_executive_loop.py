@@ -1,0 +1,351 @@
+"""The executive's loop core with fake perceive/plan/execute (no ROS, no simulator).
+
+A seeded toy world of boxes in a basket: perceive samples their top faces, the fake planner
+proposes top-down grasps at their centres, the fake driver succeeds or fails by rule. The
+feasibility check is the real one (python-fcl against the basket and the observed cloud).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Dict, List
+
+import numpy as np
+import pytest
+
+from bin_picking.basket_model import BasketModel
+from bin_picking.executive.feasibility import feasibility_from_settings, FeasibilityResult
+from bin_picking.executive.loop import DriverFailure, EmptyBasketLoop, ExecutionResult
+from bin_picking.executive.loop import merge_ranked, Perception, PlannerUnavailable
+from bin_picking.executive.loop import PlanResult, RunRequest
+from bin_picking.executive.records import AttemptLog, read_log
+from bin_picking.executive.settings import load_executive_settings
+from bin_picking.grasp import finger_points_of, grasp_pose
+from bin_picking.grasp import GraspCandidate
+from bin_picking.hand_geometry import hand_profile
+from bin_picking.transforms import make_transform
+
+BASKET = BasketModel(pose=make_transform(translation=(0.5, 0.0, 0.02)), inner_length=0.40,
+                     inner_width=0.30, wall_height=0.12, wall_thickness=0.01)
+HAND = hand_profile('pg70')
+
+
+class ToyWorld:
+    """Boxes (name, centre x y, half size, height) standing on the basket floor."""
+
+    def __init__(self, count: int, seed: int, hard: Dict[str, int] = None) -> None:
+        rng = np.random.default_rng(seed)
+        self.objects = {}
+        slots = [(-0.12, -0.08), (0.0, -0.08), (0.12, -0.08), (-0.12, 0.08), (0.0, 0.08),
+                 (0.12, 0.08)]
+        for index in range(count):
+            x, y = slots[index]
+            self.objects[f'obj{index}'] = dict(
+                centre=np.array([0.5 + x + rng.uniform(-0.01, 0.01),
+                                 y + rng.uniform(-0.01, 0.01)]),
+                half=0.02, height=rng.uniform(0.04, 0.07))
+        self.hard = dict(hard or {})      # name -> failures before it can be grasped
+        self.executed: List[GraspCandidate] = []
+        self.perceptions = 0
+        self.rng = rng
+
+    def perceive(self) -> Perception:
+        self.perceptions += 1
+        clouds = []
+        floor = BASKET.pose[2, 3]
+        for obj in self.objects.values():
+            grid = np.linspace(-obj['half'], obj['half'], 9)
+            gx, gy = np.meshgrid(grid, grid)
+            top = np.column_stack([gx.ravel() + obj['centre'][0], gy.ravel() + obj['centre'][1],
+                                   np.full(gx.size, floor + obj['height'])])
+            clouds.append(top + self.rng.normal(0, 0.0005, top.shape))
+        points = np.concatenate(clouds) if clouds else np.zeros((0, 3))
+        return Perception(object_points=points, basket=BASKET, support_height=floor,
+                          duration=0.001)
+
+    def grasp_for(self, name: str, planner: str, score: float, shift=(0.0, 0.0),
+                  roll: float = 0.0) -> GraspCandidate:
+        obj = self.objects[name]
+        centre = np.array([obj['centre'][0] + shift[0], obj['centre'][1] + shift[1],
+                           BASKET.pose[2, 3] + obj['height'] - 0.015])
+        closing = np.array([np.cos(roll), np.sin(roll), 0.0])
+        pose = grasp_pose(centre, (0, 0, -1), closing)
+        return GraspCandidate(pose=pose, opening_width=0.06, score=score, planner=planner,
+                              finger_points=finger_points_of(pose, 0.04), roll=roll)
+
+    def plan(self, planner: str, perception: Perception) -> PlanResult:
+        grasps = [self.grasp_for(name, planner, 10.0 - i)
+                  for i, name in enumerate(sorted(self.objects))]
+        return PlanResult(planner, grasps, 0.01, '' if grasps else 'no points')
+
+    def target_of(self, grasp: GraspCandidate) -> str:
+        best, name = 1e9, ''
+        for key, obj in self.objects.items():
+            distance = np.linalg.norm(grasp.position[:2] - obj['centre'])
+            if distance < best:
+                best, name = distance, key
+        return name if best < 0.015 else ''
+
+    def execute(self, grasp: GraspCandidate) -> ExecutionResult:
+        self.executed.append(grasp)
+        name = self.target_of(grasp)
+        if not name:
+            return ExecutionResult('empty_grasp', [], 'closed on nothing', 0.01)
+        if self.hard.get(name, 0) > 0:
+            self.hard[name] -= 1
+            return ExecutionResult('slipped', [], f'{name} slipped', 0.01)
+        del self.objects[name]
+        return ExecutionResult('success', [name], 'lifted', 0.01)
+
+
+def make_loop(world: ToyWorld, tmp_path, settings=None, **kwargs):
+    settings = settings or load_executive_settings()
+    check = feasibility_from_settings(settings, HAND, reachable=None)
+    log = AttemptLog.new_run(tmp_path)
+    feedback: List[dict] = []
+    loop = EmptyBasketLoop(settings, world.perceive, kwargs.pop('plan', world.plan), check,
+                           kwargs.pop('execute', world.execute), log, feedback=feedback.append,
+                           identify=lambda grasp, result: world.target_of(grasp), **kwargs)
+    return loop, feedback
+
+
+def request(settings=None, **overrides) -> RunRequest:
+    settings = settings or load_executive_settings()
+    return RunRequest.from_goal(settings, **overrides)
+
+
+def test_empties_the_basket_and_logs_every_attempt(tmp_path):
+    world = ToyWorld(3, seed=1)
+    seen_on_disk = []
+
+    def execute(grasp):
+        # the previous attempt must already be on disk when the next motion starts
+        seen_on_disk.append(sum(1 for r in read_log(loop.log.path) if r['type'] == 'attempt'))
+        return world.execute(grasp)
+
+    loop, feedback = make_loop(world, tmp_path, execute=execute)
+    result = loop.run(request(planner='locomo'))
+    assert result.stop_reason == 'emptied', result.message
+    assert result.summary.basket_emptied
+    assert result.summary.objects_removed == 3 and result.summary.objects_initial == 3
+    assert result.summary.grasp_attempts == 3 and result.summary.grasp_failures == 0
+    assert result.summary.first_try_successes == 3
+    assert seen_on_disk == [0, 1, 2]
+    records = read_log(result.log_file)
+    assert [r['type'] for r in records] == ['run_start'] + ['attempt'] * 3 + ['run_end']
+    for record in records[1:4]:
+        assert record['outcome'] == 'success' and record['planner'] == 'locomo'
+        assert set(record['timings']) >= {'perceive', 'plan', 'check', 'execute', 'verify'}
+        assert record['held_objects'] == [record['object_name']]
+    assert [r['objects_seen_left'] for r in records[1:4]] == [2, 1, 0]
+    assert [f['attempt'] for f in feedback] == [1, 2, 3]
+    # an extra capture confirmed the empty basket
+    assert world.perceptions == 1 + 3 + 1
+
+
+def test_failing_grasp_is_not_repeated(tmp_path):
+    world = ToyWorld(2, seed=2, hard={'obj0': 100})
+
+    def plan(planner, perception):
+        grasps = []
+        for name in sorted(world.objects):
+            grasps.append(world.grasp_for(name, planner, 10.0))
+            grasps.append(world.grasp_for(name, planner, 9.0, shift=(0.005, 0.0),
+                                          roll=np.radians(3)))     # the same grasp, really
+            grasps.append(world.grasp_for(name, planner, 8.0, shift=(0.01, 0.0),
+                                          roll=np.radians(90)))    # a different one
+        return PlanResult(planner, grasps, 0.0)
+
+    loop, _ = make_loop(world, tmp_path, plan=plan)
+    result = loop.run(request(planner='haf'))
+    failed = [g for g in world.executed if world.target_of(g) == 'obj0']
+    # obj0 offered 3 grasps, two of them the same: exactly 2 distinct tries, then nothing
+    assert len(failed) == 2
+    assert abs(failed[0].closing_axis @ failed[1].closing_axis) < 0.2
+    assert result.stop_reason == 'no_grasps'
+    assert 'already failed' in result.message
+    assert result.summary.objects_removed == 1
+    assert result.summary.failures_per_object == {'obj0': 2, 'obj1': 0}
+    assert result.summary.tries_per_object == {'obj0': 2, 'obj1': 1}
+
+
+def test_memory_allows_retries_up_to_the_limit(tmp_path):
+    settings = load_executive_settings(max_failures_per_grasp=3)
+    world = ToyWorld(1, seed=3, hard={'obj0': 2})
+    loop, _ = make_loop(world, tmp_path, settings=settings)
+    result = loop.run(request(settings))
+    assert result.stop_reason == 'emptied'
+    assert [r['outcome'] for r in loop.attempt_records] == ['slipped', 'slipped', 'success']
+    assert result.summary.first_try_successes == 0
+    assert result.summary.failures_per_object == {'obj0': 2}
+
+
+def test_consecutive_failures_limit(tmp_path):
+    world = ToyWorld(1, seed=4, hard={'obj0': 100})
+    counter = iter(range(1000))
+
+    def plan(planner, perception):   # a fresh, different grasp on the object every time
+        k = next(counter)
+        return PlanResult(planner, [world.grasp_for('obj0', planner, 1.0,
+                                                    roll=np.radians(30 * k))], 0.0)
+
+    loop, _ = make_loop(world, tmp_path, plan=plan)
+    result = loop.run(request(max_consecutive_failures=4))
+    assert result.stop_reason == 'max_consecutive_failures'
+    assert result.summary.grasp_attempts == 4 and result.summary.grasp_failures == 4
+    assert not result.summary.basket_emptied
+
+
+def test_attempt_and_time_limits(tmp_path):
+    world = ToyWorld(5, seed=5)
+    loop, _ = make_loop(world, tmp_path)
+    result = loop.run(request(max_attempts=2))
+    assert result.stop_reason == 'max_attempts' and result.summary.grasp_attempts == 2
+    assert result.summary.objects_removed == 2
+
+    now = [0.0]
+
+    def clock():
+        now[0] += 1.0
+        return now[0]
+
+    world = ToyWorld(5, seed=5)
+    loop, _ = make_loop(world, tmp_path, clock=clock)
+    result = loop.run(request(time_limit=12.0))
+    assert result.stop_reason == 'time_limit'
+    assert 0 < result.summary.grasp_attempts < 5
+
+
+def test_no_grasps_stops_the_run(tmp_path):
+    world = ToyWorld(2, seed=6)
+    loop, _ = make_loop(world, tmp_path,
+                        plan=lambda planner, p: PlanResult(planner, [], 0.0, 'no grasp found'))
+    result = loop.run(request())
+    assert result.stop_reason == 'no_grasps' and 'no grasp found' in result.message
+    assert result.summary.grasp_attempts == 0
+
+
+def test_cancel_stops_after_the_current_motion(tmp_path):
+    world = ToyWorld(3, seed=7)
+    loop, _ = make_loop(world, tmp_path, should_stop=lambda: len(world.executed) >= 1)
+    result = loop.run(request())
+    assert result.stop_reason == 'canceled'
+    assert len(world.executed) == 1 and result.summary.grasp_attempts == 1
+    assert read_log(result.log_file)[-1]['type'] == 'run_end'
+
+
+def test_planner_down_falls_back_and_says_so(tmp_path):
+    world = ToyWorld(2, seed=8)
+
+    def plan(planner, perception):
+        if planner == 'haf':
+            raise PlannerUnavailable('/haf_grasp_planner/plan_grasps did not answer in 5 s')
+        return world.plan(planner, perception)
+
+    loop, feedback = make_loop(world, tmp_path, plan=plan)
+    result = loop.run(request(planner='haf', allow_fallback=True))
+    assert result.stop_reason == 'emptied'
+    assert all(r['planner'] == 'locomo' for r in loop.attempt_records)
+    outcomes = [f['outcome'] for f in feedback]
+    assert 'planner_unavailable' in outcomes and 'planner_fallback' in outcomes
+    assert any('did not answer' in f['reason'] for f in feedback)
+
+    world = ToyWorld(2, seed=8)
+    loop, feedback = make_loop(world, tmp_path, plan=plan)
+    result = loop.run(request(planner='haf', allow_fallback=False))
+    assert result.stop_reason == 'error' and 'fallback is not allowed' in result.message
+    assert world.executed == []
+
+    world = ToyWorld(2, seed=8)
+    loop, feedback = make_loop(world, tmp_path, plan=plan)
+    result = loop.run(request(planner='both', allow_fallback=True))
+    assert result.stop_reason == 'emptied'
+    assert {r['planner'] for r in loop.attempt_records} == {'locomo'}
+
+
+def test_driver_dying_ends_the_run_with_the_log_intact(tmp_path):
+    world = ToyWorld(3, seed=9)
+
+    def execute(grasp):
+        if len(world.executed) == 1:
+            raise DriverFailure('/robot_driver/execute_grasp did not answer within 120 s')
+        return world.execute(grasp)
+
+    loop, _ = make_loop(world, tmp_path, execute=execute)
+    result = loop.run(request())
+    assert result.stop_reason == 'error' and 'execute_grasp did not answer' in result.message
+    records = read_log(result.log_file)
+    assert [r['type'] for r in records] == ['run_start', 'attempt', 'event', 'run_end']
+    assert records[1]['outcome'] == 'success'
+    assert result.summary.objects_removed == 1
+
+
+def test_both_planners_are_merged_and_re_ranked():
+    world = ToyWorld(3, seed=10)
+    haf = PlanResult('haf', [world.grasp_for(n, 'haf', s) for n, s in
+                             (('obj0', 40.0), ('obj1', 38.0), ('obj2', 5.0))])
+    locomo = PlanResult('locomo', [world.grasp_for(n, 'locomo', s) for n, s in
+                                   (('obj2', 0.9), ('obj1', 0.2))])
+    merged = merge_ranked([haf, locomo])
+    assert len(merged) == 5
+    assert [(g.planner, round(g.score, 1)) for g in merged[:2]] == [('haf', 40.0),
+                                                                    ('locomo', 0.9)]
+    values = [g.details['merged_score'] for g in merged]
+    assert values == sorted(values, reverse=True) and 0 <= min(values) and max(values) <= 1
+    assert merged[-1].planner == 'haf' and merged[-1].score == 5.0
+
+
+def test_infeasible_hypothesis_is_varied_before_it_is_dropped(tmp_path):
+    world = ToyWorld(1, seed=11)
+    settings = load_executive_settings()
+    calls = []
+
+    def reachable(pose, opening, distance):
+        calls.append(pose)
+        # the "arm" only reaches grasps rolled by at least 3 degrees from the x axis
+        roll = np.degrees(np.arctan2(pose[1, 1], pose[0, 1]))
+        return abs(roll) >= 3.0, 'no IK solution'
+
+    check = feasibility_from_settings(settings, HAND, reachable)
+    perception = world.perceive()
+    result = check(world.grasp_for('obj0', 'haf', 1.0), perception)
+    assert result.feasible and result.reason.startswith('feasible after varying')
+    about_x, about_y, roll = result.offset
+    assert abs(np.degrees(roll)) <= 7.5 + 1e-9 and abs(np.degrees(roll)) >= 3.7
+    assert np.degrees(np.hypot(about_x, about_y)) <= 10 * np.sqrt(2) + 1e-9
+    assert result.grasp.details['perturbation'] == pytest.approx(list(result.offset))
+    assert np.allclose(result.grasp.position, world.grasp_for('obj0', 'haf', 1).position)
+    assert 2 <= len(calls) <= settings.max_reachability_checks
+
+    never = feasibility_from_settings(settings, HAND, lambda *a: (False, 'no IK solution'))
+    result = never(world.grasp_for('obj0', 'haf', 1.0), perception)
+    assert not result.feasible and 'unreachable' in result.reason
+    assert result.reachability_checks == settings.max_reachability_checks
+
+    # the loop drops an infeasible hypothesis and executes the next one
+    world = ToyWorld(2, seed=12)
+    blocked_name = sorted(world.objects)[0]
+
+    def check_fn(grasp, perception):
+        if world.target_of(grasp) == blocked_name:
+            return FeasibilityResult(False, None, 'collision (palm hits basket:wall_x_neg)')
+        return FeasibilityResult(True, grasp, 'feasible')
+
+    loop = EmptyBasketLoop(settings, world.perceive, world.plan, check_fn, world.execute,
+                           AttemptLog.new_run(tmp_path))
+    result = loop.run(request())
+    assert result.stop_reason == 'no_grasps'
+    assert 'palm hits basket' in result.message
+    assert len(world.executed) == 1
+    assert result.summary.objects_removed == 1
+
+
+def test_bad_goal_values_are_refused():
+    settings = load_executive_settings()
+    with pytest.raises(ValueError, match='unknown planner'):
+        RunRequest.from_goal(settings, planner='gpd')
+    with pytest.raises(ValueError, match='>= 0'):
+        RunRequest.from_goal(settings, time_limit=-1.0)
+    filled = RunRequest.from_goal(settings, planner='both', max_attempts=3)
+    assert filled.max_attempts == 3
+    assert filled.max_consecutive_failures == settings.max_consecutive_failures
+    assert replace(filled, planner='haf').planner == 'haf'
