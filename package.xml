@@ -27,7 +27,8 @@
   <exec_depend>python3-trimesh-pip</exec_depend>
   <exec_depend>python3-pybullet-pip</exec_depend>
   <exec_depend>python3-open3d-pip</exec_depend>
-  <exec_depend>python3-fcl-pip</exec_depend>
+  <!-- python-fcl (collision checks) and octomap-python have no rosdep key yet:
+       `pip install python-fcl octomap-python` (see README). -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>ament_flake8</test_depend>
