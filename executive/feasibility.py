@@ -26,6 +26,8 @@ from bin_picking.executive.perturbation import perturbation_offsets, perturbed_p
 from bin_picking.grasp import GraspCandidate
 from bin_picking.hand_geometry import HandGeometry, OrientedBox
 
+OPENING_ROUNDING = 0.001   # m: a width this far beyond the stroke is clamped, not refused
+
 # reachable(pose 4x4, opening m, pre-grasp distance m) -> (reachable, message)
 ReachabilityCheck = Callable[[np.ndarray, float, float], Tuple[bool, str]]
 
@@ -91,7 +93,7 @@ class CollisionScene:
         self.cloud_object = None if tree is None else fcl.CollisionObject(tree, fcl.Transform())
         self._request = fcl.CollisionRequest()
         self._contact_request = fcl.CollisionRequest(
-            num_max_contacts=self.cloud_contact_tolerance + 1, enable_contact=True)
+            num_max_contacts=8 * (self.cloud_contact_tolerance + 1), enable_contact=True)
 
     def _hand_objects(self, opening: float) -> List[Tuple[str, OrientedBox, fcl.CollisionObject]]:
         boxes = self.hand.collision_boxes(opening)
@@ -104,8 +106,12 @@ class CollisionScene:
             return fcl.collide(hand_object, self.cloud_object, self._request,
                                fcl.CollisionResult()) > 0
         result = fcl.CollisionResult()
-        count = fcl.collide(hand_object, self.cloud_object, self._contact_request, result)
-        return count > self.cloud_contact_tolerance
+        if fcl.collide(hand_object, self.cloud_object, self._contact_request, result) == 0:
+            return False
+        # a box-box contact yields up to 8 contact points per cell: count distinct cells
+        cells = {contact.b1 if isinstance(contact.o1, fcl.OcTree) else contact.b2
+                 for contact in result.contacts}
+        return len(cells) > self.cloud_contact_tolerance
 
     def sweep(self, pose: np.ndarray, opening: float, pre_grasp_distance: float,
               path_step: float) -> CollisionReport:
@@ -170,7 +176,9 @@ class FeasibilityChecker:
         width = float(grasp.opening_width)
         if not np.isfinite(width) or width <= 0:
             return self.hand.max_opening
-        return self.hand.validate_opening(min(width, self.hand.max_opening))
+        if width <= self.hand.max_opening + OPENING_ROUNDING:
+            width = min(width, self.hand.max_opening)   # planners' rounding
+        return self.hand.validate_opening(width)
 
     def check(self, grasp: GraspCandidate, scene: CollisionScene,
               offsets: Optional[Sequence] = None) -> FeasibilityResult:
