@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -60,6 +60,7 @@ class Perception:
     objects_seen: int = -1                 # -1: counted by the loop from object_points
     duration: float = 0.0                  # s wall
     message: str = ''
+    source: Any = None                     # transport data (e.g. the ROS replies), opaque
 
 
 @dataclass

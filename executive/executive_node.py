@@ -1,0 +1,328 @@
+"""ROS 2 node ``executive``: the empty-the-basket loop against the other four nodes.
+
+Thin node: it declares ExecutiveSettings (defaults in config/executive.yaml), serves the
+action ``~/empty_basket`` (bin_picking_interfaces/action/EmptyBasket) and turns the loop's
+stages into service calls:
+
+- perceive: robot_driver ``~/capture`` then basket_detector ``~/detect_basket``;
+- plan: haf_grasp_planner / locomo_grasp_planner ``~/plan_grasps`` (search region = the
+  basket's inner volume, basket as obstacle);
+- check: python-fcl collisions in the core, reachability through the driver's
+  ``~/execute_grasp`` with ``check_only=true``;
+- execute: ``~/execute_grasp``; ground truth for the records: ``~/scene_state``.
+
+A service that is not there or does not answer in time becomes the loop's
+PlannerUnavailable / DriverFailure / PerceptionFailure: the goal reports it in feedback,
+falls back to the other planner when allowed, and aborts with a clear message when the
+driver is gone. The node keeps serving goals either way.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Dict, List, Optional
+
+import numpy as np
+import rclpy
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+
+from bin_picking.executive.feasibility import feasibility_from_settings
+from bin_picking.executive.loop import DriverFailure, EmptyBasketLoop, ExecutionResult
+from bin_picking.executive.loop import Perception, PerceptionFailure, PlannerUnavailable
+from bin_picking.executive.loop import PlanResult, RunRequest, StageError
+from bin_picking.executive.records import AttemptLog, default_log_directory
+from bin_picking.executive.records import format_summary_text, write_summary
+from bin_picking.executive.settings import ExecutiveSettings, NODE_NAME
+from bin_picking.grasp import GraspCandidate
+from bin_picking.hand_geometry import hand_profile
+from bin_picking.ros_conversions import basket_to_msg, cloud_to_xyz, make_header
+from bin_picking.ros_conversions import matrix_to_pose, matrix_to_pose_stamped
+from bin_picking.ros_conversions import msg_to_basket, msg_to_grasp, pose_to_matrix
+from bin_picking.ros_parameters import declare_settings
+from bin_picking_interfaces.action import EmptyBasket
+from bin_picking_interfaces.srv import Capture, DetectBasket, ExecuteGrasp, PlanGrasps
+from bin_picking_interfaces.srv import SceneState
+
+WORLD_FRAME = 'world'
+
+
+class ServiceCaller:
+    """Blocking service calls from an action thread, with an availability wait and a
+    reply timeout; failures raise the given StageError type with a sentence."""
+
+    def __init__(self, node: Node, service_type, name: str, group) -> None:
+        self.name = name
+        self.client = node.create_client(service_type, name, callback_group=group)
+
+    def call(self, request, timeout: float, wait: float, error_type=StageError):
+        """The response, or ``error_type`` when the service is absent or silent."""
+        if not self.client.wait_for_service(timeout_sec=wait):
+            raise error_type(f'{self.name} is not available (waited {wait:.1f} s)')
+        future = self.client.call_async(request)
+        done = threading.Event()
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout):
+            self.client.remove_pending_request(future)
+            raise error_type(f'{self.name} did not answer within {timeout:.1f} s')
+        if future.exception() is not None:
+            raise error_type(f'{self.name} failed: {future.exception()!r}')
+        response = future.result()
+        if response is None:
+            raise error_type(f'{self.name} returned no response')
+        return response
+
+
+class ExecutiveNode(Node):
+    """Serves ``~/empty_basket``; one goal at a time."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.settings: ExecutiveSettings = declare_settings(self, ExecutiveSettings)
+        self.hand = hand_profile(self.settings.hand_profile)
+        group = ReentrantCallbackGroup()
+        s = self.settings
+        self.capture = ServiceCaller(self, Capture, s.capture_service, group)
+        self.execute_grasp = ServiceCaller(self, ExecuteGrasp, s.execute_service, group)
+        self.detect = ServiceCaller(self, DetectBasket, s.detect_basket_service, group)
+        self.planners = {'haf': ServiceCaller(self, PlanGrasps, s.haf_service, group),
+                         'locomo': ServiceCaller(self, PlanGrasps, s.locomo_service, group)}
+        self.scene_state = ServiceCaller(self, SceneState, s.scene_state_service, group) \
+            if s.scene_state_service else None
+        self._busy = threading.Lock()
+        self._action = ActionServer(self, EmptyBasket, '~/empty_basket',
+                                    execute_callback=self._run_goal,
+                                    goal_callback=self._on_goal,
+                                    cancel_callback=lambda _: CancelResponse.ACCEPT,
+                                    callback_group=ReentrantCallbackGroup())
+        self.get_logger().info(f'ready: action {self.get_fully_qualified_name()}/empty_basket, '
+                               f'default planner {s.planner}')
+
+    # --- action plumbing ------------------------------------------------------------------
+    def _on_goal(self, goal) -> GoalResponse:
+        if self._busy.locked():
+            self.get_logger().warning('refusing a goal: a run is in progress')
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _run_goal(self, goal_handle) -> EmptyBasket.Result:
+        result = EmptyBasket.Result()
+        if not self._busy.acquire(blocking=False):
+            goal_handle.abort()
+            result.stop_reason, result.message = 'error', 'another run is in progress'
+            return result
+        try:
+            return self._run_locked(goal_handle, result)
+        finally:
+            self._busy.release()
+
+    def _run_locked(self, goal_handle, result: EmptyBasket.Result) -> EmptyBasket.Result:
+        goal = goal_handle.request
+        try:
+            request = RunRequest.from_goal(
+                self.settings, planner=goal.planner, allow_fallback=goal.allow_fallback,
+                max_attempts=goal.max_attempts,
+                max_consecutive_failures=goal.max_consecutive_failures,
+                time_limit=goal.time_limit)
+        except ValueError as error:
+            goal_handle.abort()
+            result.stop_reason, result.message = 'error', f'invalid goal: {error}'
+            self.get_logger().warning(result.message)
+            return result
+        directory = default_log_directory(self.settings.log_directory)
+        log = AttemptLog.new_run(directory)
+        self.get_logger().info(f'run started: planner {request.planner}, log {log.path}')
+
+        def feedback(values: Dict) -> None:
+            message = EmptyBasket.Feedback(
+                attempt=int(values['attempt']), planner=str(values['planner']),
+                score=float(values['score']), outcome=str(values['outcome']),
+                reason=str(values['reason']), object_name=str(values['object_name']),
+                objects_seen_left=int(max(0, values['objects_seen_left'])),
+                elapsed=float(values['elapsed']))
+            goal_handle.publish_feedback(message)
+            self.get_logger().info(
+                f'attempt {message.attempt} [{message.planner or "-"}] {message.outcome}: '
+                f'{message.reason} (objects seen left {message.objects_seen_left})')
+
+        reachable = self._reachable if self.settings.check_reachability else None
+        loop = EmptyBasketLoop(
+            self.settings, self._perceive, self._plan,
+            feasibility_from_settings(self.settings, self.hand, reachable), self._execute, log,
+            feedback=feedback, should_stop=lambda: goal_handle.is_cancel_requested,
+            identify=self._identify if self.scene_state else None,
+            truth=self._truth if self.scene_state else None)
+        try:
+            run = loop.run(request)
+        finally:
+            log.close()
+        summary = run.summary
+        paths = write_summary(summary, log.path.parent, log.path.stem)
+        text = format_summary_text(summary)
+        self.get_logger().info(f'run ended ({run.stop_reason}): {run.message}\n{text}\n'
+                               f'summary: {paths["text"]}')
+        result.basket_emptied = bool(summary.basket_emptied)
+        result.message = run.message
+        result.stop_reason = run.stop_reason
+        result.objects_initial = int(max(0, summary.objects_initial))
+        result.objects_removed = int(max(0, summary.objects_removed))
+        result.grasp_attempts = int(summary.grasp_attempts)
+        result.grasp_failures = int(summary.grasp_failures)
+        result.first_try_successes = int(summary.first_try_successes)
+        result.log_file = run.log_file
+        result.total_time = float(summary.total_time)
+        if run.stop_reason == 'canceled' and goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+        elif run.stop_reason == 'error':
+            goal_handle.abort()
+        else:
+            goal_handle.succeed()
+        return result
+
+    # --- the loop's stages as service calls ----------------------------------------------
+    def _perceive(self) -> Perception:
+        s = self.settings
+        started = time.perf_counter()
+        capture = self.capture.call(Capture.Request(camera=''), s.driver_timeout,
+                                    s.service_wait, DriverFailure)
+        if not capture.success:
+            raise PerceptionFailure(f'capture failed: {capture.message}')
+        detection = self.detect.call(DetectBasket.Request(cloud=capture.cloud),
+                                     s.detect_timeout, s.service_wait, PerceptionFailure)
+        if not detection.success:
+            raise PerceptionFailure(f'basket detection failed: {detection.message}')
+        try:
+            basket = msg_to_basket(detection.basket) if detection.basket_found else None
+            points = cloud_to_xyz(detection.object_cloud)
+        except ValueError as error:
+            raise PerceptionFailure(f'basket detector reply is unusable: {error}') from error
+        perception = Perception(object_points=points, basket=basket,
+                                support_height=float(detection.support_height),
+                                duration=time.perf_counter() - started,
+                                message=detection.message)
+        perception.source = detection   # the messages are reused for planning
+        return perception
+
+    def _plan(self, planner: str, perception: Perception) -> PlanResult:
+        s = self.settings
+        detection = perception.source
+        request = PlanGrasps.Request(cloud=detection.object_cloud)
+        if perception.basket is not None:
+            basket = perception.basket
+            centre = basket.pose.copy()
+            centre[:3, 3] = basket.pose[:3, 3] + basket.pose[:3, 2] * basket.wall_height
+            request.search_region_pose = matrix_to_pose(centre)
+            request.search_region_size.x = float(basket.inner_length)
+            request.search_region_size.y = float(basket.inner_width)
+            request.search_region_size.z = float(2.0 * basket.wall_height)
+            request.has_basket = True
+            request.basket = basket_to_msg(basket, make_header(WORLD_FRAME))
+        request.approach_vector.z = -1.0
+        request.max_tilt = float(s.max_tilt)
+        request.gripper_opening = float(self.hand.max_opening)
+        request.max_grasps = int(s.max_grasps)
+        response = self.planners[planner].call(request, s.planner_timeout, s.service_wait,
+                                               PlannerUnavailable)
+        if not response.success:
+            return PlanResult(planner, [], float(response.planning_time), response.message)
+        grasps: List[GraspCandidate] = []
+        refused = 0
+        for message in response.grasps:
+            try:
+                grasp = msg_to_grasp(message)
+            except ValueError:
+                refused += 1
+                continue
+            if not grasp.planner:
+                grasp.planner = planner
+            grasps.append(grasp)
+        note = response.message + (f' ({refused} malformed grasps ignored)' if refused else '')
+        return PlanResult(planner, grasps, float(response.planning_time), note)
+
+    def _grasp_request(self, pose: np.ndarray, opening: float, distance: float,
+                       check_only: bool) -> ExecuteGrasp.Request:
+        return ExecuteGrasp.Request(
+            grasp_pose=matrix_to_pose_stamped(pose, make_header(WORLD_FRAME)),
+            opening_width=float(opening), pre_grasp_distance=float(distance),
+            check_only=check_only)
+
+    def _reachable(self, pose: np.ndarray, opening: float, distance: float):
+        s = self.settings
+        response = self.execute_grasp.call(self._grasp_request(pose, opening, distance, True),
+                                           s.driver_timeout, s.service_wait, DriverFailure)
+        if not response.success:
+            return False, response.message
+        return bool(response.reachable), response.message
+
+    def _execute(self, grasp: GraspCandidate) -> ExecutionResult:
+        s = self.settings
+        opening = grasp.opening_width if grasp.opening_width > 0 else self.hand.max_opening
+        opening = min(float(opening), self.hand.max_opening)
+        started = time.perf_counter()
+        response = self.execute_grasp.call(
+            self._grasp_request(grasp.pose, opening, grasp.pre_grasp_distance, False),
+            s.execute_timeout, s.service_wait, DriverFailure)
+        duration = float(response.execution_time) or time.perf_counter() - started
+        if not response.success:
+            return ExecutionResult(response.outcome or 'invalid_request', [],
+                                   response.message, duration, bool(response.reachable))
+        return ExecutionResult(response.outcome, list(response.held_objects), response.message,
+                               duration, bool(response.reachable))
+
+    def _scene(self):
+        s = self.settings
+        response = self.scene_state.call(SceneState.Request(), s.driver_timeout,
+                                         min(s.service_wait, 2.0), StageError)
+        if not response.success:
+            raise StageError(f'scene_state failed: {response.message}')
+        return response
+
+    def _truth(self) -> Optional[Dict]:
+        state = self._scene()
+        return dict(objects_in_basket=int(state.objects_in_basket),
+                    objects_removed=int(state.objects_removed),
+                    objects=[o.name for o in state.objects if o.in_basket])
+
+    def _identify(self, grasp: GraspCandidate, result: ExecutionResult) -> str:
+        """Name of the object (ground truth, evaluation only) nearest to the grasp's TCP."""
+        state = self._scene()
+        best, name = np.inf, ''
+        for item in state.objects:
+            if not item.in_basket:
+                continue
+            try:
+                position = pose_to_matrix(item.pose)[:3, 3]
+            except ValueError:
+                continue
+            distance = float(np.linalg.norm(position - grasp.position))
+            if distance < best:
+                best, name = distance, item.name
+        return name
+
+
+def main(args: Optional[list] = None) -> int:
+    """Entry point ``executive``: spin the node on a multi-threaded executor."""
+    rclpy.init(args=args)
+    node = None
+    executor = MultiThreadedExecutor(num_threads=4)
+    try:
+        node = ExecutiveNode()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:   # invalid parameters at start-up
+        print(f'[executive] cannot start: {error}', flush=True)
+        return 1
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,206 @@
+"""Client of the whole graph: wait for every service, reset the scene, send EmptyBasket.
+
+``python -m bin_picking.executive.send_goal --planner locomo --objects 3 --seed 0``
+(ros2cli is not available from PyPI, so the start script uses this). Prints one line per
+feedback message, then the run summary (the HAF paper's Tables II and III).
+
+Exit codes: 0 basket emptied; 1 run ended without emptying the basket; 2 goal aborted,
+rejected or canceled; 3 the graph did not come up; 130 interrupted (the goal is canceled).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import List, Optional, Sequence, Tuple
+
+import rclpy
+from rclpy.action import ActionClient
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+
+DRIVER = '/robot_driver'
+DETECTOR = '/basket_detector/detect_basket'
+PLANNER_SERVICES = {'haf': '/haf_grasp_planner/plan_grasps',
+                    'locomo': '/locomo_grasp_planner/plan_grasps'}
+ACTION = '/executive/empty_basket'
+
+
+def required_services(planner: str) -> List[Tuple[str, str]]:
+    """(service name, type name) pairs the run needs for ``planner`` (haf, locomo, both)."""
+    services = [(f'{DRIVER}/reset_scene', 'ResetScene'), (f'{DRIVER}/capture', 'Capture'),
+                (f'{DRIVER}/execute_grasp', 'ExecuteGrasp'),
+                (f'{DRIVER}/scene_state', 'SceneState'), (DETECTOR, 'DetectBasket')]
+    planners = ['haf', 'locomo'] if planner == 'both' else [planner]
+    return services + [(PLANNER_SERVICES[p], 'PlanGrasps') for p in planners]
+
+
+def parse_arguments(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
+    """Command-line options (see the module docstring)."""
+    parser = argparse.ArgumentParser(prog='send_goal', description=__doc__.splitlines()[0])
+    parser.add_argument('--planner', choices=('haf', 'locomo', 'both'), default='locomo')
+    parser.add_argument('--objects', type=int, default=-1,
+                        help="objects in the pile (default: the driver's parameter)")
+    parser.add_argument('--object-set', default='', help="object set (default: the driver's)")
+    parser.add_argument('--seed', type=int, default=0, help='scene seed')
+    parser.add_argument('--no-reset', action='store_true', help='keep the current scene')
+    parser.add_argument('--no-fallback', action='store_true',
+                        help='do not use the other planner when the chosen one is down')
+    parser.add_argument('--max-attempts', type=int, default=0, help="0 = executive's")
+    parser.add_argument('--max-consecutive-failures', type=int, default=0,
+                        help="0 = executive's")
+    parser.add_argument('--time-limit', type=float, default=0.0, help="s, 0 = executive's")
+    parser.add_argument('--wait', type=float, default=120.0,
+                        help='s to wait for every service and the action server')
+    parser.add_argument('--optional', default='',
+                        help='comma-separated planners not to wait for (e.g. haf)')
+    return parser.parse_args(argv)
+
+
+class GoalClient(Node):
+    """Waits for the graph, resets the scene and runs one EmptyBasket goal."""
+
+    def __init__(self) -> None:
+        super().__init__('empty_basket_client')
+        from bin_picking_interfaces.action import EmptyBasket
+        self.action = ActionClient(self, EmptyBasket, ACTION)
+
+    def wait_for_graph(self, services: List[Tuple[str, str]], timeout: float) -> List[str]:
+        """Names of the services (and the action) still missing after ``timeout`` s."""
+        import bin_picking_interfaces.srv as srv
+        clients = {name: self.create_client(getattr(srv, kind), name)
+                   for name, kind in services}
+        deadline = time.monotonic() + timeout
+        missing = list(clients)
+        while time.monotonic() < deadline:
+            missing = [name for name, client in clients.items() if not client.service_is_ready()]
+            if not missing and self.action.server_is_ready():
+                break
+            time.sleep(0.2)
+        else:
+            if not self.action.server_is_ready():
+                missing.append(ACTION)
+        for client in clients.values():
+            self.destroy_client(client)
+        return missing
+
+    def call(self, kind: str, name: str, request, timeout: float):
+        """Blocking service call (the node spins in another thread)."""
+        import bin_picking_interfaces.srv as srv
+        client = self.create_client(getattr(srv, kind), name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise RuntimeError(f'{name} is not available')
+            future = client.call_async(request)
+            done = threading.Event()
+            future.add_done_callback(lambda _: done.set())
+            if not done.wait(timeout):
+                raise RuntimeError(f'{name} did not answer within {timeout:.0f} s')
+            return future.result()
+        finally:
+            self.destroy_client(client)
+
+
+def _print(text: str) -> None:
+    print(text, flush=True)
+
+
+def run(args: argparse.Namespace, client: GoalClient) -> int:
+    """The client's work once rclpy spins; returns the exit code."""
+    from bin_picking_interfaces.action import EmptyBasket
+    from bin_picking_interfaces.srv import ResetScene, SceneState
+    optional = {p.strip() for p in args.optional.split(',') if p.strip()}
+    services = [(n, k) for n, k in required_services(args.planner)
+                if not any(n == PLANNER_SERVICES.get(p) for p in optional)]
+    started = time.monotonic()
+    missing = client.wait_for_graph(services, args.wait)
+    if missing:
+        _print(f'[send_goal] the graph is not complete after {args.wait:.0f} s; missing: '
+               + ', '.join(missing))
+        return 3
+    state = client.call('SceneState', f'{DRIVER}/scene_state', SceneState.Request(), 30.0)
+    _print(f'[send_goal] every service answers ({time.monotonic() - started:.1f} s); '
+           f'driver reports {len(state.objects)} objects')
+    if not args.no_reset:
+        request = ResetScene.Request(seed=int(args.seed), object_count=int(args.objects),
+                                     object_set=args.object_set)
+        reply = client.call('ResetScene', f'{DRIVER}/reset_scene', request, 120.0)
+        if not reply.success:
+            _print(f'[send_goal] reset_scene refused: {reply.message}')
+            return 2
+        _print(f'[send_goal] scene reset (seed {args.seed}): {len(reply.object_names)} objects '
+               f'settled in {reply.settle_time:.2f} s: {", ".join(reply.object_names)}')
+    goal = EmptyBasket.Goal(planner=args.planner, allow_fallback=not args.no_fallback,
+                            max_attempts=max(0, args.max_attempts),
+                            max_consecutive_failures=max(0, args.max_consecutive_failures),
+                            time_limit=max(0.0, args.time_limit))
+
+    def on_feedback(message) -> None:
+        f = message.feedback
+        _print(f'[feedback] attempt {f.attempt} planner {f.planner or "-"} score {f.score:.3f} '
+               f'{f.outcome}: {f.reason} | object {f.object_name or "?"} | objects seen left '
+               f'{f.objects_seen_left} | {f.elapsed:.1f} s')
+
+    send = client.action.send_goal_async(goal, feedback_callback=on_feedback)
+    while not send.done():
+        time.sleep(0.05)
+    handle = send.result()
+    if handle is None or not handle.accepted:
+        _print('[send_goal] the executive rejected the goal')
+        return 2
+    client.goal_handle = handle
+    result_future = handle.get_result_async()
+    while not result_future.done():
+        time.sleep(0.1)
+    wrapped = result_future.result()
+    result = wrapped.result
+    _print(f'[send_goal] run ended: {result.stop_reason}: {result.message}')
+    _print(f'[send_goal] objects removed {result.objects_removed}/{result.objects_initial}, '
+           f'attempts {result.grasp_attempts}, failures {result.grasp_failures}, first-try '
+           f'successes {result.first_try_successes}, {result.total_time:.1f} s')
+    _print(f'[send_goal] attempt log: {result.log_file}')
+    if result.log_file:
+        summary = Path(result.log_file).with_name(Path(result.log_file).stem + '_summary.txt')
+        if summary.exists():
+            _print(summary.read_text().rstrip())
+    from action_msgs.msg import GoalStatus
+    if wrapped.status != GoalStatus.STATUS_SUCCEEDED:
+        return 2
+    return 0 if result.basket_emptied else 1
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point: ``python -m bin_picking.executive.send_goal [options]``."""
+    args = parse_arguments(list(sys.argv[1:] if argv is None else argv))
+    rclpy.init()
+    client = GoalClient()
+    client.goal_handle = None
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(client)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    code = 2
+    try:
+        code = run(args, client)
+    except KeyboardInterrupt:
+        _print('[send_goal] interrupted: canceling the goal')
+        if client.goal_handle is not None:
+            cancel = client.goal_handle.cancel_goal_async()
+            deadline = time.monotonic() + 5.0
+            while not cancel.done() and time.monotonic() < deadline:
+                time.sleep(0.05)
+        code = 130
+    except RuntimeError as error:
+        _print(f'[send_goal] {error}')
+        code = 2
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        client.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
