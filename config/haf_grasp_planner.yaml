@@ -1,0 +1,39 @@
+# Parameters of the haf_grasp_planner node and of
+# bin_picking.haf_grasping.planner.load_haf_settings(). SI units: m, s; angles in degrees
+# where the name says _deg. Clouds arrive with z up (world frame, basket points removed).
+haf_grasp_planner:
+  ros__parameters:
+    # hand: the HAF window (14 x 14 cells) spans 1.4 hand openings
+    hand_profile: sensorhand        # sensorhand (HAF paper) or pg70
+    hand_opening: 0.0               # m, 0 = the hand's stroke
+    model_path: ''                  # '' = haf_grasping/data/haf_model.npz (shipped)
+    grid_resolution: 0.01           # m per cell for a hand of reference_opening (1 cm: original)
+    reference_opening: 0.10         # m; cells scale with opening / reference_opening
+    fill_radius: 2                  # cells; unknown cells enclosed by data are filled
+    # search space
+    roll_count: 12                  # 15 degree steps ...
+    roll_range_deg: 180.0           # ... over 180 degrees (beta and beta + 180 are the same grasp)
+    tilts_deg: [0.0, 20.0, 40.0]
+    max_tilt_deg: 40.0
+    default_region_size: [0.0, 0.0, 0.0]   # m; 0 = the cloud's extent
+    max_region_extent: 1.5          # m
+    support_z: 0.0                  # m, table/floor height without a basket
+    support_from_lowest_point: false
+    min_points: 30
+    min_object_height: 0.01         # m
+    # classification and selection
+    svm_threshold: 0.0
+    svm_precision: float32
+    grasp_depth: 0.025              # m, TCP below the top between the fingers
+    clearance: 0.004                # m
+    min_pad_overlap: 0.01           # m
+    closing_margin: 0.002           # m
+    tilt_penalty: 0.1               # per rad
+    nms_distance: 0.02              # m
+    nms_angle_deg: 20.0
+    max_grasps: 10
+    max_refined: 400
+    time_budget: 3.0                # s
+    max_grid_cells: 1000000
+    basket_point_spacing: 0.005     # m
+    marker_grasps: 5                # top grasps shown as arrows on ~/markers
