@@ -1,0 +1,773 @@
+"""Basket detection (the HAF paper's ``DetectAndDeleteBox``): find the basket in a scene cloud,
+keep it as an obstacle (a BasketModel) and cut out the points of the objects inside it.
+
+Pure numpy/scipy, no rclpy. Input: an (N, 3) scene cloud in the world frame (metres, z up):
+basket + objects + floor or table. Output: a :class:`BasketDetection` with the basket
+(pose = centre of the inner floor, x along the long side, z up out of the basket), its inner
+length, width, wall height and wall thickness, and a mask of the object points (inside the
+basket, above its floor, with floor, walls and rim removed).
+
+Method (every stage vectorised, on a strided subsample of ``fit_points`` points; only the
+final cut touches every point):
+
+1. Support planes: peaks of the height histogram, refined by least squares (floor, table, or
+   the basket's own floor when nothing else is in view).
+2. For a support plane (highest first): points above it, a top-view occupancy grid, its
+   connected components; the minimum-area rectangle of a component's convex hull is the
+   outer footprint of a basket candidate.
+3. The rim: the highest point of every 1 cm bin along the footprint's border, a RANSAC plane
+   through them (tolerates objects that hide part of the rim) gives the basket's tilt and
+   rim height; the footprint is re-measured looking along that axis (twice).
+4. Plausibility: sizes in range, rim visible along ``min_rim_coverage`` of the border, a
+   cavity (a box top or a table is not a basket).
+5. Refinement: robust (Cauchy) least squares of the signed distance of the points near the
+   model to the floor and wall boxes, over the pose (6) and, for unknown dimensions, inner
+   length, width and wall height; the wall thickness is then measured from the rim top.
+6. Cut: points inside the inner walls (less ``wall_margin``) and above the floor (more
+   ``floor_margin``).
+
+Table-top mode removes only the support plane. Bad input raises ValueError with a message
+saying what is wrong (empty cloud, no basket in view, two planes, ...).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
+from scipy import ndimage, stats
+from scipy.spatial import ConvexHull, QhullError
+
+from bin_picking.basket_model import BasketModel
+from bin_picking.settings import load_settings, setting
+from bin_picking.transforms import make_transform, rotation_about_axis
+
+NODE_NAME = 'basket_detector'
+
+
+@dataclass(frozen=True)
+class BasketDetectorSettings:
+    """Every parameter of the ``basket_detector`` node (defaults: config/basket_detector.yaml).
+
+    Lengths in metres, angles in radians.
+    """
+
+    frame_id: str = setting('frame the input cloud must be in (world frame, z up)')
+    table_top: bool = setting('no basket: remove only the support plane (table-top mode)')
+    known_dimensions: bool = setting('true: the inner_length, inner_width, wall_height and '
+                                     'wall_thickness below are known, fit only the pose')
+    inner_length: float = setting('known inner length of the basket, m', 0.05, 3.0)
+    inner_width: float = setting('known inner width of the basket, m', 0.05, 3.0)
+    wall_height: float = setting('known wall height (inner floor to rim), m', 0.01, 1.0)
+    wall_thickness: float = setting('known wall thickness (also the first guess when '
+                                    'the dimensions are estimated), m', 0.001, 0.1)
+    floor_thickness: float = setting('thickness of the basket floor (not observable from '
+                                     'above), m', 0.0, 0.1)
+    min_inner_size: float = setting('smallest inner width accepted as a basket, m', 0.02, 3.0)
+    max_inner_size: float = setting('largest inner length accepted as a basket, m', 0.05, 5.0)
+    min_wall_height: float = setting('lowest wall height accepted as a basket, m', 0.005, 1.0)
+    max_wall_thickness: float = setting('thickest wall searched for, m', 0.002, 0.2)
+    max_tilt: float = setting('largest basket tilt from world z accepted, rad', 0.0, 1.0)
+    max_support_tilt: float = setting('largest tilt of a support plane (floor, table) from '
+                                      'world z, rad', 0.0, 1.0)
+    fit_points: int = setting('points kept (strided subsample) for the fit', 1000, 10000000)
+    refine_points: int = setting('points used by the least-squares refinement', 200, 1000000)
+    grid_cell: float = setting('cell size of the top-view occupancy grid, m', 0.001, 0.05)
+    support_band: float = setting('half thickness of a support plane, m', 0.001, 0.05)
+    min_plane_fraction: float = setting('smallest share of the points that makes a support '
+                                        'plane', 0.001, 1.0)
+    min_rim_coverage: float = setting('share of the rim border that must be seen', 0.0, 1.0)
+    min_cavity_fraction: float = setting('share of the inner area that must lie well below the '
+                                         'rim (tells a basket from a box top)', 0.0, 1.0)
+    fit_scale: float = setting('scale of the robust (Cauchy) loss of the refinement, m',
+                               0.0005, 0.05)
+    wall_margin: float = setting('object points keep this distance from the inner walls, m',
+                                 0.0, 0.1)
+    floor_margin: float = setting('object points lie this far above the basket floor, m',
+                                  0.0, 0.1)
+    table_margin: float = setting('table-top mode: object points lie this far above the '
+                                  'table plane, m', 0.0, 0.1)
+    min_points: int = setting('fewest finite points accepted in a cloud', 1, 10000000)
+
+
+def load_detector_settings(**overrides: Any) -> BasketDetectorSettings:
+    """Settings with defaults from config/basket_detector.yaml and ``overrides`` applied."""
+    return load_settings(BasketDetectorSettings, NODE_NAME, overrides)
+
+
+@dataclass(frozen=True)
+class Plane:
+    """A plane n . p = offset (world frame, unit normal pointing up) and its inlier share."""
+
+    normal: np.ndarray
+    offset: float
+    fraction: float
+
+    def height_of(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance (m) of (N, 3) world points above the plane."""
+        return points @ self.normal - self.offset
+
+    def height_at(self, x: float, y: float) -> float:
+        """World z (m) of the plane above/below the world point (x, y)."""
+        n = self.normal
+        return float((self.offset - n[0] * x - n[1] * y) / n[2])
+
+
+@dataclass
+class BasketDetection:
+    """Result of :func:`detect_basket` (world frame, metres).
+
+    ``object_mask`` is a boolean mask over the input points (NaN points are False).
+    ``support_height``: world z of the basket's inner floor centre, or of the table plane
+    below the objects' centroid in table-top mode.
+    """
+
+    basket: Optional[BasketModel]
+    object_mask: np.ndarray
+    support: Optional[Plane]
+    support_height: float
+    message: str
+    timings: Dict[str, float] = field(default_factory=dict)
+
+    @property
+    def basket_found(self) -> bool:
+        """True when a basket was fitted (False in table-top mode)."""
+        return self.basket is not None
+
+
+# ---------------------------------------------------------------------------------------------
+# small geometry helpers
+# ---------------------------------------------------------------------------------------------
+def min_area_rectangle(points_2d: np.ndarray) -> Tuple[np.ndarray, float, np.ndarray]:
+    """Minimum-area enclosing rectangle of (N, 2) points (rotating calipers on the hull).
+
+    Returns (centre (2,), angle of its first axis in rad, half extents (2,)) with the first
+    axis the longer one.
+    """
+    try:
+        hull = points_2d[ConvexHull(points_2d).vertices]
+    except (QhullError, ValueError):
+        hull = points_2d
+    edges = np.diff(np.vstack([hull, hull[:1]]), axis=0)
+    angles = np.unique(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2.0))
+    cos, sin = np.cos(angles), np.sin(angles)
+    along = hull[:, 0][None, :] * cos[:, None] + hull[:, 1][None, :] * sin[:, None]
+    across = -hull[:, 0][None, :] * sin[:, None] + hull[:, 1][None, :] * cos[:, None]
+    span_a = along.max(axis=1) - along.min(axis=1)
+    span_b = across.max(axis=1) - across.min(axis=1)
+    best = int(np.argmin(span_a * span_b))
+    angle = float(angles[best])
+    mid_a = (along[best].max() + along[best].min()) / 2.0
+    mid_b = (across[best].max() + across[best].min()) / 2.0
+    centre = np.array([mid_a * cos[best] - mid_b * sin[best],
+                       mid_a * sin[best] + mid_b * cos[best]])
+    half = np.array([span_a[best], span_b[best]]) / 2.0
+    if half[1] > half[0]:
+        angle += np.pi / 2.0
+        half = half[::-1]
+    return centre, angle, half
+
+
+def _plane_basis(normal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the plane perpendicular to ``normal`` (first one ~world x)."""
+    reference = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0])
+    first = reference - normal * (reference @ normal)
+    first /= np.linalg.norm(first)
+    return first, np.cross(normal, first)
+
+
+def _fit_plane(points: np.ndarray) -> Tuple[np.ndarray, float]:
+    """Least-squares plane (unit normal with positive z, offset) through (N, 3) points."""
+    centroid = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
+    normal = vt[2]
+    if normal[2] < 0:
+        normal = -normal
+    return normal, float(normal @ centroid)
+
+
+def _ransac_height_plane(xy: np.ndarray, h: np.ndarray, threshold: float,
+                         rng: np.random.Generator, hypotheses: int = 200
+                         ) -> Tuple[np.ndarray, np.ndarray]:
+    """Robust plane h = a x + b y + c through samples; returns ((a, b, c), inlier mask)."""
+    count = xy.shape[0]
+    design = np.column_stack([xy, np.ones(count)])
+    picks = rng.integers(0, count, (hypotheses, 3))
+    coefficients = np.full((hypotheses, 3), np.nan)
+    systems = design[picks]
+    determinants = np.linalg.det(systems)
+    solvable = np.abs(determinants) > 1e-9
+    coefficients[solvable] = np.linalg.solve(systems[solvable],
+                                             h[picks][solvable][..., None])[..., 0]
+    residual = np.abs(design @ coefficients[solvable].T - h[:, None])
+    if residual.shape[1] == 0:
+        inliers = np.ones(count, dtype=bool)
+    else:
+        scores = (residual < threshold).sum(axis=0)
+        inliers = residual[:, int(np.argmax(scores))] < threshold
+    for _ in range(2):
+        solution = np.linalg.lstsq(design[inliers], h[inliers], rcond=None)[0]
+        inliers = np.abs(design @ solution - h) < threshold
+        if inliers.sum() < 3:
+            break
+    return solution, inliers
+
+
+def _box_union_sdf(local: np.ndarray, length: float, width: float, height: float,
+                   thickness: float, floor: float) -> np.ndarray:
+    """Signed distance (m) of basket-frame points to the union of the floor and wall boxes."""
+    half_l, half_w = length / 2.0, width / 2.0
+    wall_centre_z = (height - floor) / 2.0
+    wall_half_z = (height + floor) / 2.0
+    boxes = (
+        ((0.0, 0.0, -floor / 2.0), (half_l + thickness, half_w + thickness, floor / 2.0)),
+        ((half_l + thickness / 2.0, 0.0, wall_centre_z),
+         (thickness / 2.0, half_w + thickness, wall_half_z)),
+        ((0.0, half_w + thickness / 2.0, wall_centre_z),
+         (half_l, thickness / 2.0, wall_half_z)),
+    )
+    # the basket is symmetric: fold x and y onto the positive side (walls x_pos and y_pos)
+    folded = np.column_stack([np.abs(local[:, 0]), np.abs(local[:, 1]), local[:, 2]])
+    best = None
+    for centre, half in boxes:
+        q = np.abs(folded - np.asarray(centre)) - np.asarray(half)
+        outside = np.sqrt((np.maximum(q, 0.0) ** 2).sum(axis=1))
+        distance = outside + np.minimum(q.max(axis=1), 0.0)
+        best = distance if best is None else np.minimum(best, distance)
+    return best
+
+
+# ---------------------------------------------------------------------------------------------
+# stages
+# ---------------------------------------------------------------------------------------------
+def validated_points(points: np.ndarray, settings: BasketDetectorSettings
+                     ) -> Tuple[np.ndarray, np.ndarray]:
+    """(finite (M, 3) float32 points, finite mask over the input); ValueError for bad input."""
+    array = np.asarray(points)
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise ValueError(f'the cloud must be an (N, 3) array of x, y, z, got shape {array.shape}')
+    if array.shape[0] == 0:
+        raise ValueError('the cloud is empty (0 points): nothing to detect')
+    array = array.astype(np.float32, copy=False)
+    finite = np.isfinite(array).all(axis=1)
+    count = int(finite.sum())
+    if count == 0:
+        raise ValueError(f'the cloud has no finite points ({array.shape[0]} points, all NaN '
+                         'or infinite)')
+    if count < settings.min_points:
+        raise ValueError(f'the cloud has only {count} finite points; at least '
+                         f'{settings.min_points} are needed to find a basket or table')
+    return (array if count == array.shape[0] else array[finite]), finite
+
+
+def strided_sample(points: np.ndarray, count: int) -> np.ndarray:
+    """At most ``count`` points (a regular stride through the cloud), as float64."""
+    stride = max(1, int(np.ceil(points.shape[0] / count)))
+    return np.asarray(points[::stride], dtype=float)
+
+
+def find_support_planes(sample: np.ndarray, settings: BasketDetectorSettings
+                        ) -> List[Plane]:
+    """Horizontal-ish planes (within ``max_support_tilt`` of world z) holding at least
+    ``min_plane_fraction`` of the points, lowest first."""
+    band = settings.support_band
+    z = sample[:, 2]
+    low, high = float(z.min()), float(z.max())
+    bin_size = band / 2.0
+    bins = max(1, int(np.ceil((high - low) / bin_size)) + 1)
+    counts = np.bincount(((z - low) / bin_size).astype(np.int64), minlength=bins)
+    window = np.convolve(counts, np.ones(5), mode='same')  # +-2 bins = +-band
+    needed = settings.min_plane_fraction * z.size
+    order = np.argsort(-window)
+    planes: List[Plane] = []
+    taken = np.zeros(bins, dtype=bool)
+    suppress = max(1, int(round(3 * band / bin_size)))
+    for peak in order:
+        if window[peak] < needed:
+            break
+        if taken[peak]:
+            continue
+        taken[max(0, peak - suppress):peak + suppress + 1] = True
+        height = low + (peak + 0.5) * bin_size
+        inliers = np.abs(z - height) < band
+        normal, offset = np.array([0.0, 0.0, 1.0]), height
+        for _ in range(3):
+            if inliers.sum() < 3:
+                break
+            normal, offset = _fit_plane(sample[inliers])
+            inliers = np.abs(sample @ normal - offset) < band
+        tilt = np.arccos(np.clip(normal[2], -1.0, 1.0))
+        if tilt > settings.max_support_tilt or inliers.sum() < needed:
+            continue
+        if any(abs(p.offset - offset) < 2 * band and p.normal @ normal > 0.99 for p in planes):
+            continue
+        planes.append(Plane(normal, offset, float(inliers.mean())))
+    planes.sort(key=lambda plane: plane.offset)
+    return planes
+
+
+@dataclass
+class _Candidate:
+    """A basket candidate during the fit (frame: z = basket up, x = long axis)."""
+
+    rotation: np.ndarray
+    origin: np.ndarray          # a point on the rim plane above the footprint centre
+    half_outer: np.ndarray      # outer half length, half width of the footprint
+    sides_seen: np.ndarray      # (4,) bool: outer rim edge measured on +x, -x, +y, -y
+    rim_coverage: float = 0.0
+    notes: List[str] = field(default_factory=list)
+
+
+def _occupancy_components(uv: np.ndarray, cell: float) -> Tuple[np.ndarray, np.ndarray, int]:
+    """Label the top-view occupancy grid of (N, 2) points: (label per point, component sizes
+    in cells (index 0 = background), number of components)."""
+    corner = uv.min(axis=0)
+    ij = ((uv - corner) / cell).astype(np.int64)
+    shape = tuple(ij.max(axis=0) + 1)
+    grid = np.zeros(shape, dtype=bool)
+    grid[ij[:, 0], ij[:, 1]] = True
+    closed = ndimage.binary_closing(grid, structure=np.ones((3, 3)), iterations=2) | grid
+    labels, count = ndimage.label(closed, structure=np.ones((3, 3)))
+    sizes = np.bincount(labels[grid], minlength=count + 1)
+    sizes[0] = 0
+    return labels[ij[:, 0], ij[:, 1]], sizes, count
+
+
+def _hull_rectangle(uv: np.ndarray, cell: float) -> Tuple[np.ndarray, float, np.ndarray]:
+    """Min-area rectangle of the occupied cells (cells without an occupied neighbour, i.e.
+    isolated noise, are ignored) of (N, 2) points."""
+    corner = uv.min(axis=0)
+    ij = ((uv - corner) / cell).astype(np.int64)
+    grid = np.zeros(tuple(ij.max(axis=0) + 1), dtype=bool)
+    grid[ij[:, 0], ij[:, 1]] = True
+    neighbours = ndimage.convolve(grid.astype(np.int16), np.ones((3, 3), dtype=np.int16),
+                                  mode='constant') - grid
+    keep = grid & (neighbours >= 2)
+    cells = np.argwhere(keep if keep.sum() >= 3 else grid)
+    centres = corner + (cells + 0.5) * cell
+    corners = np.concatenate([centres + np.array([sx, sy]) * cell / 2.0
+                              for sx in (-1, 1) for sy in (-1, 1)])
+    return min_area_rectangle(corners)
+
+
+def _frame_from(normal: np.ndarray, angle: float, basis: Tuple[np.ndarray, np.ndarray]
+                ) -> np.ndarray:
+    """Rotation with z = normal and x at ``angle`` in the plane basis."""
+    x_axis = np.cos(angle) * basis[0] + np.sin(angle) * basis[1]
+    x_axis -= normal * (x_axis @ normal)
+    x_axis /= np.linalg.norm(x_axis)
+    return np.column_stack([x_axis, np.cross(normal, x_axis), normal])
+
+
+def _rim_samples(local: np.ndarray, half_outer: np.ndarray, band: float, step: float = 0.01
+                 ) -> Tuple[np.ndarray, np.ndarray, int]:
+    """Highest point of every ``step`` bin along the footprint border (within ``band`` of the
+    outer edge): (xy (K, 2), heights (K,), number of border bins)."""
+    x, y, h = local[:, 0], local[:, 1], local[:, 2]
+    half_l, half_w = half_outer
+    bin_ids = []
+    total = 0
+    # side index s: 0 +x, 1 -x, 2 +y, 3 -y; coordinate along the side binned by ``step``
+    sides = ((x, y, half_l, half_w), (-x, y, half_l, half_w),
+             (y, x, half_w, half_l), (-y, x, half_w, half_l))
+    ids = np.full(x.size, -1, dtype=np.int64)
+    for side, (out, along, half_across, half_along) in enumerate(sides):
+        in_band = (out > half_across - band) & (np.abs(along) < half_along - 0.5 * band)
+        bins = max(1, int(np.floor(2 * (half_along - 0.5 * band) / step)))
+        index = np.clip(((along + half_along - 0.5 * band) / step).astype(np.int64), 0, bins - 1)
+        ids = np.where(in_band & (ids < 0), total + index, ids)
+        bin_ids.append(bins)
+        total += bins
+    chosen = ids >= 0
+    if not chosen.any():
+        return np.zeros((0, 2)), np.zeros(0), total
+    ids_c, h_c = ids[chosen], h[chosen]
+    order = np.lexsort((h_c, ids_c))
+    ids_sorted = ids_c[order]
+    last = np.r_[ids_sorted[1:] != ids_sorted[:-1], True]
+    picked = np.flatnonzero(chosen)[order[last]]
+    return local[picked, :2], h[picked], total
+
+
+class _NotABasket(Exception):
+    """A candidate that turned out not to be a basket (reason in the message)."""
+
+
+def _side_edges(local: np.ndarray, half_outer: np.ndarray, band: float, step: float = 0.01
+                ) -> Tuple[np.ndarray, np.ndarray, int]:
+    """Outer edge of each side from rim-layer points (basket-aligned ``local``, z = height
+    above the rim plane): per ``step`` bin along a side the outermost point, then per side the
+    median edge and the Theil-Sen slope of the edge. Returns (edges (4,) outward distances
+    for +x, -x, +y, -y (NaN when unseen), slopes (4,) d(out)/d(along), sides seen)."""
+    x, y = local[:, 0], local[:, 1]
+    edges = np.full(4, np.nan)
+    slopes = np.full(4, np.nan)
+    half_l, half_w = half_outer
+    sides = ((x, y, half_l, half_w), (-x, y, half_l, half_w),
+             (y, x, half_w, half_l), (-y, x, half_w, half_l))
+    seen = 0
+    for side, (out, along, half_across, half_along) in enumerate(sides):
+        usable = half_along - 0.5 * band
+        chosen = (out > half_across - band) & (np.abs(along) < usable)
+        if chosen.sum() < 10 or usable <= step:
+            continue
+        bins = np.clip(((along[chosen] + usable) / step).astype(np.int64), 0,
+                       int(2 * usable / step))
+        outermost = np.full(int(2 * usable / step) + 1, -np.inf)
+        np.maximum.at(outermost, bins, out[chosen])
+        filled = np.isfinite(outermost)
+        if filled.sum() < 4:
+            continue
+        centres = (np.flatnonzero(filled) + 0.5) * step - usable
+        values = outermost[filled]
+        slope = stats.theilslopes(values, centres)[0] if values.size >= 6 else 0.0
+        slopes[side] = slope
+        edges[side] = float(np.median(values - slope * centres))
+        seen += 1
+    return edges, slopes, seen
+
+
+def _fit_candidate(points: np.ndarray, support: Plane, component_uv: np.ndarray,
+                   settings: BasketDetectorSettings, rng: np.random.Generator
+                   ) -> _Candidate:
+    """Tilt, yaw and footprint of one component (points above the support), iterated:
+    rim plane by RANSAC through the highest point of each border bin, then the outer edges of
+    the rim layer side by side (robust to objects lying over the rim)."""
+    normal = support.normal
+    basis = _plane_basis(normal)
+    centre_2d, angle, half = _hull_rectangle(component_uv, settings.grid_cell)
+    origin = normal * support.offset + centre_2d[0] * basis[0] + centre_2d[1] * basis[1]
+    band = settings.max_wall_thickness + 0.04
+    coverage = 0.0
+    for iteration in range(3):
+        rotation = _frame_from(normal, angle, basis)
+        local = (points - origin) @ rotation
+        xy, heights, bins = _rim_samples(local, half, band)
+        if xy.shape[0] < 6:
+            raise _NotABasket('no rim: too few points along the border of the footprint')
+        solution, inliers = _ransac_height_plane(xy, heights, 0.004, rng)
+        coverage = float(inliers.sum()) / max(1, bins)
+        local_normal = np.array([-solution[0], -solution[1], 1.0])
+        local_normal /= np.linalg.norm(local_normal)
+        normal = rotation @ local_normal
+        tilt = float(np.arccos(np.clip(normal[2], -1, 1)))
+        if tilt > settings.max_tilt + np.radians(3.0):
+            raise _NotABasket(f'the rim is tilted {np.degrees(tilt):.1f} deg (at most '
+                              f'{np.degrees(settings.max_tilt):.1f} accepted)')
+        rim_point = origin + rotation @ np.array([0.0, 0.0, solution[2]])
+        basis = _plane_basis(normal)
+        rotation = _frame_from(normal, angle, basis)
+        origin = rim_point
+        local = (points - origin) @ rotation
+        rim_layer = local[np.abs(local[:, 2]) < 0.006]
+        edges, slopes, seen = _side_edges(rim_layer, half, band)
+        if seen < 3:
+            raise _NotABasket(f'the rim is seen on only {seen} sides')
+        sides_seen = np.isfinite(edges)
+        # yaw correction: an edge turned by d (counter-clockwise) has the slope -d on the +x
+        # and -y sides and +d on the -x and +y sides
+        turns = np.array([-np.arctan(slopes[0]), np.arctan(slopes[1]),
+                          np.arctan(slopes[2]), -np.arctan(slopes[3])])
+        turn = float(np.nanmedian(turns))
+        for axis, (plus, minus) in enumerate(((0, 1), (2, 3))):
+            if np.isnan(edges[plus]):
+                edges[plus] = 2 * half[axis] - edges[minus]
+            if np.isnan(edges[minus]):
+                edges[minus] = 2 * half[axis] - edges[plus]
+        shift = np.array([(edges[0] - edges[1]) / 2.0, (edges[2] - edges[3]) / 2.0, 0.0])
+        origin = origin + rotation @ shift
+        half = np.array([(edges[0] + edges[1]) / 2.0, (edges[2] + edges[3]) / 2.0])
+        angle += turn
+    rotation = _frame_from(normal, angle, basis)
+    if half[1] > half[0]:
+        angle += np.pi / 2.0
+        half = half[::-1]
+        sides_seen = sides_seen[[2, 3, 1, 0]]
+        rotation = _frame_from(normal, angle, basis)
+    return _Candidate(rotation, origin, half, sides_seen, coverage)
+
+
+def _estimate_floor_depth(local: np.ndarray, half_inner: np.ndarray, support: Plane,
+                          candidate: _Candidate, settings: BasketDetectorSettings) -> float:
+    """Depth (m) of the inner floor below the rim plane: the lowest dense level inside."""
+    inside = ((np.abs(local[:, 0]) < half_inner[0] - 0.02)
+              & (np.abs(local[:, 1]) < half_inner[1] - 0.02) & (local[:, 2] < -0.003))
+    depths = -local[inside, 2]
+    if depths.size >= 30:
+        deepest = np.percentile(depths, 99.0)
+        level = depths[depths > deepest - 0.01]
+        return float(np.median(level))
+    rim_height = support.height_of(candidate.origin[None])[0]
+    return float(max(settings.min_wall_height, rim_height - settings.floor_thickness))
+
+
+def _refine(points_local: np.ndarray, dims: np.ndarray, half_outer: np.ndarray,
+            sides_seen: np.ndarray, settings: BasketDetectorSettings, fit_dims: bool,
+            iterations: int = 15) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Robust Gauss-Newton (iteratively reweighted, Cauchy weights) of the pose and, with
+    ``fit_dims``, the inner length, width, wall height and wall thickness.
+
+    Residuals: the signed distance of every point (floor frame, m) to the floor and wall
+    boxes, and for every side seen the gap between the model's outer face and the measured
+    outer rim edge (``half_outer``; these fix the wall thickness, which the inner faces alone
+    cannot). ``dims`` = (L, W, H, t). Returns (rotation increment 3x3, translation increment,
+    dims (4,)).
+    """
+    floor = settings.floor_thickness
+    scale = settings.fit_scale
+    edge_weight = 0.05 * points_local.shape[0]
+    size = 10 if fit_dims else 6
+    signs = np.array([1.0, -1.0, 1.0, -1.0])
+    seen = np.flatnonzero(sides_seen)
+
+    def unpack(params: np.ndarray):
+        angle = float(np.linalg.norm(params[3:6]))
+        rotation = rotation_about_axis(params[3:6], angle) if angle > 1e-12 else np.eye(3)
+        current = dims + params[6:10] if fit_dims else dims
+        return rotation, params[:3], current
+
+    def residuals(params: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        rotation, translation, (length, width, height, thickness) = unpack(params)
+        local = (points_local - translation) @ rotation
+        on_points = _box_union_sdf(local, length, width, height, thickness, floor)
+        outer = np.array([length, length, width, width]) / 2.0 + thickness
+        shift = np.array([translation[0], translation[0], translation[1], translation[1]])
+        on_edges = (outer + signs * shift - np.repeat(half_outer, 2))[seen]
+        return on_points, on_edges
+
+    params = np.zeros(size)
+    step = 1e-4
+    for _ in range(iterations):
+        on_points, on_edges = residuals(params)
+        weights = np.concatenate([1.0 / (1.0 + (on_points / scale) ** 2),
+                                  edge_weight / (1.0 + (on_edges / 0.005) ** 2)])
+        current = np.concatenate([on_points, on_edges])
+        jacobian = np.empty((current.size, size))
+        for index in range(size):
+            shifted = params.copy()
+            shifted[index] += step
+            jacobian[:, index] = (np.concatenate(residuals(shifted)) - current) / step
+        weighted = jacobian * weights[:, None]
+        normal = jacobian.T @ weighted
+        normal += 1e-3 * np.diag(np.diag(normal)) + 1e-9 * np.eye(size)
+        delta = -np.linalg.solve(normal, weighted.T @ current)
+        params = params + delta
+        if np.abs(delta).max() < 2e-5:
+            break
+    return unpack(params)
+
+
+def _cavity_fraction(local: np.ndarray, half_inner: np.ndarray, cell: float,
+                     depth_needed: float) -> float:
+    """Share of the occupied inner cells whose highest point lies ``depth_needed`` below
+    the rim plane (z = 0 of ``local``)."""
+    inside = (np.abs(local[:, 0]) < half_inner[0] - 0.01) \
+        & (np.abs(local[:, 1]) < half_inner[1] - 0.01)
+    if inside.sum() < 10:
+        return 0.0
+    ij = ((local[inside, :2] + half_inner) / (4 * cell)).astype(np.int64)
+    keys = ij[:, 0] * (ij[:, 1].max() + 1) + ij[:, 1]
+    unique, inverse = np.unique(keys, return_inverse=True)
+    top = np.full(unique.size, -np.inf)
+    np.maximum.at(top, inverse, local[inside, 2])
+    return float(np.mean(top < -depth_needed))
+
+
+def _fit_basket_on_support(sample: np.ndarray, support: Plane,
+                           settings: BasketDetectorSettings, rng: np.random.Generator
+                           ) -> Tuple[Optional[BasketModel], List[str]]:
+    """Try the components above one support plane; return the best basket and the reasons
+    each rejected candidate gave."""
+    heights = support.height_of(sample)
+    above_mask = heights > 2.0 * settings.support_band
+    reasons: List[str] = []
+    if above_mask.sum() < 50:
+        return None, [f'only {int(above_mask.sum())} sampled points stand above the plane at '
+                      f'z = {support.height_at(0, 0):.3f} m']
+    above = sample[above_mask]
+    basis = _plane_basis(support.normal)
+    uv = np.column_stack([above @ basis[0], above @ basis[1]])
+    labels, sizes, _ = _occupancy_components(uv, settings.grid_cell)
+    min_cells = int(2 * settings.min_inner_size / settings.grid_cell)
+    for component in np.argsort(-sizes)[:4]:
+        if sizes[component] < min_cells:
+            break
+        members = labels == component
+        try:
+            candidate = _fit_candidate(above[members], support, uv[members], settings, rng)
+            basket = _complete_basket(sample, support, candidate, settings)
+        except _NotABasket as reason:
+            reasons.append(str(reason))
+            continue
+        return basket, reasons
+    if not reasons:
+        reasons.append('nothing above the support plane is large enough to be a basket')
+    return None, reasons
+
+
+def _complete_basket(sample: np.ndarray, support: Plane, candidate: _Candidate,
+                     settings: BasketDetectorSettings) -> BasketModel:
+    """Check a candidate, estimate floor and dimensions, refine; raises _NotABasket."""
+    if candidate.rim_coverage < settings.min_rim_coverage:
+        raise _NotABasket(f'a rim is visible along only {100 * candidate.rim_coverage:.0f} % '
+                          f'of the border (at least {100 * settings.min_rim_coverage:.0f} % '
+                          'needed)')
+    known = settings.known_dimensions
+    thickness = settings.wall_thickness
+    half_inner = candidate.half_outer - thickness
+    if not known and (2 * half_inner[1] < settings.min_inner_size
+                      or 2 * half_inner[0] > settings.max_inner_size):
+        raise _NotABasket(f'a {2 * candidate.half_outer[0]:.3f} x '
+                          f'{2 * candidate.half_outer[1]:.3f} m footprint is outside the basket '
+                          f'sizes accepted ({settings.min_inner_size} - '
+                          f'{settings.max_inner_size} m)')
+    rotation, origin = candidate.rotation, candidate.origin
+    local = (sample - origin) @ rotation  # z = height above the rim plane
+    in_footprint = ((np.abs(local[:, 0]) < candidate.half_outer[0] + 0.01)
+                    & (np.abs(local[:, 1]) < candidate.half_outer[1] + 0.01))
+    local = local[in_footprint]
+    cavity = _cavity_fraction(local, half_inner, settings.grid_cell,
+                              0.5 * settings.min_wall_height)
+    if cavity < settings.min_cavity_fraction:
+        raise _NotABasket(f'a flat {2 * candidate.half_outer[0]:.2f} x '
+                          f'{2 * candidate.half_outer[1]:.2f} m top with no cavity '
+                          f'({100 * cavity:.0f} % of its inside lies below its edge)')
+    if known:
+        depth = settings.wall_height
+        dims = np.array([settings.inner_length, settings.inner_width, settings.wall_height])
+    else:
+        depth = _estimate_floor_depth(local, half_inner, support, candidate, settings)
+        dims = np.array([2 * half_inner[0], 2 * half_inner[1], depth])
+    # basket frame: origin on the inner floor
+    floor_local = local - np.array([0.0, 0.0, -depth])
+    sdf = _box_union_sdf(floor_local, dims[0], dims[1], dims[2], thickness,
+                         settings.floor_thickness)
+    near = np.abs(sdf) < 0.02
+    fit_points = floor_local[near]
+    if fit_points.shape[0] > settings.refine_points:
+        fit_points = fit_points[::int(np.ceil(fit_points.shape[0] / settings.refine_points))]
+    if fit_points.shape[0] < 20:
+        raise _NotABasket('too few points near the basket walls and floor to fit it')
+    delta_rotation, delta_translation, dims = _refine(
+        fit_points, np.append(dims, thickness), candidate.half_outer, candidate.sides_seen,
+        settings, fit_dims=not known)
+    rotation = rotation @ delta_rotation
+    origin = origin + candidate.rotation @ (np.array([0.0, 0.0, -depth]) + delta_translation)
+    length, width, height, thickness = (float(v) for v in dims)
+    if not 0.0 < thickness <= settings.max_wall_thickness:
+        raise _NotABasket(f'the fitted wall thickness {thickness * 1000:.1f} mm is outside '
+                          f'(0, {settings.max_wall_thickness * 1000:.1f}] mm')
+    if width > length:  # x along the long side
+        rotation = rotation @ np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+        length, width = width, length
+    if rotation[2, 2] < 0:
+        raise _NotABasket('the fitted basket is upside down')
+    if not known and (width < settings.min_inner_size or length > settings.max_inner_size
+                      or height < settings.min_wall_height):
+        raise _NotABasket(f'the fitted basket ({length:.3f} x {width:.3f} x {height:.3f} m) is '
+                          'outside the sizes accepted')
+    tilt = float(np.arccos(np.clip(rotation[2, 2], -1.0, 1.0)))
+    if tilt > settings.max_tilt:
+        raise _NotABasket(f'the basket is tilted {np.degrees(tilt):.1f} deg (at most '
+                          f'{np.degrees(settings.max_tilt):.1f} accepted)')
+    return BasketModel(make_transform(rotation, origin), length, width, height, thickness,
+                       settings.floor_thickness)
+
+
+# ---------------------------------------------------------------------------------------------
+# the public entry points
+# ---------------------------------------------------------------------------------------------
+def object_mask_in_basket(points: np.ndarray, basket: BasketModel, wall_margin: float,
+                          floor_margin: float) -> np.ndarray:
+    """Mask of (N, 3) world points inside the inner walls (less ``wall_margin`` m) and above
+    the inner floor (more ``floor_margin`` m); float32 arithmetic for speed."""
+    rotation = basket.pose[:3, :3].astype(np.float32)
+    origin = basket.pose[:3, 3].astype(np.float32)
+    local = (points - origin) @ rotation
+    return ((np.abs(local[:, 0]) < basket.inner_length / 2.0 - wall_margin)
+            & (np.abs(local[:, 1]) < basket.inner_width / 2.0 - wall_margin)
+            & (local[:, 2] > floor_margin))
+
+
+def _plane_summary(planes: List[Plane]) -> str:
+    return ', '.join(f'z = {p.height_at(0.0, 0.0):.3f} m ({100 * p.fraction:.0f} % of the '
+                     'points)' for p in planes)
+
+
+def detect_basket(points: np.ndarray, settings: BasketDetectorSettings) -> BasketDetection:
+    """Find the basket (or, in table-top mode, the table) in an (N, 3) world-frame cloud (m).
+
+    Raises ValueError with a message saying why for an empty cloud, a cloud with no finite
+    points, no basket in view or two competing support planes.
+    """
+    timings: Dict[str, float] = {}
+    started = time.perf_counter()
+    finite_points, finite = validated_points(points, settings)
+    sample = strided_sample(finite_points, settings.fit_points)
+    planes = find_support_planes(sample, settings)
+    timings['support'] = time.perf_counter() - started
+    rng = np.random.default_rng(0)
+    if settings.table_top:
+        return _detect_table(points, finite_points, finite, sample, planes, settings, timings,
+                             started)
+    candidates = list(planes)  # lowest first: floor, then table, then the basket's own floor
+    lowest = float(np.percentile(sample[:, 2], 1.0))
+    candidates.append(Plane(np.array([0.0, 0.0, 1.0]), lowest, 0.0))
+    reasons: List[str] = []
+    basket = None
+    chosen_support = None
+    for support in candidates:
+        basket, found_reasons = _fit_basket_on_support(sample, support, settings, rng)
+        reasons.extend(found_reasons)
+        if basket is not None:
+            chosen_support = support
+            break
+    timings['fit'] = time.perf_counter() - started - timings['support']
+    if basket is None:
+        unique_reasons = list(dict.fromkeys(reasons))
+        if len(planes) >= 2:
+            raise ValueError(f'no basket in view but two planes: {_plane_summary(planes)}; '
+                             f'candidates rejected: {"; ".join(unique_reasons[:3])}')
+        raise ValueError('no basket in view: ' + '; '.join(unique_reasons[:3])
+                         + (f' (support plane: {_plane_summary(planes)})' if planes else ''))
+    cut_started = time.perf_counter()
+    mask = np.zeros(np.asarray(points).shape[0], dtype=bool)
+    mask[np.flatnonzero(finite)] = object_mask_in_basket(
+        finite_points, basket, settings.wall_margin, settings.floor_margin)
+    timings['cut'] = time.perf_counter() - cut_started
+    timings['total'] = time.perf_counter() - started
+    message = (f'basket {basket.inner_length:.3f} x {basket.inner_width:.3f} x '
+               f'{basket.wall_height:.3f} m (wall {basket.wall_thickness * 1000:.1f} mm) at '
+               f'({basket.pose[0, 3]:.3f}, {basket.pose[1, 3]:.3f}, {basket.pose[2, 3]:.3f}) m; '
+               f'{int(mask.sum())} object points')
+    return BasketDetection(basket, mask, chosen_support, float(basket.pose[2, 3]), message,
+                           timings)
+
+
+def _detect_table(points: np.ndarray, finite_points: np.ndarray, finite: np.ndarray,
+                  sample: np.ndarray, planes: List[Plane], settings: BasketDetectorSettings,
+                  timings: Dict[str, float], started: float) -> BasketDetection:
+    """Table-top mode: the dominant support plane is removed, the points above it kept."""
+    if not planes:
+        raise ValueError('no table in view: no plane within '
+                         f'{np.degrees(settings.max_support_tilt):.0f} deg of horizontal holds '
+                         f'{100 * settings.min_plane_fraction:.0f} % of the points')
+    by_size = sorted(planes, key=lambda plane: -plane.fraction)
+    table = by_size[0]
+    if len(by_size) > 1 and by_size[1].fraction > 0.5 * table.fraction:
+        raise ValueError(f'two planes could be the table: {_plane_summary(by_size[:2])}; '
+                         'crop the cloud to one table')
+    mask = np.zeros(np.asarray(points).shape[0], dtype=bool)
+    normal = table.normal.astype(np.float32)
+    above = finite_points @ normal - np.float32(table.offset) > settings.table_margin
+    mask[np.flatnonzero(finite)] = above
+    if above.any():
+        centre = finite_points[above].mean(axis=0)
+    else:
+        centre = finite_points.mean(axis=0)
+    height = table.height_at(float(centre[0]), float(centre[1]))
+    timings['total'] = time.perf_counter() - started
+    message = (f'table-top mode: table plane at z = {height:.3f} m removed; '
+               f'{int(mask.sum())} object points above it')
+    return BasketDetection(None, mask, table, height, message, timings)
