@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
-from scipy import ndimage, stats
+from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError
 
 from bin_picking.basket_model import BasketModel
@@ -106,7 +106,7 @@ class Plane:
 
     def height_of(self, points: np.ndarray) -> np.ndarray:
         """Signed distance (m) of (N, 3) world points above the plane."""
-        return points @ self.normal - self.offset
+        return dot_rows(points, self.normal) - self.offset
 
     def height_at(self, x: float, y: float) -> float:
         """World z (m) of the plane above/below the world point (x, y)."""
@@ -169,6 +169,36 @@ def min_area_rectangle(points_2d: np.ndarray) -> Tuple[np.ndarray, float, np.nda
     return centre, angle, half
 
 
+def to_frame(points: np.ndarray, origin: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """(N, 3) points (m) expressed in the frame (origin, rotation columns = axes).
+
+    Element-wise arithmetic, not BLAS: an (N, 3) x (3, 3) product through a multithreaded
+    BLAS slows down badly when other processes share the cores.
+    """
+    dtype = points.dtype if points.dtype in (np.float32, np.float64) else np.float64
+    rotation = np.asarray(rotation, dtype=dtype)
+    origin = np.asarray(origin, dtype=dtype)
+    x = points[:, 0] - origin[0]
+    y = points[:, 1] - origin[1]
+    z = points[:, 2] - origin[2]
+    local = np.empty((points.shape[0], 3), dtype=dtype)
+    for axis in range(3):
+        column = local[:, axis]
+        np.multiply(x, rotation[0, axis], out=column)
+        column += y * rotation[1, axis]
+        column += z * rotation[2, axis]
+    return local
+
+
+def dot_rows(points: np.ndarray, vector: np.ndarray) -> np.ndarray:
+    """(N,) dot products of (N, 3) points with a 3-vector (element-wise, no BLAS)."""
+    vector = np.asarray(vector, dtype=points.dtype if points.dtype == np.float32 else float)
+    result = points[:, 0] * vector[0]
+    result += points[:, 1] * vector[1]
+    result += points[:, 2] * vector[2]
+    return result
+
+
 def _plane_basis(normal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """Two unit vectors spanning the plane perpendicular to ``normal`` (first one ~world x)."""
     reference = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0])
@@ -180,8 +210,8 @@ def _plane_basis(normal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
 def _fit_plane(points: np.ndarray) -> Tuple[np.ndarray, float]:
     """Least-squares plane (unit normal with positive z, offset) through (N, 3) points."""
     centroid = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
-    normal = vt[2]
+    covariance = np.cov(points, rowvar=False)
+    normal = np.linalg.eigh(covariance)[1][:, 0]
     if normal[2] < 0:
         normal = -normal
     return normal, float(normal @ centroid)
@@ -228,14 +258,27 @@ def _box_union_sdf(local: np.ndarray, length: float, width: float, height: float
          (half_l, thickness / 2.0, wall_half_z)),
     )
     # the basket is symmetric: fold x and y onto the positive side (walls x_pos and y_pos)
-    folded = np.column_stack([np.abs(local[:, 0]), np.abs(local[:, 1]), local[:, 2]])
+    x, y, z = np.abs(local[:, 0]), np.abs(local[:, 1]), local[:, 2]
     best = None
-    for centre, half in boxes:
-        q = np.abs(folded - np.asarray(centre)) - np.asarray(half)
-        outside = np.sqrt((np.maximum(q, 0.0) ** 2).sum(axis=1))
-        distance = outside + np.minimum(q.max(axis=1), 0.0)
+    for (cx, cy, cz), (hx, hy, hz) in boxes:
+        qx = np.abs(x - cx) - hx
+        qy = np.abs(y - cy) - hy
+        qz = np.abs(z - cz) - hz
+        outside = np.sqrt(np.maximum(qx, 0.0) ** 2 + np.maximum(qy, 0.0) ** 2
+                          + np.maximum(qz, 0.0) ** 2)
+        distance = outside + np.minimum(np.maximum(np.maximum(qx, qy), qz), 0.0)
         best = distance if best is None else np.minimum(best, distance)
     return best
+
+
+def theil_sen_slope(x: np.ndarray, y: np.ndarray) -> float:
+    """Median of the pairwise slopes of (x, y) samples (robust line slope)."""
+    i, j = np.triu_indices(x.size, 1)
+    run = x[j] - x[i]
+    usable = np.abs(run) > 1e-12
+    if not usable.any():
+        return 0.0
+    return float(np.median((y[j] - y[i])[usable] / run[usable]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -249,8 +292,9 @@ def validated_points(points: np.ndarray, settings: BasketDetectorSettings
         raise ValueError(f'the cloud must be an (N, 3) array of x, y, z, got shape {array.shape}')
     if array.shape[0] == 0:
         raise ValueError('the cloud is empty (0 points): nothing to detect')
-    array = array.astype(np.float32, copy=False)
-    finite = np.isfinite(array).all(axis=1)
+    array = np.ascontiguousarray(array, dtype=np.float32)
+    # a row sum is NaN or infinite exactly when a coordinate is (sums beyond 3e38 m aside)
+    finite = np.isfinite(array[:, 0] + array[:, 1] + array[:, 2])
     count = int(finite.sum())
     if count == 0:
         raise ValueError(f'the cloud has no finite points ({array.shape[0]} points, all NaN '
@@ -296,7 +340,7 @@ def find_support_planes(sample: np.ndarray, settings: BasketDetectorSettings
             if inliers.sum() < 3:
                 break
             normal, offset = _fit_plane(sample[inliers])
-            inliers = np.abs(sample @ normal - offset) < band
+            inliers = np.abs(dot_rows(sample, normal) - offset) < band
         tilt = np.arccos(np.clip(normal[2], -1.0, 1.0))
         if tilt > settings.max_support_tilt or inliers.sum() < needed:
             continue
@@ -421,7 +465,7 @@ def _side_edges(local: np.ndarray, half_outer: np.ndarray, band: float, step: fl
             continue
         centres = (np.flatnonzero(filled) + 0.5) * step - usable
         values = outermost[filled]
-        slope = stats.theilslopes(values, centres)[0] if values.size >= 6 else 0.0
+        slope = theil_sen_slope(centres, values) if values.size >= 6 else 0.0
         slopes[side] = slope
         edges[side] = float(np.median(values - slope * centres))
         seen += 1
@@ -442,7 +486,7 @@ def _fit_candidate(points: np.ndarray, support: Plane, component_uv: np.ndarray,
     coverage = 0.0
     for iteration in range(3):
         rotation = _frame_from(normal, angle, basis)
-        local = (points - origin) @ rotation
+        local = to_frame(points, origin, rotation)
         xy, heights, bins = _rim_samples(local, half, band)
         if xy.shape[0] < 6:
             raise _NotABasket('no rim: too few points along the border of the footprint')
@@ -459,7 +503,7 @@ def _fit_candidate(points: np.ndarray, support: Plane, component_uv: np.ndarray,
         basis = _plane_basis(normal)
         rotation = _frame_from(normal, angle, basis)
         origin = rim_point
-        local = (points - origin) @ rotation
+        local = to_frame(points, origin, rotation)
         rim_layer = local[np.abs(local[:, 2]) < 0.006]
         edges, slopes, seen = _side_edges(rim_layer, half, band)
         if seen < 3:
@@ -529,7 +573,7 @@ def _refine(points_local: np.ndarray, dims: np.ndarray, half_outer: np.ndarray,
 
     def residuals(params: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         rotation, translation, (length, width, height, thickness) = unpack(params)
-        local = (points_local - translation) @ rotation
+        local = to_frame(points_local, translation, rotation)
         on_points = _box_union_sdf(local, length, width, height, thickness, floor)
         outer = np.array([length, length, width, width]) / 2.0 + thickness
         shift = np.array([translation[0], translation[0], translation[1], translation[1]])
@@ -587,7 +631,7 @@ def _fit_basket_on_support(sample: np.ndarray, support: Plane,
                       f'z = {support.height_at(0, 0):.3f} m']
     above = sample[above_mask]
     basis = _plane_basis(support.normal)
-    uv = np.column_stack([above @ basis[0], above @ basis[1]])
+    uv = np.column_stack([dot_rows(above, basis[0]), dot_rows(above, basis[1])])
     labels, sizes, _ = _occupancy_components(uv, settings.grid_cell)
     min_cells = int(2 * settings.min_inner_size / settings.grid_cell)
     for component in np.argsort(-sizes)[:4]:
@@ -623,7 +667,7 @@ def _complete_basket(sample: np.ndarray, support: Plane, candidate: _Candidate,
                           f'sizes accepted ({settings.min_inner_size} - '
                           f'{settings.max_inner_size} m)')
     rotation, origin = candidate.rotation, candidate.origin
-    local = (sample - origin) @ rotation  # z = height above the rim plane
+    local = to_frame(sample, origin, rotation)  # z = height above the rim plane
     in_footprint = ((np.abs(local[:, 0]) < candidate.half_outer[0] + 0.01)
                     & (np.abs(local[:, 1]) < candidate.half_outer[1] + 0.01))
     local = local[in_footprint]
@@ -680,14 +724,25 @@ def _complete_basket(sample: np.ndarray, support: Plane, candidate: _Candidate,
 # ---------------------------------------------------------------------------------------------
 def object_mask_in_basket(points: np.ndarray, basket: BasketModel, wall_margin: float,
                           floor_margin: float) -> np.ndarray:
-    """Mask of (N, 3) world points inside the inner walls (less ``wall_margin`` m) and above
-    the inner floor (more ``floor_margin`` m); float32 arithmetic for speed."""
-    rotation = basket.pose[:3, :3].astype(np.float32)
-    origin = basket.pose[:3, 3].astype(np.float32)
-    local = (points - origin) @ rotation
-    return ((np.abs(local[:, 0]) < basket.inner_length / 2.0 - wall_margin)
-            & (np.abs(local[:, 1]) < basket.inner_width / 2.0 - wall_margin)
-            & (local[:, 2] > floor_margin))
+    """Mask of (N, 3) world points (m) of objects in the basket.
+
+    Below the rim: inside the inner walls less ``wall_margin`` and above the inner floor by
+    more than ``floor_margin``. More than ``floor_margin`` above the rim there is no wall, so
+    the whole inner outline counts (objects sticking out of the basket keep their tops).
+    float32 arithmetic for speed.
+    """
+    local = to_frame(np.asarray(points, dtype=np.float32), basket.pose[:3, 3],
+                     basket.pose[:3, :3])
+    np.abs(local[:, :2], out=local[:, :2])
+    height = local[:, 2]
+    inside = height > floor_margin
+    inside &= local[:, 0] < basket.inner_length / 2.0
+    inside &= local[:, 1] < basket.inner_width / 2.0
+    below_rim = height <= basket.wall_height + floor_margin
+    near_wall = (local[:, 0] >= basket.inner_length / 2.0 - wall_margin)
+    near_wall |= local[:, 1] >= basket.inner_width / 2.0 - wall_margin
+    inside &= ~(below_rim & near_wall)
+    return inside
 
 
 def _plane_summary(planes: List[Plane]) -> str:
@@ -760,7 +815,7 @@ def _detect_table(points: np.ndarray, finite_points: np.ndarray, finite: np.ndar
                          'crop the cloud to one table')
     mask = np.zeros(np.asarray(points).shape[0], dtype=bool)
     normal = table.normal.astype(np.float32)
-    above = finite_points @ normal - np.float32(table.offset) > settings.table_margin
+    above = dot_rows(finite_points, normal) - np.float32(table.offset) > settings.table_margin
     mask[np.flatnonzero(finite)] = above
     if above.any():
         centre = finite_points[above].mean(axis=0)

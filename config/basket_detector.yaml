@@ -24,13 +24,13 @@ basket_detector:
     min_cavity_fraction: 0.10
     # fit
     fit_points: 40000
-    refine_points: 3000
+    refine_points: 2000
     grid_cell: 0.005
     support_band: 0.008
     min_plane_fraction: 0.05
     fit_scale: 0.003
     # cut
-    wall_margin: 0.006
+    wall_margin: 0.003
     floor_margin: 0.006
     table_margin: 0.008
     min_points: 500
