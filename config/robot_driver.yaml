@@ -10,7 +10,7 @@ robot_driver:
     solver_iterations: 50
 
     # hand
-    floating_hand: true            # true: no arm, the hand alone (fast data generation)
+    floating_hand: false           # true: no arm, the hand alone (fast data generation)
     hand_profile: pg70             # pg70 or sensorhand
     hand_max_opening: 0.0          # m, 0 = the profile's stroke
     hand_finger_length: 0.0        # m, 0 = profile
@@ -24,7 +24,7 @@ robot_driver:
     table_height: 0.0
     table_top: false               # true: no basket, objects on the table
     basket_position: [0.6, 0.0]    # m, x y of the inner floor centre
-    basket_yaw: 0.0                # rad about world z
+    basket_yaw: 1.5707963267948966 # rad about world z: the long side across, in reach
     basket_tilt: [0.0, 0.0]        # rad, roll and pitch of the basket
     basket_inner_length: 0.40
     basket_inner_width: 0.30

@@ -172,5 +172,5 @@ class HandBody:
                 physicsClientId=self.client)
 
     def close(self) -> None:
-        """Close with the grip force (target below the minimum opening keeps squeezing)."""
-        self.command_opening(self.hand.min_opening - 0.02, self.hand.grip_force)
+        """Close towards the minimum opening, squeezing with at most the grip force."""
+        self.command_opening(self.hand.min_opening, self.hand.grip_force)

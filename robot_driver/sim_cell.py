@@ -544,6 +544,284 @@ class SimCell:
             camera_names=[sp.name for sp in specs],
             point_view_index=np.concatenate(all_views))
 
+    # --- grasp execution ------------------------------------------------------------------
+    def execute_grasp(self, grasp_pose: np.ndarray, opening_width: float,
+                      pre_grasp_distance: Optional[float] = 0.07,
+                      check_only: bool = False) -> GraspOutcome:
+        """Execute one grasp given as a 4x4 world_T_grasp (TCP frame, +z approach, +y
+        closing; world frame, m) with the pads ``opening_width`` m apart (0 = full stroke).
+
+        Reachability check (IK with the arm), pre-grasp ``pre_grasp_distance`` m back along
+        the approach (None or 0 = the settings' value), straight approach, force-limited
+        closing, lift, hold, verdict, put-down of the held object(s) outside the basket.
+        ``check_only`` only checks reachability and moves nothing. Invalid input raises
+        ValueError before anything moves.
+        """
+        started = time.perf_counter()
+        pose = validate_grasp_pose(grasp_pose)
+        width = self._validate_width(opening_width)
+        distance = self._validate_pre_grasp_distance(pre_grasp_distance)
+        s = self.settings
+        pre = pose.copy()
+        pre[:3, 3] = pose[:3, 3] - distance * pose[:3, 2]
+        lifted = pose.copy()
+        lifted[:3, 3] = pose[:3, 3] + np.array([0.0, 0.0, s.lift_height])
+        motion, reason = self._plan_motion(pre, pose, lifted)
+        if motion is None:
+            return GraspOutcome('unreachable', False, [], reason,
+                                time.perf_counter() - started)
+        if check_only:
+            return GraspOutcome('success', True, [], 'reachable (check only, nothing moved)',
+                                time.perf_counter() - started)
+        outcome = self._run_grasp(motion, width)
+        outcome.duration = time.perf_counter() - started
+        return outcome
+
+    def _validate_width(self, opening_width: float) -> float:
+        if isinstance(opening_width, bool) or not isinstance(opening_width,
+                                                             (int, float, np.floating)):
+            raise ValueError(f'opening width must be a number, got {opening_width!r}')
+        if not np.isfinite(opening_width):
+            raise ValueError(f'opening width is not finite: {opening_width}')
+        if opening_width < 0:
+            raise ValueError(f'opening width must not be negative, got {opening_width}')
+        if opening_width == 0:
+            return self.hand.max_opening
+        return self.hand.validate_opening(float(opening_width))
+
+    def _validate_pre_grasp_distance(self, distance: Optional[float]) -> float:
+        if distance is None or distance == 0:
+            return self.settings.pre_grasp_distance
+        if not np.isfinite(distance) or distance < 0 or distance > 0.5:
+            raise ValueError(f'pre-grasp distance must be in [0, 0.5] m, got {distance}')
+        return float(distance)
+
+    def _plan_motion(self, pre: np.ndarray, grasp: np.ndarray, lifted: np.ndarray):
+        """The robot motion of a grasp: ('floating', poses) or ('arm', joint path, index of
+        the grasp waypoint), or (None, reason) when unreachable."""
+        if self.arm is None:
+            return {'kind': 'floating', 'pre': pre, 'grasp': grasp, 'lifted': lifted}, ''
+        from bin_picking.robot_driver.arm import flipped_about_approach
+        reasons = []
+        for candidate in (grasp, flipped_about_approach(grasp)):
+            rotation = candidate[:3, :3]
+            pre_c = make_transform(rotation, pre[:3, 3])
+            lifted_c = make_transform(rotation, lifted[:3, 3])
+            approach = _line(pre_c, candidate, 0.02)
+            lift = _line(candidate, lifted_c, 0.04)
+            path, reason = self.arm.plan(approach + lift[1:])
+            if path is not None:
+                return {'kind': 'arm', 'path': path, 'grasp_index': len(approach) - 1,
+                        'pre': pre_c, 'grasp': candidate, 'lifted': lifted_c}, ''
+            reasons.append(reason)
+        return None, 'unreachable: ' + '; with the fingers swapped: '.join(reasons)
+
+    def _place_robot(self, motion: dict, width: float) -> None:
+        if motion['kind'] == 'floating':
+            self.hand_body.set_tcp_pose(motion['pre'])
+        else:
+            self.arm.reset_joints(motion['path'][0])
+        self.hand_body.set_opening(width)
+
+    def _command_robot(self, motion: dict, segment: str, fraction: float) -> None:
+        """Servo targets at ``fraction`` (0..1) of the 'approach' or 'lift' segment."""
+        fraction = float(np.clip(fraction, 0.0, 1.0))
+        if motion['kind'] == 'floating':
+            start, end = (('pre', 'grasp') if segment == 'approach' else ('grasp', 'lifted'))
+            target = motion[start].copy()
+            target[:3, 3] = (1 - fraction) * motion[start][:3, 3] + fraction * motion[end][:3, 3]
+            self.hand_body.drive_to(target)
+            return
+        path, grasp_index = motion['path'], motion['grasp_index']
+        first, last = (0, grasp_index) if segment == 'approach' else (grasp_index, len(path) - 1)
+        position = first + fraction * (last - first)
+        below = int(np.floor(position))
+        above = min(below + 1, last)
+        weight = position - below
+        self.arm.command((1 - weight) * path[below] + weight * path[above])
+
+    def _park_robot(self) -> None:
+        self.hand_body.command_opening(self.hand.max_opening, self.hand.grip_force)
+        if self.arm is not None:
+            self.arm.park()
+        else:
+            self.hand_body.set_tcp_pose(make_transform(rot_x(np.pi), PARK_POSITION))
+        self.hand_body.set_opening(self.hand.max_opening)
+
+    def _contact_force(self) -> Tuple[float, List[str]]:
+        """Summed normal force (N) between the robot and everything else, and the names of
+        what it touches."""
+        total, touched = 0.0, set()
+        for robot in self.robot_bodies:
+            for point in self.pb.getContactPoints(bodyA=robot, physicsClientId=self.client):
+                if point[2] in self.robot_bodies:
+                    continue
+                total += point[9]
+                touched.add(self.body_names.get(point[2], str(point[2])))
+        return total, sorted(touched)
+
+    def _penetrations(self) -> List[str]:
+        """Names of the bodies the robot penetrates now (collision detection, no step)."""
+        self.pb.performCollisionDetection(physicsClientId=self.client)
+        hits = set()
+        for robot in self.robot_bodies:
+            for point in self.pb.getContactPoints(bodyA=robot, physicsClientId=self.client):
+                if point[2] not in self.robot_bodies and point[8] < -1e-4:
+                    hits.add(self.body_names.get(point[2], str(point[2])))
+        return sorted(hits)
+
+    def _finger_contacts(self) -> Tuple[set, set]:
+        """Object body ids touching the -y finger and the +y finger."""
+        sets = []
+        for link in self.hand_body.finger_links:
+            points = self.pb.getContactPoints(bodyA=self.hand_body.body, linkIndexA=link,
+                                              physicsClientId=self.client)
+            sets.append({p[2] for p in points if p[2] in self.objects})
+        return sets[0], sets[1]
+
+    def _hand_objects(self) -> set:
+        """Object body ids touching any part of the hand."""
+        points = self.pb.getContactPoints(bodyA=self.hand_body.body,
+                                          physicsClientId=self.client)
+        return {p[2] for p in points if p[2] in self.objects}
+
+    def _step(self, count: int = 1) -> None:
+        for _ in range(count):
+            self.pb.stepSimulation(physicsClientId=self.client)
+
+    def _run_grasp(self, motion: dict, width: float) -> GraspOutcome:
+        s, dt = self.settings, self.settings.time_step
+        self._place_robot(motion, width)
+        steps = 0
+        penetrated = self._penetrations()
+        if penetrated:
+            self._park_robot()
+            return GraspOutcome('collision_on_approach', True, [],
+                                f'the hand/arm at the pre-grasp pose collides with '
+                                f'{", ".join(penetrated)}', 0.0)
+        heights = {b: self.object_pose(b)[2, 3] for b in self.objects if not self.removed[b]}
+        # straight approach
+        distance = float(np.linalg.norm(motion['grasp'][:3, 3] - motion['pre'][:3, 3]))
+        approach_steps = max(1, int(np.ceil(distance / s.approach_speed / dt)))
+        for step in range(1, approach_steps + 1):
+            self._command_robot(motion, 'approach', step / approach_steps)
+            self._step()
+            steps += 1
+            force, touched = self._contact_force()
+            if force > s.collision_force:
+                return self._abort(steps, f'contact force {force:.1f} N with '
+                                          f'{", ".join(touched)} during the approach, '
+                                          f'{(1 - step / approach_steps) * distance * 1000:.0f}'
+                                          ' mm before the grasp pose')
+        # settle into the grasp pose, then check the reached pose
+        for _ in range(12):
+            self._step()
+            steps += 1
+        reached = self.hand_body.tcp_pose()
+        position_error = float(np.linalg.norm(reached[:3, 3] - motion['grasp'][:3, 3]))
+        cos = (np.trace(reached[:3, :3].T @ motion['grasp'][:3, :3]) - 1.0) / 2.0
+        angle_error = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+        if position_error > max(s.reach_position_tolerance, 0.002) * 2 \
+                or angle_error > s.reach_orientation_tolerance * 2:
+            force, touched = self._contact_force()
+            reason = (f'the hand stopped {position_error * 1000:.1f} mm / '
+                      f'{np.degrees(angle_error):.1f} deg from the grasp pose')
+            if force > 0.5:
+                return self._abort(steps, reason + f', pressing on {", ".join(touched)}')
+            self._park_robot()
+            return GraspOutcome('unreachable', True, [], reason, 0.0, steps * dt)
+        # close with the grip force
+        self.hand_body.close()
+        max_close = int(np.ceil(width / 2.0 / self.hand.closing_speed / dt)) + 60
+        still = 0
+        for step in range(max_close):
+            self._step()
+            steps += 1
+            if np.all(np.abs(self.hand_body.finger_velocities()) < 2e-3) and step > 8:
+                still += 1
+                if still >= 6:
+                    break
+            else:
+                still = 0
+        final_opening = self.hand_body.opening()
+        neg, pos = self._finger_contacts()
+        between = neg & pos
+        if not between:
+            touching = neg | pos
+            self._park_robot()
+            self._settle(240)
+            detail = ('nothing between the fingers' if not touching else
+                      f'only one finger touches {", ".join(self.objects[b] for b in touching)}')
+            return GraspOutcome('empty_grasp', True, [], f'the hand closed to '
+                                f'{final_opening * 1000:.1f} mm: {detail}', 0.0,
+                                steps * dt, final_opening=final_opening)
+        # lift and hold
+        lift_steps = max(1, int(np.ceil(s.lift_height / s.lift_speed / dt)))
+        for step in range(1, lift_steps + 1):
+            self._command_robot(motion, 'lift', step / lift_steps)
+            self._step()
+            steps += 1
+        hold_steps = int(round(s.hold_time / dt))
+        self._step(hold_steps)
+        steps += hold_steps
+        # verdict
+        threshold = s.held_lift_fraction * s.lift_height
+        rises = {b: self.object_pose(b)[2, 3] - z for b, z in heights.items()}
+        lifted = sorted(b for b, rise in rises.items() if rise > threshold)
+        neg, pos = self._finger_contacts()
+        in_hand = self._hand_objects()
+        held = [b for b in lifted if b in in_hand or b in (neg | pos)]
+        names = [self.objects[b] for b in lifted]
+        rise = max((rises[b] for b in lifted), default=0.0)
+        if not lifted:
+            grasped = ', '.join(self.objects[b] for b in between)
+            result = GraspOutcome('slipped', True, [], f'{grasped} '
+                                  f'was between the fingers but is not held after the lift and '
+                                  f'{s.hold_time:.1f} s hold', 0.0)
+        elif len(lifted) > 1:
+            result = GraspOutcome('multiple_objects', True, names,
+                                  f'{len(lifted)} objects were lifted: {", ".join(names)}', 0.0)
+        elif lifted[0] in neg and lifted[0] in pos:
+            result = GraspOutcome('success', True, names,
+                                  f'{names[0]} held between the fingers at '
+                                  f'{final_opening * 1000:.1f} mm after lifting '
+                                  f'{rise * 100:.1f} cm and holding {s.hold_time:.1f} s', 0.0)
+        else:
+            how = 'touches only one finger' if held else 'rose without touching the hand'
+            result = GraspOutcome('slipped', True, names, f'{names[0]} {how} after the lift: '
+                                  'not held between the fingers', 0.0)
+        result.simulated_time = steps * dt
+        result.lifted_height = float(rise)
+        result.final_opening = final_opening
+        # put the lifted objects down outside the basket
+        if result.outcome in ('success', 'multiple_objects'):
+            for body in lifted:
+                self._remove_object(body)
+            result.removed_objects = names
+        self._park_robot()
+        self._settle(480)
+        return result
+
+    def _abort(self, steps: int, reason: str) -> GraspOutcome:
+        """End a grasp with collision_on_approach: park the robot, let the pile settle."""
+        self._park_robot()
+        self._settle(240)
+        return GraspOutcome('collision_on_approach', True, [], reason, 0.0,
+                            steps * self.settings.time_step)
+
+    def _remove_object(self, body: int) -> None:
+        """Put an object down on the table outside the basket and mark it removed."""
+        s = self.settings
+        k = self.removed_count
+        self.removed_count += 1
+        x = s.removed_objects_position[0] + 0.15 * (k % 6 - 2.5)
+        y = s.removed_objects_position[1] - 0.15 * (k // 6 % 2)
+        z = s.table_height + 0.12 if k < 12 else s.table_height + 0.12 + 0.15 * (k // 12)
+        self.pb.resetBasePositionAndOrientation(body, [x, y, z], [0, 0, 0, 1],
+                                                physicsClientId=self.client)
+        self.pb.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+        self.removed[body] = True
+
     # --- ground truth ---------------------------------------------------------------------
     def object_pose(self, body: int) -> np.ndarray:
         """4x4 world pose of an object body (its base frame as pybullet reports it)."""
@@ -573,6 +851,31 @@ class SimCell:
                           objects_in_basket=sum(t.in_basket for t in truths),
                           objects_removed=sum(t.removed for t in truths),
                           basket=self.basket, table_top=self.table_top)
+
+
+def validate_grasp_pose(grasp_pose) -> np.ndarray:
+    """The grasp pose as a float 4x4 array; ValueError for NaN, wrong shape, non-rigid."""
+    pose = np.asarray(grasp_pose, dtype=float)
+    if pose.shape != (4, 4):
+        raise ValueError(f'grasp pose must be a 4x4 matrix, got shape {pose.shape}')
+    if not np.all(np.isfinite(pose)):
+        raise ValueError('grasp pose contains NaN or infinite values')
+    if not is_rigid_transform(pose, 1e-4):
+        raise ValueError('grasp pose is not a rigid transform (its rotation is not orthonormal '
+                         'with determinant +1, or its last row is not 0 0 0 1)')
+    return pose
+
+
+def _line(start: np.ndarray, end: np.ndarray, spacing: float) -> List[np.ndarray]:
+    """Poses from ``start`` to ``end`` (same rotation) at most ``spacing`` m apart."""
+    length = float(np.linalg.norm(end[:3, 3] - start[:3, 3]))
+    count = max(1, int(np.ceil(length / spacing)))
+    poses = []
+    for i in range(count + 1):
+        pose = start.copy()
+        pose[:3, 3] = start[:3, 3] + (end[:3, 3] - start[:3, 3]) * (i / count)
+        poses.append(pose)
+    return poses
 
 
 def _validate_basket(basket: BasketModel) -> None:
