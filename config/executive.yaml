@@ -29,7 +29,7 @@ executive:
     max_candidates: 20
     hand_profile: pg70
     pre_grasp_distance: 0.07
-    path_step: 0.01
+    path_step: 0.0                 # exact swept boxes; > 0: discrete steps (slower)
     octree_resolution: 0.004
     hand_padding: -0.002
     cloud_contact_tolerance: 2

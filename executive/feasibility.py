@@ -2,10 +2,11 @@
 
 The hand's collision boxes (palm and both fingers, opened to the grasp's width) come from
 ``bin_picking.hand_geometry``, the one source of hand geometry. They are swept along the
-straight approach from the pre-grasp pose to the grasp in steps of ``path_step`` and tested
-against the basket's floor and walls (``BasketModel.boxes()``) and an ``fcl.OcTree`` built
-from the observed object cloud. A few occupied cells may be touched (sensor noise) before a
-box counts as colliding with the cloud. Reachability is asked of a callable (the driver's
+straight approach from the pre-grasp pose to the grasp (each box stretched into the box it
+sweeps: exact, one query per box) and tested against the basket's floor and walls
+(``BasketModel.boxes()``) and an ``fcl.OcTree`` built from the observed object cloud. A
+few occupied cells may be touched (sensor noise) before a box counts as colliding with the
+cloud. Reachability is asked of a callable (the driver's
 ``execute_grasp`` with ``check_only``). When a hypothesis is infeasible its approach and
 roll are varied (see :mod:`perturbation`) before it is dropped.
 
@@ -64,14 +65,18 @@ class CollisionReport:
     collides: bool
     obstacle: str = ''          # 'basket:<box name>' or 'cloud'
     hand_box: str = ''          # 'palm', 'finger_neg', 'finger_pos'
-    path_distance: float = 0.0  # m back from the grasp along the approach (0 = at the grasp)
+    path_distance: float = 0.0  # m back from the grasp (0 = at it, -1 = on the approach)
 
     def describe(self) -> str:
         """Short sentence for logs and feedback."""
         if not self.collides:
             return 'collision-free'
-        where = 'at the grasp' if self.path_distance < 1e-9 else \
-            f'{self.path_distance * 100:.1f} cm before the grasp'
+        if self.path_distance < 0:
+            where = 'on the approach'
+        elif self.path_distance < 1e-9:
+            where = 'at the grasp'
+        else:
+            where = f'{self.path_distance * 100:.1f} cm before the grasp'
         return f'{self.hand_box} hits {self.obstacle} {where}'
 
 
@@ -105,40 +110,81 @@ class CollisionScene:
         if self.cloud_contact_tolerance <= 0:
             return fcl.collide(hand_object, self.cloud_object, self._request,
                                fcl.CollisionResult()) > 0
+        if fcl.collide(hand_object, self.cloud_object, self._request,
+                       fcl.CollisionResult()) == 0:
+            return False                            # cheap test first: no contacts asked
         result = fcl.CollisionResult()
-        if fcl.collide(hand_object, self.cloud_object, self._contact_request, result) == 0:
-            return False
+        fcl.collide(hand_object, self.cloud_object, self._contact_request, result)
         # a box-box contact yields up to 8 contact points per cell: count distinct cells
         cells = {contact.b1 if isinstance(contact.o1, fcl.OcTree) else contact.b2
                  for contact in result.contacts}
         return len(cells) > self.cloud_contact_tolerance
 
-    def sweep(self, pose: np.ndarray, opening: float, pre_grasp_distance: float,
-              path_step: float) -> CollisionReport:
-        """Check the opened hand at ``pose`` and back along -approach to the pre-grasp pose.
+    def _place(self, hand_objects, pose: np.ndarray, back: float = 0.0) -> None:
+        rotation, origin = pose[:3, :3], pose[:3, 3]
+        for _, box, hand_object in hand_objects:
+            centre = rotation @ np.asarray(box.centre) + origin - back * pose[:3, 2]
+            hand_object.setTransform(fcl.Transform(rotation @ np.asarray(box.rotation), centre))
 
-        ``pose``: 4x4 world_T_grasp; ``opening``: pad distance (m); the pre-grasp pose lies
-        ``pre_grasp_distance`` m back along the approach; checks every ``path_step`` m from
-        the grasp outwards (the grasp itself first: it is where most collisions are).
+    def _first_collision(self, hand_objects) -> Optional[Tuple[str, str]]:
+        for name, _, hand_object in hand_objects:
+            for basket_name, basket_object in self.basket_objects:
+                if fcl.collide(hand_object, basket_object, self._request,
+                               fcl.CollisionResult()) > 0:
+                    return f'basket:{basket_name}', name
+            if self._collides_with_cloud(hand_object):
+                return 'cloud', name
+        return None
+
+    def sweep(self, pose: np.ndarray, opening: float, pre_grasp_distance: float,
+              path_step: Optional[float] = None) -> CollisionReport:
+        """Check the opened hand at ``pose`` and along the straight approach to it.
+
+        ``pose``: 4x4 world_T_grasp; ``opening``: pad distance (m); the approach starts at
+        the pre-grasp pose ``pre_grasp_distance`` m back along -z. Default (``path_step``
+        None or 0): exact, each hand box is stretched along the approach into the box it
+        sweeps (the boxes are aligned with the grasp's z axis, so the swept volume is a
+        box). With a ``path_step`` (m) the hand is instead placed every ``path_step`` m
+        (the older, slower, discretised check; kept for the benchmark).
         """
         pose = np.asarray(pose, dtype=float)
+        if path_step:
+            return self._sweep_steps(pose, opening, pre_grasp_distance, path_step)
+        at_grasp = self._hand_objects(opening)
+        self._place(at_grasp, pose)
+        hit = self._first_collision(at_grasp)       # most collisions are at the grasp
+        if hit is not None:
+            return CollisionReport(True, hit[0], hit[1], 0.0)
+        if pre_grasp_distance <= 0:
+            return CollisionReport(False)
+        swept = self._swept_objects(opening, pre_grasp_distance)
+        self._place(swept, pose)
+        hit = self._first_collision(swept)
+        if hit is None:
+            return CollisionReport(False)
+        return CollisionReport(True, hit[0], hit[1], -1.0)
+
+    def _swept_objects(self, opening: float, distance: float):
+        objects = []
+        for box in self.hand.collision_boxes(opening):
+            half = np.asarray(box.half_extents, dtype=float)
+            centre = np.asarray(box.centre, dtype=float) - [0.0, 0.0, distance / 2.0]
+            swept = OrientedBox(box.name, tuple(centre), (half[0], half[1],
+                                                          half[2] + distance / 2.0),
+                                box.rotation)
+            objects.append((box.name, swept, _box_object(swept, self.hand_padding)))
+        return objects
+
+    def _sweep_steps(self, pose: np.ndarray, opening: float, pre_grasp_distance: float,
+                     path_step: float) -> CollisionReport:
         hand_objects = self._hand_objects(opening)
         count = int(np.ceil(pre_grasp_distance / path_step)) if pre_grasp_distance > 0 else 0
         distances = np.linspace(0.0, pre_grasp_distance, count + 1) if count else np.zeros(1)
-        rotation, approach = pose[:3, :3], pose[:3, 2]
         for distance in distances:
-            origin = pose[:3, 3] - distance * approach
-            for name, box, hand_object in hand_objects:
-                centre = rotation @ np.asarray(box.centre) + origin
-                hand_object.setTransform(fcl.Transform(rotation @ np.asarray(box.rotation),
-                                                       centre))
-                for basket_name, basket_object in self.basket_objects:
-                    if fcl.collide(hand_object, basket_object, self._request,
-                                   fcl.CollisionResult()) > 0:
-                        return CollisionReport(True, f'basket:{basket_name}', name,
-                                               float(distance))
-                if self._collides_with_cloud(hand_object):
-                    return CollisionReport(True, 'cloud', name, float(distance))
+            self._place(hand_objects, pose, float(distance))
+            hit = self._first_collision(hand_objects)
+            if hit is not None:
+                return CollisionReport(True, hit[0], hit[1], float(distance))
         return CollisionReport(False)
 
 
@@ -165,7 +211,7 @@ class FeasibilityChecker:
                  reachable: Optional[ReachabilityCheck] = None) -> None:
         self.hand = hand
         self.pre_grasp_distance = float(pre_grasp_distance)
-        self.path_step = float(path_step)
+        self.path_step = float(path_step) or None
         self.offsets = perturbation_offsets(max_approach_change, max_roll_change, steps,
                                             max_variations)
         self.max_reachability_checks = int(max_reachability_checks)

@@ -61,8 +61,8 @@ class ExecutiveSettings:
                                 'the driver\'s', choices=('pg70', 'sensorhand'))
     pre_grasp_distance: float = setting('straight approach from the pre-grasp pose, m',
                                         0.0, 0.5)
-    path_step: float = setting('spacing of the collision checks along the approach, m',
-                               0.001, 0.1)
+    path_step: float = setting('0: check the exact volume swept along the approach (fast); '
+                               '> 0: place the hand every path_step m instead, m', 0.0, 0.1)
     octree_resolution: float = setting('cell size of the octree built from the observed '
                                        'object cloud, m', 0.001, 0.05)
     hand_padding: float = setting('added to every half extent of the hand boxes in the '

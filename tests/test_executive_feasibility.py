@@ -47,52 +47,56 @@ def test_octree_collisions_follow_the_points():
     above = grasp_pose((0.0, 0.0, 0.3), (0, 0, -1), (0, 1, 0))
     straddle = grasp_pose((0.0, 0.0, 0.02), (0, 0, -1), (0, 1, 0))
     on_top = grasp_pose((0.0, 0.035, 0.02), (0, 0, -1), (0, 1, 0))
-    assert not scene.sweep(above, 0.06, 0.07, 0.01).collides
-    assert not scene.sweep(straddle, 0.06, 0.0, 0.01).collides
-    report = scene.sweep(on_top, 0.06, 0.07, 0.01)
+    assert not scene.sweep(above, 0.06, 0.07).collides
+    assert not scene.sweep(straddle, 0.06, 0.0).collides
+    report = scene.sweep(on_top, 0.06, 0.07)
     assert report.collides and report.obstacle == 'cloud' and report.hand_box == 'finger_neg'
     # the opening matters: closed too far, the fingers enter the block
-    assert scene.sweep(straddle, 0.02, 0.0, 0.01).collides
+    assert scene.sweep(straddle, 0.02, 0.0).collides
 
 
 def test_contact_tolerance_ignores_a_few_noisy_cells():
     stray = np.array([[0.0, 0.035, 0.0]])          # one outlier where a finger goes
     pose = grasp_pose((0.0, 0.0, 0.0), (0, 0, -1), (0, 1, 0))
-    assert CollisionScene(HAND, None, stray, 0.004).sweep(pose, 0.06, 0.0, 0.01).collides
+    assert CollisionScene(HAND, None, stray, 0.004).sweep(pose, 0.06, 0.0).collides
     tolerant = CollisionScene(HAND, None, stray, 0.004, cloud_contact_tolerance=2)
-    assert not tolerant.sweep(pose, 0.06, 0.0, 0.01).collides
+    assert not tolerant.sweep(pose, 0.06, 0.0).collides
 
 
 def test_basket_walls_block_the_approach_path_not_only_the_grasp():
     scene = CollisionScene(HAND, BASKET, None)
     centre = basket_point(0.0, 0.0, 0.03)
-    assert not scene.sweep(top_down(centre), 0.06, 0.07, 0.01).collides
+    assert not scene.sweep(top_down(centre), 0.06, 0.07).collides
     # a finger inside the wall at the grasp
     near_wall = basket_point(0.0, BASKET.inner_width / 2 - 0.03, 0.03)
-    report = scene.sweep(top_down(near_wall), 0.06, 0.0, 0.01)
+    report = scene.sweep(top_down(near_wall), 0.06, 0.0)
     assert report.collides and report.obstacle == 'basket:wall_y_pos'
     # free at the grasp, but the tilted approach crosses the rim before it gets there
     inside = basket_point(0.0, 0.0, 0.03)
     approach = BASKET.pose[:3, :3] @ np.array([0.0, -np.sin(1.0), -np.cos(1.0)])
     tilted = grasp_pose(inside, approach, BASKET.pose[:3, :3] @ np.array([1.0, 0.0, 0.0]))
-    assert not scene.sweep(tilted, 0.04, 0.0, 0.01).collides
-    report = scene.sweep(tilted, 0.04, 0.10, 0.01)
-    assert report.collides and report.path_distance > 0
-    assert 'before the grasp' in report.describe()
+    assert not scene.sweep(tilted, 0.04, 0.0).collides
+    report = scene.sweep(tilted, 0.04, 0.10)
+    assert report.collides and report.path_distance < 0
+    assert 'on the approach' in report.describe()
+    # the discretised check finds the same collision and where it is
+    stepped = scene.sweep(tilted, 0.04, 0.10, 0.01)
+    assert stepped.collides and 0 < stepped.path_distance <= 0.10
+    assert 'cm before the grasp' in stepped.describe()
     # the floor
     low = basket_point(0.0, 0.0, 0.005)
-    assert scene.sweep(top_down(low), 0.06, 0.0, 0.01).obstacle == 'basket:floor'
+    assert scene.sweep(top_down(low), 0.06, 0.0).obstacle == 'basket:floor'
 
 
 def test_variation_clears_a_wall_collision_within_the_paper_limits():
     scene = CollisionScene(HAND, BASKET, None)
-    checker = FeasibilityChecker(HAND, 0.07, 0.01, np.radians(10), np.radians(7.5), 2, 125, 6)
+    checker = FeasibilityChecker(HAND, 0.07, 0.0, np.radians(10), np.radians(7.5), 2, 125, 6)
     # closing axis along the basket's x: the palm's 9 cm depth runs along the wall
     closing = (1.0, 0.0, 0.0)
     found = None
     for gap in np.arange(0.01, 0.05, 0.001):   # distance of the TCP from the inner wall
         pose = top_down(basket_point(0.0, BASKET.inner_width / 2 - gap, 0.03), closing)
-        original = scene.sweep(pose, 0.06, 0.07, 0.01)
+        original = scene.sweep(pose, 0.06, 0.07)
         result = checker.check(candidate(pose, 0.06), scene)
         if original.collides and result.feasible:
             found = (pose, result)
@@ -103,7 +107,7 @@ def test_variation_clears_a_wall_collision_within_the_paper_limits():
     assert 0 < approach_change <= np.radians(10) * np.sqrt(2) + 1e-9
     assert roll_change <= np.radians(7.5) + 1e-6
     assert np.allclose(result.grasp.position, pose[:3, 3])
-    assert not scene.sweep(result.grasp.pose, 0.06, 0.07, 0.01).collides
+    assert not scene.sweep(result.grasp.pose, 0.06, 0.07).collides
     assert result.variations_checked >= 2 and result.reason.startswith('feasible after')
     # deep inside the wall nothing helps
     stuck = top_down(basket_point(0.0, BASKET.inner_width / 2 + 0.003, 0.03), closing)
