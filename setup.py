@@ -49,6 +49,8 @@ def _write_launchers() -> list:
 
 
 packages = [package_name] + [f'{package_name}.{sub}' for sub in SUBPACKAGES]
+# sub-packages that live inside bin_picking/ itself
+packages += [f'{package_name}.benchmarks']
 package_dir = {package_name: package_name}
 package_dir.update({f'{package_name}.{sub}': sub for sub in SUBPACKAGES})
 
