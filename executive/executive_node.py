@@ -47,6 +47,8 @@ from bin_picking_interfaces.srv import Capture, DetectBasket, ExecuteGrasp, Plan
 from bin_picking_interfaces.srv import SceneState
 
 WORLD_FRAME = 'world'
+VANISH_POLL = 0.25     # s between checks that a called service is still in the graph
+VANISH_GRACE = 1.0     # s a service may be missing from the graph before a call is given up
 
 
 class ServiceCaller:
@@ -64,9 +66,22 @@ class ServiceCaller:
         future = self.client.call_async(request)
         done = threading.Event()
         future.add_done_callback(lambda _: done.set())
-        if not done.wait(timeout):
-            self.client.remove_pending_request(future)
-            raise error_type(f'{self.name} did not answer within {timeout:.1f} s')
+        deadline = time.monotonic() + timeout
+        gone_since = None
+        while not done.wait(min(VANISH_POLL, max(0.0, deadline - time.monotonic()))):
+            now = time.monotonic()
+            if now >= deadline:
+                self.client.remove_pending_request(future)
+                raise error_type(f'{self.name} did not answer within {timeout:.1f} s')
+            # a server that died mid-call never answers: notice it is gone from the graph
+            if self.client.service_is_ready():
+                gone_since = None
+            elif gone_since is None:
+                gone_since = now
+            elif now - gone_since > VANISH_GRACE:
+                self.client.remove_pending_request(future)
+                raise error_type(f'{self.name} went away while serving the request (its '
+                                 'node stopped or crashed)')
         if future.exception() is not None:
             raise error_type(f'{self.name} failed: {future.exception()!r}')
         response = future.result()
