@@ -1,0 +1,34 @@
+# LoCoMo grasp planner (locomo_grasping/planner.py: LocomoSettings documents every field).
+# Lengths in metres, angles in radians, times in seconds.
+locomo_grasp_planner:
+  ros__parameters:
+    hand_profile: pg70
+    voxel_size: 0.004
+    normal_radius: 0.012
+    rho: 0.012
+    sigma_normal: 0.0015
+    sigma_tangential: 0.003
+    finger_distance: 0.004
+    contact_spacing: 0.006
+    finger_angles: 8
+    depth_offsets: [0.0]
+    approach_step: 0.2618
+    friction_angle: 0.35
+    min_finger_probability: 0.1
+    finger_weights: [0.5, 0.5]
+    tilt_exponent: 1.0
+    max_tilt: 1.5708
+    finger_clearance: 0.006
+    min_grasp_width: 0.005
+    pre_grasp_distance: 0.07
+    check_approach_sweep: true
+    collision_voxel: 0.004
+    palm_sample_spacing: 0.008
+    num_hypotheses: 300
+    max_grasps: 10
+    nms_distance: 0.01
+    time_budget: 5.0
+    viewpoint: [0.0, 0.0, 1.0]
+    viewpoint_relative: true
+    free_space_reach: 0.07
+    min_neighbours: 5
