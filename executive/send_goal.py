@@ -10,6 +10,7 @@ rejected or canceled; 3 the graph did not come up; 130 interrupted (the goal is 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import threading
 import time
@@ -171,9 +172,34 @@ def run(args: argparse.Namespace, client: GoalClient) -> int:
     return 0 if result.basket_emptied else 1
 
 
+CANCEL_WAIT = 10.0   # s to wait for the canceled run's result after Ctrl-C
+
+
+def _terminate(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def _cancel_and_report(goal_handle, timeout: float) -> None:
+    """Cancel the goal and print its result if it arrives within ``timeout`` s."""
+    cancel = goal_handle.cancel_goal_async()
+    result_future = goal_handle.get_result_async()
+    deadline = time.monotonic() + timeout
+    while not result_future.done() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if result_future.done() and result_future.result() is not None:
+        result = result_future.result().result
+        _print(f'[send_goal] run ended: {result.stop_reason}: {result.message}; attempt '
+               f'log: {result.log_file}')
+    elif not cancel.done():
+        _print('[send_goal] the executive did not confirm the cancel')
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Entry point: ``python -m bin_picking.executive.send_goal [options]``."""
     args = parse_arguments(list(sys.argv[1:] if argv is None else argv))
+    # a background job of a script starts with SIGINT ignored: take Ctrl-C and SIGTERM back
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _terminate)
     rclpy.init()
     client = GoalClient()
     client.goal_handle = None
@@ -185,13 +211,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         code = run(args, client)
     except KeyboardInterrupt:
-        _print('[send_goal] interrupted: canceling the goal')
-        if client.goal_handle is not None:
-            cancel = client.goal_handle.cancel_goal_async()
-            deadline = time.monotonic() + 5.0
-            while not cancel.done() and time.monotonic() < deadline:
-                time.sleep(0.05)
         code = 130
+        if client.goal_handle is not None:
+            _print('[send_goal] interrupted: canceling the goal (it stops after the current '
+                   'motion)')
+            try:
+                _cancel_and_report(client.goal_handle, CANCEL_WAIT)
+            except KeyboardInterrupt:
+                pass
+        else:
+            _print('[send_goal] interrupted')
     except RuntimeError as error:
         _print(f'[send_goal] {error}')
         code = 2

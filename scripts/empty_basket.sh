@@ -104,8 +104,8 @@ cleanup() {
   local status=$?
   trap - EXIT INT TERM
   if [ -n "$client_pid" ] && kill -0 "$client_pid" 2>/dev/null; then
-    kill -INT "$client_pid" 2>/dev/null || true
-    for _ in $(seq 50); do kill -0 "$client_pid" 2>/dev/null || break; sleep 0.1; done
+    kill -INT "$client_pid" 2>/dev/null || true   # it cancels the goal and reports
+    for _ in $(seq 150); do kill -0 "$client_pid" 2>/dev/null || break; sleep 0.1; done
     kill -KILL "$client_pid" 2>/dev/null || true
   fi
   local name pgid
