@@ -44,6 +44,7 @@ from bin_picking.settings import load_settings, setting
 from bin_picking.transforms import make_transform, rotation_about_axis
 
 NODE_NAME = 'basket_detector'
+CORNER_GAP = 0.01  # m, the ends of each side left out when its rim edge is measured
 
 
 @dataclass(frozen=True)
@@ -417,9 +418,9 @@ def _rim_samples(local: np.ndarray, half_outer: np.ndarray, band: float, step: f
              (y, x, half_w, half_l), (-y, x, half_w, half_l))
     ids = np.full(x.size, -1, dtype=np.int64)
     for side, (out, along, half_across, half_along) in enumerate(sides):
-        in_band = (out > half_across - band) & (np.abs(along) < half_along - 0.5 * band)
-        bins = max(1, int(np.floor(2 * (half_along - 0.5 * band) / step)))
-        index = np.clip(((along + half_along - 0.5 * band) / step).astype(np.int64), 0, bins - 1)
+        in_band = (out > half_across - band) & (np.abs(along) < half_along - CORNER_GAP)
+        bins = max(1, int(np.floor(2 * (half_along - CORNER_GAP) / step)))
+        index = np.clip(((along + half_along - CORNER_GAP) / step).astype(np.int64), 0, bins - 1)
         ids = np.where(in_band & (ids < 0), total + index, ids)
         bin_ids.append(bins)
         total += bins
@@ -442,7 +443,7 @@ def _side_edges(local: np.ndarray, half_outer: np.ndarray, band: float, step: fl
                 ) -> Tuple[np.ndarray, np.ndarray, int]:
     """Outer edge of each side from rim-layer points (basket-aligned ``local``, z = height
     above the rim plane): per ``step`` bin along a side the outermost point, then per side the
-    median edge and the Theil-Sen slope of the edge. Returns (edges (4,) outward distances
+    Theil-Sen slope of the edge and its 99th percentile outward coordinate. Returns (edges (4,) outward distances
     for +x, -x, +y, -y (NaN when unseen), slopes (4,) d(out)/d(along), sides seen)."""
     x, y = local[:, 0], local[:, 1]
     edges = np.full(4, np.nan)
@@ -452,7 +453,7 @@ def _side_edges(local: np.ndarray, half_outer: np.ndarray, band: float, step: fl
              (y, x, half_w, half_l), (-y, x, half_w, half_l))
     seen = 0
     for side, (out, along, half_across, half_along) in enumerate(sides):
-        usable = half_along - 0.5 * band
+        usable = half_along - CORNER_GAP
         chosen = (out > half_across - band) & (np.abs(along) < usable)
         if chosen.sum() < 10 or usable <= step:
             continue
@@ -467,7 +468,11 @@ def _side_edges(local: np.ndarray, half_outer: np.ndarray, band: float, step: fl
         values = outermost[filled]
         slope = theil_sen_slope(centres, values) if values.size >= 6 else 0.0
         slopes[side] = slope
-        edges[side] = float(np.median(values - slope * centres))
+        # the edge: a high percentile of the slope-corrected outward coordinates of all the
+        # side's rim points (edge pixels are lost by depth sensors, so not the median of the
+        # per-bin maxima, which sits inside the edge)
+        corrected = out[chosen] - slope * along[chosen]
+        edges[side] = float(np.percentile(corrected, 99.0))
         seen += 1
     return edges, slopes, seen
 
