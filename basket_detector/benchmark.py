@@ -115,7 +115,8 @@ def rim_boxes(rng: np.random.Generator, basket: BasketModel, count: int) -> List
         thick = rng.uniform(0.02, 0.05)
         sign = 1.0 if side % 2 else -1.0
         offset = rng.uniform(-across / 2.0, across / 2.0 - basket.wall_thickness)
-        slide = rng.uniform(-max(0.0, half_along - along / 2.0), max(0.0, half_along - along / 2.0))
+        room = max(0.0, half_along - along / 2.0)
+        slide = rng.uniform(-room, room)
         lift = basket.wall_height + rng.uniform(0.003, 0.03) + thick / 2.0
         if along_x:
             local = [sign * (half_l + offset), slide, lift]

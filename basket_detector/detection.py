@@ -443,7 +443,8 @@ def _side_edges(local: np.ndarray, half_outer: np.ndarray, band: float, step: fl
                 ) -> Tuple[np.ndarray, np.ndarray, int]:
     """Outer edge of each side from rim-layer points (basket-aligned ``local``, z = height
     above the rim plane): per ``step`` bin along a side the outermost point, then per side the
-    Theil-Sen slope of the edge and its 99th percentile outward coordinate. Returns (edges (4,) outward distances
+    Theil-Sen slope of the edge and its 99th percentile outward coordinate. Returns (edges
+    (4,) outward distances
     for +x, -x, +y, -y (NaN when unseen), slopes (4,) d(out)/d(along), sides seen)."""
     x, y = local[:, 0], local[:, 1]
     edges = np.full(4, np.nan)
