@@ -442,6 +442,11 @@ class SimCell:
                 return True
         return False
 
+    def settle(self, max_steps: Optional[int] = None) -> int:
+        """Step the physics until no object moves (at most ``max_steps``, default the
+        settings' settle_max_steps); returns the steps taken."""
+        return self._settle(self.settings.settle_max_steps if max_steps is None else max_steps)
+
     def _settle(self, max_steps: int, chunk: int = 24) -> int:
         """Step until no object moves (checked every ``chunk`` steps); return the steps."""
         steps = 0
@@ -473,6 +478,30 @@ class SimCell:
         self.removed[body] = False
         self.body_names[body] = name
         return body
+
+    def body_of(self, name_or_id) -> int:
+        """Body id of an object given by id or name (the first of that name)."""
+        if isinstance(name_or_id, (int, np.integer)) and int(name_or_id) in self.objects:
+            return int(name_or_id)
+        for body, name in sorted(self.objects.items()):
+            if name == name_or_id:
+                return body
+        raise ValueError(f'no object {name_or_id!r} in the scene')
+
+    def set_object_pose(self, name_or_id, pose: np.ndarray, settle: bool = True) -> None:
+        """Place an object (base frame at the 4x4 world ``pose``), at rest; then let the
+        scene settle unless ``settle`` is False. For test and benchmark set-ups."""
+        body = self.body_of(name_or_id)
+        pose = np.asarray(pose, dtype=float)
+        if not is_rigid_transform(pose, 1e-4):
+            raise ValueError('object pose must be a finite rigid 4x4 transform')
+        self.pb.resetBasePositionAndOrientation(
+            body, pose[:3, 3].tolist(), matrix_to_quaternion(pose[:3, :3]).tolist(),
+            physicsClientId=self.client)
+        self.pb.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+        self.removed[body] = False
+        if settle:
+            self._settle(self.settings.settle_max_steps)
 
     # --- cameras --------------------------------------------------------------------------
     def camera_specs(self, camera: str = '') -> List[_CameraSpec]:
@@ -745,8 +774,8 @@ class SimCell:
                 still = 0
         final_opening = self.hand_body.opening()
         neg, pos = self._finger_contacts()
-        between = neg & pos
-        if not between:
+        between = neg | pos      # both fingers press on something: an object or a chain
+        if not (neg and pos):
             touching = neg | pos
             self._park_robot()
             self._settle(240)
