@@ -211,3 +211,32 @@ def model_from_sklearn(classifier, features: FeatureSet, scale: np.ndarray,
                     support_vectors=classifier.support_vectors_,
                     dual_coef=classifier.dual_coef_[0], intercept=float(classifier.intercept_[0]),
                     gamma=float(classifier._gamma), metadata=dict(metadata or {}))
+
+
+def sklearn_classifier(model: HafModel):
+    """The same model as a scikit-learn ``SVC`` (for benchmarks and tests): its
+    ``decision_function`` uses libsvm on our stored support vectors and coefficients."""
+    from sklearn.svm import SVC
+    classifier = SVC(C=1.0, kernel='rbf', gamma=model.gamma)
+    negatives = int((model.dual_coef < 0).sum())
+    order = np.argsort(model.dual_coef > 0, kind='stable')  # class 0 first, as libsvm stores
+    vectors = np.ascontiguousarray(model.support_vectors[order])
+    dual = model.dual_coef[order][None, :]
+    classifier.support_vectors_ = vectors
+    classifier.dual_coef_ = dual
+    classifier._dual_coef_ = -dual
+    classifier.intercept_ = np.array([model.intercept])
+    classifier._intercept_ = -classifier.intercept_
+    classifier.support_ = np.arange(len(vectors), dtype=np.int32)
+    classifier._n_support = np.array([negatives, len(vectors) - negatives], dtype=np.int32)
+    classifier.classes_ = np.array([0, 1])
+    classifier._gamma = model.gamma
+    classifier.shape_fit_ = (len(vectors), vectors.shape[1])
+    classifier._probA = np.zeros(0)
+    classifier._probB = np.zeros(0)
+    classifier.fit_status_ = 0
+    classifier._sparse = False
+    classifier.n_features_in_ = vectors.shape[1]
+    classifier.class_weight_ = np.ones(2)
+    classifier._effective_probability = False
+    return classifier
