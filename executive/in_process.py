@@ -1,0 +1,221 @@
+"""The empty-the-basket loop on the real cores in one process, without ROS.
+
+The same stages the executive node turns into service calls, wired directly to
+``SimCell`` (capture, execute_grasp with check_only for reachability, scene_state), the
+basket detector core and the planner cores. For benchmarks (many runs, no graph start-up)
+and for debugging the loop on realistic scenes. Nothing here imports rclpy.
+
+``python -m bin_picking.executive.in_process --planner locomo --objects 3 --seed 1``
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Callable, Dict, Optional
+
+import numpy as np
+
+from bin_picking.executive.feasibility import feasibility_from_settings
+from bin_picking.executive.loop import EmptyBasketLoop, ExecutionResult, Perception
+from bin_picking.executive.loop import PlanResult, RunRequest, RunResult
+from bin_picking.executive.records import AttemptLog, format_summary_text, write_summary
+from bin_picking.executive.settings import ExecutiveSettings, load_executive_settings
+from bin_picking.grasp import GraspCandidate, PlanningError
+from bin_picking.hand_geometry import OrientedBox
+
+
+def _locomo_planner(hand) -> Callable:
+    from bin_picking.locomo_grasping.planner import default_settings, GraspRequest
+    from bin_picking.locomo_grasping.planner import LocomoPlanner
+    planner = LocomoPlanner(default_settings(), hand)
+
+    def plan(points: np.ndarray, region: Optional[OrientedBox], basket, max_grasps: int):
+        request = GraspRequest(search_region=region, basket=basket,
+                               max_grasps=max_grasps or None)
+        result = planner.plan(points, request)
+        return result.grasps, float(result.stage_times.get('total', 0.0))
+    return plan
+
+
+def _haf_planner(hand) -> Callable:
+    from bin_picking.haf_grasping import planner as haf
+    core = haf.HafPlanner(haf.load_haf_settings(), hand=hand)   # needs the trained model
+
+    def plan(points: np.ndarray, region: Optional[OrientedBox], basket, max_grasps: int):
+        request = haf.PlanRequest(points=points, approach_vector=(0.0, 0.0, -1.0),
+                                  max_grasps=max_grasps, basket=basket)
+        if region is not None:
+            pose = np.eye(4)
+            pose[:3, :3] = np.asarray(region.rotation)
+            pose[:3, 3] = region.centre
+            request.region_pose = pose
+            request.region_size = tuple(2.0 * np.asarray(region.half_extents))
+        result = core.plan(request)
+        return result.grasps, float(sum(result.timings.values()))
+    return plan
+
+
+def _baseline_planner(hand) -> Callable:
+    from bin_picking.baseline_grasping import plan_baseline_grasps
+
+    def plan(points: np.ndarray, region: Optional[OrientedBox], basket, max_grasps: int):
+        started = time.perf_counter()
+        support = float(basket.pose[2, 3]) if basket is not None else float(
+            np.min(points[:, 2]))
+        grasps = plan_baseline_grasps(points, hand, support)
+        return grasps, time.perf_counter() - started
+    return plan
+
+
+PLANNER_FACTORIES = {'locomo': _locomo_planner, 'haf': _haf_planner,
+                     'baseline': _baseline_planner}
+
+
+def basket_region(basket) -> Optional[OrientedBox]:
+    """The search region the executive asks for: the inner volume up to twice the walls."""
+    if basket is None:
+        return None
+    centre = basket.pose[:3, 3] + basket.pose[:3, 2] * basket.wall_height
+    return OrientedBox('search_region', tuple(centre),
+                       (basket.inner_length / 2, basket.inner_width / 2, basket.wall_height),
+                       tuple(map(tuple, basket.pose[:3, :3])))
+
+
+class InProcessStages:
+    """perceive / plan / execute / reachable / identify / truth on a SimCell."""
+
+    def __init__(self, cell, settings: ExecutiveSettings, planners: Dict[str, Callable]):
+        from bin_picking.basket_detector.detection import load_detector_settings
+        self.cell = cell
+        self.settings = settings
+        self.detector_settings = load_detector_settings()
+        self.planners = planners
+
+    def perceive(self) -> Perception:
+        from bin_picking.basket_detector.detection import detect_basket
+        started = time.perf_counter()
+        capture = self.cell.capture()
+        detection = detect_basket(capture.points, self.detector_settings)
+        points = np.asarray(capture.points)[detection.object_mask]
+        return Perception(points, detection.basket, float(detection.support_height),
+                          duration=time.perf_counter() - started, message=detection.message)
+
+    def plan(self, planner: str, perception: Perception) -> PlanResult:
+        started = time.perf_counter()
+        try:
+            grasps, core_time = self.planners[planner](
+                perception.object_points, basket_region(perception.basket), perception.basket,
+                self.settings.max_grasps)
+        except PlanningError as error:
+            return PlanResult(planner, [], time.perf_counter() - started, str(error))
+        for grasp in grasps:
+            grasp.planner = grasp.planner or planner
+        return PlanResult(planner, list(grasps), core_time or time.perf_counter() - started)
+
+    def reachable(self, pose: np.ndarray, opening: float, distance: float):
+        outcome = self.cell.execute_grasp(pose, opening, distance, check_only=True)
+        return bool(outcome.reachable), outcome.message
+
+    def execute(self, grasp: GraspCandidate) -> ExecutionResult:
+        opening = min(grasp.opening_width or self.cell.hand.max_opening,
+                      self.cell.hand.max_opening)
+        try:
+            outcome = self.cell.execute_grasp(grasp.pose, opening, grasp.pre_grasp_distance)
+        except ValueError as error:
+            return ExecutionResult('invalid_request', [], str(error), 0.0, False)
+        return ExecutionResult(outcome.outcome, list(outcome.held_objects), outcome.message,
+                               outcome.duration, outcome.reachable)
+
+    def identify(self, grasp: GraspCandidate, result: ExecutionResult) -> str:
+        best, name = np.inf, ''
+        for item in self.cell.scene_state().objects:
+            if item.in_basket:
+                distance = float(np.linalg.norm(item.pose[:3, 3] - grasp.position))
+                if distance < best:
+                    best, name = distance, item.name
+        return name
+
+    def truth(self) -> Dict:
+        state = self.cell.scene_state()
+        return dict(objects_in_basket=int(state.objects_in_basket),
+                    objects_removed=int(state.objects_removed),
+                    objects=[o.name for o in state.objects if o.in_basket])
+
+
+def run_in_process(cell, request: RunRequest, log_directory: Path,
+                   settings: Optional[ExecutiveSettings] = None,
+                   feedback: Optional[Callable[[Dict], None]] = None,
+                   substitutes: Optional[Dict[str, str]] = None) -> RunResult:
+    """One empty-the-basket run on ``cell`` (already reset); writes the log and summary.
+
+    ``substitutes`` maps a planner name to the core that serves it (e.g. ``{'haf':
+    'baseline'}`` runs the geometric baseline in HAF's place, for comparisons).
+    """
+    substitutes = dict(substitutes or {})
+    settings = settings or load_executive_settings()
+    names = ['haf', 'locomo'] if request.planner == 'both' else [request.planner]
+    if request.allow_fallback:
+        names = ['haf', 'locomo']
+    planners = {}
+    for name in names:
+        try:
+            planners[name] = PLANNER_FACTORIES[substitutes.get(name, name)](cell.hand)
+        except Exception as error:  # a planner core that cannot start is unavailable
+            if name == request.planner or request.planner == 'both' and \
+                    not request.allow_fallback:
+                raise RuntimeError(f'planner {name} is not available: {error}') from error
+    stages = InProcessStages(cell, settings, planners)
+
+    def plan(planner: str, perception: Perception) -> PlanResult:
+        from bin_picking.executive.loop import PlannerUnavailable
+        if planner not in planners:
+            raise PlannerUnavailable(f'planner {planner} is not available in process')
+        return stages.plan(planner, perception)
+
+    log = AttemptLog.new_run(log_directory)
+    loop = EmptyBasketLoop(settings, stages.perceive, plan,
+                           feasibility_from_settings(settings, cell.hand, stages.reachable
+                                                     if settings.check_reachability else None),
+                           stages.execute, log, feedback=feedback, identify=stages.identify,
+                           truth=stages.truth)
+    try:
+        result = loop.run(request)
+    finally:
+        log.close()
+    write_summary(result.summary, log.path.parent, log.path.stem)
+    return result
+
+
+def main(argv=None) -> int:
+    """Command line: one run in process, printed like the start script prints it."""
+    parser = argparse.ArgumentParser(prog='bin_picking.executive.in_process')
+    parser.add_argument('--planner', choices=('haf', 'locomo', 'both'), default='locomo')
+    parser.add_argument('--objects', type=int, default=3)
+    parser.add_argument('--object-set', default='')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--max-attempts', type=int, default=0)
+    parser.add_argument('--log-dir', default='bin_picking_runs')
+    parser.add_argument('--baseline-as', choices=('haf', 'locomo'), default=None,
+                        help='serve this planner with the geometric baseline core')
+    args = parser.parse_args(argv)
+    from bin_picking.robot_driver.sim_cell import load_cell_settings, SimCell
+    settings = load_executive_settings()
+    with SimCell(load_cell_settings()) as cell:
+        cell.reset(args.seed, args.objects, args.object_set or None)
+
+        def show(values: Dict) -> None:
+            print(f'[feedback] attempt {values["attempt"]} {values["planner"] or "-"} '
+                  f'{values["outcome"]}: {values["reason"]} | {values["object_name"] or "?"} '
+                  f'| seen left {values["objects_seen_left"]} | {values["elapsed"]:.1f} s',
+                  flush=True)
+        result = run_in_process(cell, RunRequest.from_goal(settings, args.planner,
+                                                           max_attempts=args.max_attempts),
+                                Path(args.log_dir), settings, show,
+                                {args.baseline_as: 'baseline'} if args.baseline_as else None)
+    print(format_summary_text(result.summary))
+    return 0 if result.summary.basket_emptied else 1
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
