@@ -15,6 +15,7 @@ the next motion starts. World frame, metres, seconds. No rclpy.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
@@ -227,13 +228,28 @@ class EmptyBasketLoop:
         started = self._clock()
         results: List[PlanResult] = []
         down: Dict[str, str] = {}
-        for planner in wanted:
+        if len(wanted) > 1:   # separate processes: ask them at the same time
+            with ThreadPoolExecutor(max_workers=len(wanted)) as pool:
+                futures = [pool.submit(self._plan, planner, perception) for planner in wanted]
+                outcomes = []
+                for future in futures:
+                    try:
+                        outcomes.append(future.result())
+                    except PlannerUnavailable as error:
+                        outcomes.append(error)
+        else:
+            outcomes = []
             try:
-                results.append(self._plan(planner, perception))
+                outcomes.append(self._plan(wanted[0], perception))
             except PlannerUnavailable as error:
-                down[planner] = str(error)
-                self._event('planner_unavailable', f'planner {planner} is unavailable: {error}',
-                            planner)
+                outcomes.append(error)
+        for planner, outcome in zip(wanted, outcomes):
+            if isinstance(outcome, PlannerUnavailable):
+                down[planner] = str(outcome)
+                self._event('planner_unavailable',
+                            f'planner {planner} is unavailable: {outcome}', planner)
+            else:
+                results.append(outcome)
         if down and request.allow_fallback:
             for planner in SINGLE_PLANNERS:
                 if planner in wanted or results:

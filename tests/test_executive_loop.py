@@ -349,3 +349,19 @@ def test_bad_goal_values_are_refused():
     assert filled.max_attempts == 3
     assert filled.max_consecutive_failures == settings.max_consecutive_failures
     assert replace(filled, planner='haf').planner == 'haf'
+
+
+def test_both_planners_are_asked_at_the_same_time(tmp_path):
+    import time as time_module
+    world = ToyWorld(1, seed=13)
+
+    def slow_plan(planner, perception):
+        time_module.sleep(0.3)
+        return world.plan(planner, perception)
+
+    loop, _ = make_loop(world, tmp_path, plan=slow_plan)
+    result = loop.run(request(planner='both'))
+    assert result.stop_reason == 'emptied'
+    record = loop.attempt_records[0]
+    assert 0.3 <= record['timings']['plan'] < 0.55
+    assert set(record['timings']['planner_core']) == {'haf', 'locomo'}
