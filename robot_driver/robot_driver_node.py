@@ -1,0 +1,167 @@
+"""ROS 2 node ``robot_driver``: the simulated bin-picking cell behind four services.
+
+Services (all in the node's namespace):
+- ``~/reset_scene`` (ResetScene): new pile from a seed, with optional overrides;
+- ``~/capture`` (Capture): render the camera(s); the world-frame cloud is returned and also
+  published on ``~/points`` (PointCloud2) with ``~/camera_info`` (CameraInfo);
+- ``~/execute_grasp`` (ExecuteGrasp): pre-grasp, approach, close, lift, hold, verdict;
+- ``~/scene_state`` (SceneState): ground truth, for evaluation only.
+
+Thin node: parameters come from ``config/robot_driver.yaml`` through ``declare_settings``;
+all the work happens in :mod:`bin_picking.robot_driver.sim_cell`. Bad requests are answered
+with ``success=false`` and a message; the scene is left as it was.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, PointCloud2
+
+from bin_picking.node_support import guarded_service, spin_node
+from bin_picking.ros_conversions import basket_to_msg, make_header, matrix_to_pose
+from bin_picking.ros_conversions import matrix_to_pose_stamped, msg_to_basket, pose_to_matrix
+from bin_picking.ros_conversions import xyz_to_cloud
+from bin_picking.ros_parameters import declare_settings
+from bin_picking.robot_driver.sim_cell import CaptureResult, CellSettings, NODE_NAME, SimCell
+from bin_picking_interfaces.msg import Basket, ObjectState
+from bin_picking_interfaces.srv import Capture, ExecuteGrasp, ResetScene, SceneState
+
+OPTICAL_FRAME = 'camera_optical_frame'
+
+
+def camera_info_of(capture: CaptureResult, header) -> CameraInfo:
+    """sensor_msgs/CameraInfo of the primary camera (pinhole, no distortion)."""
+    k = capture.intrinsics
+    info = CameraInfo(header=header, width=capture.width, height=capture.height,
+                      distortion_model='plumb_bob')
+    info.d = [0.0] * 5
+    info.k = [float(v) for v in k.reshape(-1)]
+    info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    info.p = [float(k[0, 0]), 0.0, float(k[0, 2]), 0.0, 0.0, float(k[1, 1]), float(k[1, 2]),
+              0.0, 0.0, 0.0, 1.0, 0.0]
+    return info
+
+
+class RobotDriverNode(Node):
+    """The simulated cell as a ROS 2 node (see the module docstring)."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__(NODE_NAME, **node_kwargs)
+        self.settings: CellSettings = declare_settings(self, CellSettings)
+        self.cell = SimCell(self.settings)
+        names = self.cell.reset(seed=0)
+        latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
+                             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+        self.points_publisher = self.create_publisher(PointCloud2, '~/points', latched)
+        self.info_publisher = self.create_publisher(CameraInfo, '~/camera_info', latched)
+        self.create_service(ResetScene, '~/reset_scene',
+                            guarded_service(self, 'reset_scene')(self.reset_scene))
+        self.create_service(Capture, '~/capture', guarded_service(self, 'capture')(self.capture))
+        self.create_service(ExecuteGrasp, '~/execute_grasp',
+                            guarded_service(self, 'execute_grasp')(self.execute_grasp))
+        self.create_service(SceneState, '~/scene_state',
+                            guarded_service(self, 'scene_state')(self.scene_state))
+        mode = 'floating hand' if self.settings.floating_hand else 'KUKA iiwa'
+        self.get_logger().info(
+            f'simulated cell ready ({mode}, {self.cell.hand.name} hand, '
+            f'{self.settings.camera_profile} camera, {len(names)} objects, seed 0)')
+
+    def _header(self, frame_id: str = ''):
+        return make_header(frame_id or self.settings.frame_id, self.get_clock().now().to_msg())
+
+    # --- services ------------------------------------------------------------------------
+    def reset_scene(self, request: ResetScene.Request, response: ResetScene.Response
+                    ) -> ResetScene.Response:
+        """New scene: ``table_top`` true forces the table-top mode; false keeps the
+        parameter. Negative object_count / empty strings mean the parameters' values."""
+        if request.object_count == 0:
+            raise ValueError('object_count 0: a scene needs at least one object '
+                             '(negative = the driver parameter)')
+        count = None if request.object_count < 0 else int(request.object_count)
+        basket = msg_to_basket(request.basket) if request.override_basket else None
+        if basket is not None and request.basket.header.frame_id not in (
+                '', self.settings.frame_id):
+            raise ValueError(f'basket must be given in the {self.settings.frame_id!r} frame, '
+                             f'not {request.basket.header.frame_id!r}')
+        camera_pose = pose_to_matrix(request.camera_pose) if request.override_camera_pose \
+            else None
+        started = time.perf_counter()
+        names = self.cell.reset(seed=int(request.seed), object_count=count,
+                                object_set=request.object_set or None, basket=basket,
+                                table_top=True if request.table_top else None,
+                                camera_profile=request.camera_profile or None,
+                                camera_pose=camera_pose)
+        response.settle_time = time.perf_counter() - started
+        response.object_names = names
+        response.success = True
+        response.message = (f'{len(names)} objects settled in {response.settle_time:.2f} s '
+                            f'(seed {request.seed})')
+        self.get_logger().info('reset_scene: ' + response.message)
+        return response
+
+    def capture(self, request: Capture.Request, response: Capture.Response
+                ) -> Capture.Response:
+        """Render, return the world-frame cloud and publish it with the camera info."""
+        capture = self.cell.capture(request.camera)
+        header = self._header()
+        response.cloud = xyz_to_cloud(capture.points, header)
+        response.camera_info = camera_info_of(capture, self._header(OPTICAL_FRAME))
+        response.camera_pose = matrix_to_pose_stamped(capture.camera_pose, header)
+        self.points_publisher.publish(response.cloud)
+        self.info_publisher.publish(response.camera_info)
+        response.success = True
+        response.message = (f'{len(capture.points)} points from '
+                            f'{", ".join(capture.camera_names)}')
+        return response
+
+    def execute_grasp(self, request: ExecuteGrasp.Request, response: ExecuteGrasp.Response
+                      ) -> ExecuteGrasp.Response:
+        """Execute (or with check_only, only check) one grasp given in the world frame."""
+        response.outcome = ExecuteGrasp.Request.OUTCOME_INVALID_REQUEST  # until it is valid
+        frame = request.grasp_pose.header.frame_id
+        if frame not in ('', self.settings.frame_id):
+            raise ValueError(f'grasp pose must be in the {self.settings.frame_id!r} frame, '
+                             f'not {frame!r} (the driver has no TF)')
+        pose = pose_to_matrix(request.grasp_pose.pose)
+        outcome = self.cell.execute_grasp(pose, float(request.opening_width),
+                                          float(request.pre_grasp_distance) or None,
+                                          bool(request.check_only))
+        response.success = True
+        response.outcome = outcome.outcome
+        response.reachable = outcome.reachable
+        response.held_objects = list(outcome.held_objects)
+        response.execution_time = float(outcome.duration)
+        response.message = outcome.message
+        self.get_logger().info(f'execute_grasp: {outcome.outcome}: {outcome.message} '
+                               f'({outcome.duration:.2f} s)')
+        return response
+
+    def scene_state(self, request: SceneState.Request, response: SceneState.Response
+                    ) -> SceneState.Response:
+        """Ground truth of the scene (evaluation only)."""
+        state = self.cell.scene_state()
+        response.objects = [ObjectState(name=o.name, id=int(o.body_id),
+                                        pose=matrix_to_pose(o.pose), in_basket=bool(o.in_basket))
+                            for o in state.objects]
+        response.objects_in_basket = int(state.objects_in_basket)
+        response.objects_removed = int(state.objects_removed)
+        response.table_top = bool(state.table_top)
+        response.basket = (basket_to_msg(state.basket, self._header()) if state.basket is not None
+                           else Basket(header=self._header(), pose=matrix_to_pose(np.eye(4))))
+        response.success = True
+        response.message = (f'{state.objects_in_basket} of {len(state.objects)} objects in the '
+                            f'basket, {state.objects_removed} removed')
+        return response
+
+    def destroy_node(self) -> None:
+        """Close the simulation, then the node."""
+        self.cell.close()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    """Entry point of the ``robot_driver`` executable."""
+    return spin_node(RobotDriverNode, args)
