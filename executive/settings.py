@@ -50,7 +50,7 @@ class ExecutiveSettings:
     driver_timeout: float = setting('reply timeout of capture and scene state, s', 0.5, 600.0)
     execute_timeout: float = setting('reply timeout of one grasp execution, s', 1.0, 600.0)
     detect_timeout: float = setting('reply timeout of the basket detector, s', 0.5, 600.0)
-    planner_timeout: float = setting('reply timeout of a planner, s', 0.5, 600.0)
+    planner_timeout: float = setting('reply timeout of a planner, s', 0.01, 600.0)
     # --- planning request ------------------------------------------------------------------
     max_grasps: int = setting('grasps asked of each planner (0 = its own setting)', 0, 1000)
     max_tilt: float = setting('largest approach tilt from straight down asked of the '
