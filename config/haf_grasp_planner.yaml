@@ -29,6 +29,7 @@ haf_grasp_planner:
     min_pad_overlap: 0.01           # m
     closing_margin: 0.002           # m
     tilt_penalty: 0.1               # per rad
+    width_bonus: 0.2                # x (1 - closed width / opening)
     nms_distance: 0.02              # m
     nms_angle_deg: 20.0
     max_grasps: 10

@@ -38,8 +38,8 @@ BAR_LENGTH = 0.05  # m, bar of a vertex whose neighbours all are grasps (eq. 6 m
 class HafGraspPlannerNode(Node):
     """The HAF planner as a service (see the module docstring)."""
 
-    def __init__(self) -> None:
-        super().__init__(NODE_NAME)
+    def __init__(self, **node_options) -> None:
+        super().__init__(NODE_NAME, **node_options)
         self.settings = declare_settings(self, HafSettings)
         self.planner = HafPlanner(self.settings)
         self.marker_publisher = self.create_publisher(MarkerArray, '~/markers', 1)

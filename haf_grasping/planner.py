@@ -13,13 +13,15 @@ Pipeline for one request (all lengths in metres, angles in radians, poses in the
 3. evaluate the HA-Features through the integral image at every grid vertex inside the search
    region that has something under its centre, and classify them with the SVM (``svm``): the
    grasp classification grid (GCG, Fig. 7);
-4. weight every positive vertex by its positive neighbours (eq. 6, Table I); the weight, minus
-   a small tilt penalty, is the grasp score;
+4. weight every positive vertex by its positive neighbours (eq. 6, Table I); the weight
+   (normalised to [0, 1]), minus a small tilt penalty, ranks the vertices;
 5. best first, turn vertices into grasp poses: the TCP goes ``grasp_depth`` below the top of
    what lies between the fingers, raised until the fingertips clear the heights under both
    finger footprints and the palm clears everything under it; then the observed points are
-   checked against the open finger and palm boxes, the closing width is measured, and nearby
-   duplicates are suppressed. Grasp poses are transformed back to the cloud frame.
+   checked against the open finger and palm boxes and the closing width is measured. The
+   final score adds ``width_bonus`` x (1 - closed width / opening), which prefers closing
+   across an object's narrow side among equally weighted grasps; nearby duplicates are
+   suppressed. Grasp poses are transformed back to the cloud frame.
 """
 from __future__ import annotations
 
@@ -101,6 +103,8 @@ class HafSettings:
     closing_margin: float = setting('m, added to the measured object width when closing',
                                     0.0, 0.02)
     tilt_penalty: float = setting('score subtracted per rad of tilt', 0.0, 10.0)
+    width_bonus: float = setting('score added x (1 - closed width / opening): prefer grasps '
+                                 'closing across the narrow side', 0.0, 10.0)
     nms_distance: float = setting('m, grasps closer than this to a better one are dropped',
                                   0.0, 0.2)
     nms_angle_deg: float = setting('deg, ... if their orientations differ by less', 0.0, 180.0)
@@ -547,8 +551,8 @@ class HafPlanner(HafGeometry):
             return []
         table = np.concatenate(entries)
         table = table[np.argsort(-table[:, 0], kind='stable')]
-        accepted: List[GraspCandidate] = []
-        cos_limit = math.cos(math.radians(settings.nms_angle_deg))
+        refined: List[GraspCandidate] = []
+        pool = max(5 * max_grasps, 20)
         for score, index, position in table[:settings.max_refined]:
             grid = grids[int(index)]
             vi, vj = int(grid.vertex_i[int(position)]), int(grid.vertex_j[int(position)])
@@ -556,22 +560,31 @@ class HafPlanner(HafGeometry):
             if height is None:
                 continue
             pose = self._pose_of(grid, vi, vj, height[0])
-            if any(np.linalg.norm(pose[:3, 3] - g.pose[:3, 3]) < settings.nms_distance
-                   and _same_grasp_axes(pose, g.pose, cos_limit) for g in accepted):
-                continue
             closed = self.check_and_close(pose, points, opening)
             if closed is None:
                 continue
             width = closed[0]
             finger_points = np.stack([pose[:3, 3] - width / 2 * pose[:3, 1],
                                       pose[:3, 3] + width / 2 * pose[:3, 1]])
-            accepted.append(GraspCandidate(
-                pose=pose, opening_width=opening, score=float(score), planner='haf',
+            final = float(score) + settings.width_bonus * (1.0 - width / opening)
+            refined.append(GraspCandidate(
+                pose=pose, opening_width=opening, score=final, planner='haf',
                 finger_points=finger_points, roll=float(grid.roll), tilt=float(grid.tilt),
                 details={'svm_decision': float(grid.decision[int(position)]),
                          'neighbour_weight': float(grid.weight[int(position)]),
+                         'classification_score': float(score),
                          'closed_width': width, 'object_top_g': height[1],
                          'grid_index': int(index), 'vertex': (vi, vj), 'cell_size': cell}))
+            if len(refined) >= pool:
+                break
+        refined.sort(key=lambda g: -g.score)
+        accepted: List[GraspCandidate] = []
+        cos_limit = math.cos(math.radians(settings.nms_angle_deg))
+        for grasp in refined:
+            if any(np.linalg.norm(grasp.position - g.position) < settings.nms_distance
+                   and _same_grasp_axes(grasp.pose, g.pose, cos_limit) for g in accepted):
+                continue
+            accepted.append(grasp)
             if len(accepted) >= max_grasps:
                 break
         return accepted

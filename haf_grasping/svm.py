@@ -12,6 +12,7 @@ scikit-learn's ``SVC.decision_function`` for classes (0, 1).
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -124,7 +125,11 @@ class HafModel:
 
 
 def default_model_path() -> Path:
-    """The model shipped in the package (haf_grasping/data/haf_model.npz)."""
+    """The model shipped in the package (haf_grasping/data/haf_model.npz), unless the
+    environment variable BIN_PICKING_HAF_MODEL names another file."""
+    override = os.environ.get('BIN_PICKING_HAF_MODEL')
+    if override:
+        return Path(override)
     return Path(__file__).resolve().parent / 'data' / 'haf_model.npz'
 
 
