@@ -440,19 +440,28 @@ class _NotABasket(Exception):
 
 
 def _side_edges(local: np.ndarray, half_outer: np.ndarray, band: float, step: float = 0.01
-                ) -> Tuple[np.ndarray, np.ndarray, int]:
-    """Outer edge of each side from rim-layer points (basket-aligned ``local``, z = height
-    above the rim plane): per ``step`` bin along a side the outermost point, then per side the
-    Theil-Sen slope of the edge and its 99th percentile outward coordinate. Returns (edges
-    (4,) outward distances
-    for +x, -x, +y, -y (NaN when unseen), slopes (4,) d(out)/d(along), sides seen)."""
+                ) -> Tuple[np.ndarray, float, int]:
+    """Outer rim edge of each side from rim-layer points (basket-aligned ``local``, z = height
+    above the rim plane).
+
+    Per side: the outermost point of every ``step`` bin along it and the Theil-Sen slope of
+    those; the yaw correction is the median over the sides (a side mostly hidden by objects
+    has a wrong slope of its own). The edge is then the 99th percentile of the outward
+    coordinates of all the side's rim points, corrected for that common turn (depth sensors
+    lose edge pixels, so the median of the per-bin maxima would sit inside the edge).
+    Returns (edges (4,) outward distances for +x, -x, +y, -y (NaN when unseen), turn (rad,
+    counter-clockwise), number of sides seen).
+    """
     x, y = local[:, 0], local[:, 1]
     edges = np.full(4, np.nan)
-    slopes = np.full(4, np.nan)
+    turns = np.full(4, np.nan)
     half_l, half_w = half_outer
     sides = ((x, y, half_l, half_w), (-x, y, half_l, half_w),
              (y, x, half_w, half_l), (-y, x, half_w, half_l))
-    seen = 0
+    # an edge turned by d (counter-clockwise) has the slope -d on the +x and -y sides and +d
+    # on the -x and +y sides
+    turn_sign = np.array([-1.0, 1.0, 1.0, -1.0])
+    selections = [None] * 4
     for side, (out, along, half_across, half_along) in enumerate(sides):
         usable = half_along - CORNER_GAP
         chosen = (out > half_across - band) & (np.abs(along) < usable)
@@ -468,14 +477,17 @@ def _side_edges(local: np.ndarray, half_outer: np.ndarray, band: float, step: fl
         centres = (np.flatnonzero(filled) + 0.5) * step - usable
         values = outermost[filled]
         slope = theil_sen_slope(centres, values) if values.size >= 6 else 0.0
-        slopes[side] = slope
-        # the edge: a high percentile of the slope-corrected outward coordinates of all the
-        # side's rim points (edge pixels are lost by depth sensors, so not the median of the
-        # per-bin maxima, which sits inside the edge)
-        corrected = out[chosen] - slope * along[chosen]
+        turns[side] = turn_sign[side] * np.arctan(slope)
+        selections[side] = chosen
+    seen = int(np.isfinite(turns).sum())
+    turn = float(np.nanmedian(turns)) if seen else 0.0
+    for side, (out, along, _, _) in enumerate(sides):
+        if selections[side] is None:
+            continue
+        chosen = selections[side]
+        corrected = out[chosen] - turn_sign[side] * np.tan(turn) * along[chosen]
         edges[side] = float(np.percentile(corrected, 99.0))
-        seen += 1
-    return edges, slopes, seen
+    return edges, turn, seen
 
 
 def _fit_candidate(points: np.ndarray, support: Plane, component_uv: np.ndarray,
@@ -511,15 +523,10 @@ def _fit_candidate(points: np.ndarray, support: Plane, component_uv: np.ndarray,
         origin = rim_point
         local = to_frame(points, origin, rotation)
         rim_layer = local[np.abs(local[:, 2]) < 0.006]
-        edges, slopes, seen = _side_edges(rim_layer, half, band)
+        edges, turn, seen = _side_edges(rim_layer, half, band)
         if seen < 3:
             raise _NotABasket(f'the rim is seen on only {seen} sides')
         sides_seen = np.isfinite(edges)
-        # yaw correction: an edge turned by d (counter-clockwise) has the slope -d on the +x
-        # and -y sides and +d on the -x and +y sides
-        turns = np.array([-np.arctan(slopes[0]), np.arctan(slopes[1]),
-                          np.arctan(slopes[2]), -np.arctan(slopes[3])])
-        turn = float(np.nanmedian(turns))
         for axis, (plus, minus) in enumerate(((0, 1), (2, 3))):
             if np.isnan(edges[plus]):
                 edges[plus] = 2 * half[axis] - edges[minus]

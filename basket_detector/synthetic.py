@@ -42,17 +42,18 @@ class SyntheticScene:
 
 def random_basket(rng: np.random.Generator, max_tilt: float = np.radians(10.0),
                   inner_length: Optional[float] = None, inner_width: Optional[float] = None,
-                  wall_height: Optional[float] = None, wall_thickness: Optional[float] = None
-                  ) -> BasketModel:
-    """A basket of random (or given) size with any yaw and a tilt up to ``max_tilt`` rad,
-    resting with the lowest corner of its floor on the world floor (z = 0)."""
+                  wall_height: Optional[float] = None, wall_thickness: Optional[float] = None,
+                  tilt: Optional[float] = None) -> BasketModel:
+    """A basket of random (or given) size with any yaw and a tilt up to ``max_tilt`` rad
+    (or exactly ``tilt``), resting with the lowest corner of its floor on the world floor
+    (z = 0)."""
     length = inner_length if inner_length is not None else rng.uniform(0.30, 0.50)
     width = inner_width if inner_width is not None else rng.uniform(0.20, length - 0.04)
     height = wall_height if wall_height is not None else rng.uniform(0.08, 0.16)
     thickness = wall_thickness if wall_thickness is not None else rng.uniform(0.006, 0.02)
     axis_angle = rng.uniform(0, 2 * np.pi)
     tilt_axis = np.array([np.cos(axis_angle), np.sin(axis_angle), 0.0])
-    tilt = rng.uniform(0.0, max_tilt)
+    tilt = rng.uniform(0.0, max_tilt) if tilt is None else tilt
     rotation = rotation_about_axis(tilt_axis, tilt) @ rot_z(rng.uniform(0, 2 * np.pi))
     centre = np.array([rng.uniform(0.45, 0.65), rng.uniform(-0.1, 0.1), 0.0])
     basket = BasketModel(make_transform(rotation, centre), length, width, height, thickness)
