@@ -23,7 +23,7 @@ locomo_grasp_planner:
     pre_grasp_distance: 0.07
     check_approach_sweep: true
     collision_voxel: 0.004
-    palm_sample_spacing: 0.008
+    palm_sample_spacing: 0.016
     num_hypotheses: 300
     max_grasps: 10
     nms_distance: 0.01
@@ -32,3 +32,5 @@ locomo_grasp_planner:
     viewpoint_relative: true
     free_space_reach: 0.07
     min_neighbours: 5
+    complete_hidden_walls: true
+    wall_min_step: 0.01

@@ -46,51 +46,66 @@ def inscribed_spheres(centre: Sequence[float], half_extents: Sequence[float]
 
 
 class DistanceGrid:
-    """Distance (m) from each cube of a voxel grid to the nearest cube holding a point.
+    """Nearest observed point for every cube of a voxel grid: distance queries by one gather.
 
-    Built once per plan with ``scipy.ndimage.distance_transform_edt``; a query is one array
-    gather. Distances are between cube centres, so they are exact to about one cube
-    diagonal; callers that need exact answers re-check the final result on the raw points.
-    Queries outside the grid clip to its border, which holds no point.
+    Built once per plan: the points' cubes, the centroid of the points in each, and (with
+    ``scipy.ndimage.distance_transform_edt``'s feature transform) for every cube the centroid
+    of the nearest occupied cube. A query returns the exact distance from the query point to
+    that centroid: within about half a cube diagonal of the true nearest-point distance
+    (callers that need exact answers re-check their final result on the raw points).
+    Queries outside the grid are clipped to its border cubes.
     """
 
     def __init__(self, points: np.ndarray, voxel_size: float, lower: np.ndarray,
-                 upper: np.ndarray, max_cells: int = 40_000_000):
+                 upper: np.ndarray, max_cells: int = 16_000_000):
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if voxel_size <= 0:
             raise ValueError('distance grid voxel size must be positive')
+        lower = np.asarray(lower, dtype=np.float64)
+        upper = np.maximum(np.asarray(upper, dtype=np.float64), lower)
         self.voxel_size = float(voxel_size)
-        self.origin = np.asarray(lower, dtype=np.float64) - voxel_size
-        dims = np.floor((np.asarray(upper) + voxel_size - self.origin) / voxel_size
-                        ).astype(int) + 1
+        self.origin = lower
+        dims = np.floor((upper - lower) / voxel_size).astype(int) + 1
         if int(np.prod(dims)) > max_cells:
-            raise ValueError(f'the planning volume {np.round(np.asarray(upper) - lower, 2)} m '
+            raise ValueError(f'the planning volume {np.round(upper - lower, 2).tolist()} m '
                              f'would need {int(np.prod(dims))} cubes of '
                              f'{voxel_size * 1000:.1f} mm; use a search region')
         self.dims = dims
-        empty = np.ones(tuple(dims), dtype=bool)
-        index = np.floor((points - self.origin) / voxel_size).astype(np.intp)
-        inside = np.all((index >= 1) & (index < dims - 1), axis=1)
-        index = index[inside]
-        empty[index[:, 0], index[:, 1], index[:, 2]] = False
-        if empty.all():
-            self.distance = np.full(int(np.prod(dims)), np.inf, dtype=np.float32)
-        else:
-            self.distance = ndimage.distance_transform_edt(
-                empty, sampling=voxel_size).astype(np.float32).ravel()
         self._scale = np.float32(1.0 / voxel_size)
         self._origin32 = self.origin.astype(np.float32)
-        self._high = (dims - 1).astype(np.int32)
         self._strides = np.array([dims[1] * dims[2], dims[2], 1], dtype=np.int64)
+        self._strides_f32 = self._strides.astype(np.float32)    # exact below 2**24 cubes
+        self._high = (dims - 1).astype(np.float32)
+        index = np.floor((points - lower) / voxel_size).astype(np.int64)
+        inside = np.all((index >= 0) & (index < dims), axis=1)
+        cells = int(np.prod(dims))
+        if not inside.any():
+            self.nearest = np.full((cells, 3), np.float32(1e6), dtype=np.float32)
+            return
+        flat = index[inside] @ self._strides
+        count = np.bincount(flat, minlength=cells).astype(np.float64)
+        occupied = count > 0
+        centroid = np.zeros((cells, 3))
+        for axis in range(3):
+            centroid[:, axis] = np.bincount(flat, weights=points[inside, axis], minlength=cells)
+        centroid[occupied] /= count[occupied, None]
+        feature = ndimage.distance_transform_edt(
+            ~occupied.reshape(tuple(dims)), return_distances=False, return_indices=True)
+        nearest_cell = np.ravel_multi_index(tuple(feature.reshape(3, -1)), tuple(dims))
+        self.nearest = centroid[nearest_cell].astype(np.float32)
+
+    def squared_distance(self, points: np.ndarray) -> np.ndarray:
+        """Squared distance (float32, m^2) to the nearest observed point at points (..., 3)."""
+        scaled = (points - self._origin32) * self._scale
+        np.clip(scaled, 0, self._high, out=scaled)
+        np.floor(scaled, out=scaled)
+        flat = (scaled @ self._strides_f32).astype(np.int64)
+        gap = self.nearest[flat] - points
+        return np.einsum('...i,...i->...', gap, gap)
 
     def query(self, points: np.ndarray) -> np.ndarray:
-        """Distance (float32, m) to the nearest observed cube at points (..., 3)."""
-        scaled = (points - self._origin32) * self._scale
-        flat = (scaled[..., 0].astype(np.int64) * self._strides[0]
-                + scaled[..., 1].astype(np.int64) * self._strides[1]
-                + scaled[..., 2].astype(np.int64))
-        np.clip(flat, 0, self.distance.size - 1, out=flat)
-        return self.distance[flat]
+        """Distance (float32, m) to the nearest observed point at points (..., 3)."""
+        return np.sqrt(self.squared_distance(points))
 
 
 def spheres_clear(grid: DistanceGrid, rotations: np.ndarray, translations: np.ndarray,
@@ -105,7 +120,7 @@ def spheres_clear(grid: DistanceGrid, rotations: np.ndarray, translations: np.nd
         count = rot.shape[0]
         world = (centres @ rot.reshape(count * 3, 3).T).reshape(centres.shape[0], count, 3)
         world += translations[start:start + chunk].astype(np.float32)[None, :, :]
-        clear[start:start + count] = grid.query(world).min(axis=0) > radius
+        clear[start:start + count] = grid.squared_distance(world).min(axis=0) > radius ** 2
     return clear
 
 

@@ -36,6 +36,7 @@ from bin_picking.grasp import GraspCandidate, PlanningError
 from bin_picking.hand_geometry import HandGeometry, OrientedBox, hand_profile
 from bin_picking.settings import load_settings, setting
 
+from .completion import hidden_walls
 from .contact import expected_points_on_pad, finger_model, finger_pose_probabilities
 from .contact import locomo_probability
 from .features import compute_features, tangent_bases, voxel_downsample
@@ -108,6 +109,10 @@ class LocomoSettings:
                                       '(complete/stitched clouds; 0: viewpoint only)',
                                       0.0, 0.5)
     min_neighbours: int = setting('points in the normal ball for a valid normal', 3, 1000)
+    complete_hidden_walls: bool = setting('add the side walls a height map implies below '
+                                          'observed tops (single views; needs z up)')
+    wall_min_step: float = setting('m, height step between neighbouring cells that makes a '
+                                   'hidden wall', 0.001, 0.5)
 
 
 def default_settings(**overrides) -> LocomoSettings:
@@ -220,8 +225,16 @@ class LocomoPlanner:
         reach = stroke + 2 * s.rho
         near = in_region if request.search_region is None else \
             request.search_region.contains(raw, margin=reach)
-        grid_points = raw
-        voxels, counts = voxel_downsample(raw[near], s.voxel_size)
+        solid = raw
+        if s.complete_hidden_walls:
+            walls = hidden_walls(raw, s.voxel_size, s.wall_min_step)
+            stats['wall_points'] = int(walls.shape[0])
+            if walls.shape[0]:
+                solid = np.vstack([raw, walls])
+                near = np.concatenate([near, request.search_region.contains(walls, reach)
+                                       if request.search_region is not None
+                                       else np.ones(walls.shape[0], dtype=bool)])
+        voxels, counts = voxel_downsample(solid[near], s.voxel_size)
         expected_patch = self.finger.area / s.voxel_size ** 2
         stats['input_points'] = int(raw.shape[0])
         stats['voxels'] = int(voxels.shape[0])
@@ -269,7 +282,7 @@ class LocomoPlanner:
 
         # 5. collisions -------------------------------------------------------------------
         tick = time.perf_counter()
-        free = self._collision_free(hypotheses, grid_points, stroke, request.basket,
+        free = self._collision_free(hypotheses, solid, stroke, request.basket,
                                     started, budget, stats)
         times['collision'] = time.perf_counter() - tick
         if free.size == 0:
@@ -280,7 +293,7 @@ class LocomoPlanner:
 
         # 6. refine the returned grasps on the raw points ----------------------------------
         tick = time.perf_counter()
-        grasps = self._refine(hypotheses, free, features, raw, stroke, approach, max_grasps)
+        grasps = self._refine(hypotheses, free, features, solid, stroke, approach, max_grasps)
         times['refine'] = time.perf_counter() - tick
         times['total'] = time.perf_counter() - started
         if not grasps:
@@ -522,9 +535,10 @@ class LocomoPlanner:
         sweep = s.pre_grasp_distance if s.check_approach_sweep else 0.0
         reach = float(np.linalg.norm([hand.palm_width, hand.palm_depth,
                                       hand.finger_length + hand.palm_height + sweep]))
-        lower = hyp.centre.min(axis=0) - reach
-        upper = hyp.centre.max(axis=0) + reach
-        nearby = cloud[np.all((cloud >= lower) & (cloud <= upper), axis=1)]
+        margin = 0.05    # beyond the largest sphere radius: farther points never matter
+        lower = np.maximum(hyp.centre.min(axis=0) - reach, cloud.min(axis=0) - margin)
+        upper = np.minimum(hyp.centre.max(axis=0) + reach, cloud.max(axis=0) + margin)
+        nearby = cloud[np.all((cloud >= lower - margin) & (cloud <= upper + margin), axis=1)]
         grid = DistanceGrid(nearby, s.collision_voxel, lower, upper)
         boxes = self._hand_boxes(0.0, sweep)
         palm_centres, palm_radius = sphere_cover(boxes[0][0], boxes[0][1],
@@ -606,10 +620,20 @@ class LocomoPlanner:
         reach = float(np.linalg.norm([hand.finger_width / 2, stroke / 2
                                       + hand.finger_thickness, hand.finger_length]))
         grasps: List[GraspCandidate] = []
+        kept_centres: List[np.ndarray] = []
+        kept_approaches: List[np.ndarray] = []
+        cos_similar = np.cos(np.radians(20.0))
         for h in free:
             if len(grasps) >= max_grasps:
                 break
             rotation, centre = hyp.rotation[h], hyp.centre[h]
+            if s.nms_distance > 0 and kept_centres:
+                # non-maximum suppression before the (costlier) exact check
+                close = np.linalg.norm(np.asarray(kept_centres) - centre, axis=1) \
+                    < s.nms_distance
+                similar = np.asarray(kept_approaches) @ rotation[:, 2] > cos_similar
+                if np.any(close & similar):
+                    continue
             nearby = raw[tree.query_ball_point(centre, reach)]
             local = (nearby - centre) @ rotation
             opening = min(hyp.width[h] + 2 * s.finger_clearance, stroke)
@@ -634,8 +658,8 @@ class LocomoPlanner:
             pose = np.eye(4)
             pose[:3, :3] = rotation
             pose[:3, 3] = centre
-            if self._suppressed(pose, grasps):
-                continue
+            kept_centres.append(hyp.centre[h])
+            kept_approaches.append(rotation[:, 2])
             finger_points = np.stack([centre - width / 2 * rotation[:, 1],
                                       centre + width / 2 * rotation[:, 1]])
             first, second = hyp.first[h], hyp.second[h]
@@ -654,16 +678,6 @@ class LocomoPlanner:
                          'contact_normals': [features.normals[first].tolist(),
                                              features.normals[second].tolist()]}))
         return grasps
-
-    def _suppressed(self, pose: np.ndarray, grasps: List[GraspCandidate]) -> bool:
-        distance = self.settings.nms_distance
-        if distance <= 0:
-            return False
-        for grasp in grasps:
-            if np.linalg.norm(grasp.position - pose[:3, 3]) < distance \
-                    and grasp.approach @ pose[:3, 2] > np.cos(np.radians(20)):
-                return True
-        return False
 
     def _no_grasp_message(self, features, reason: str) -> str:
         """``reason``, plus what the cloud looked like when that is the likely cause."""

@@ -1,0 +1,102 @@
+"""Single-view completion: the hidden side walls of a 2.5-D (height-map) view of the scene.
+
+Pure numpy/scipy, no ROS. The cloud's frame must have z up (gravity along -z), as the
+PlanGrasps service specifies.
+
+LoCoMo pairs two observed contacts whose normals oppose; the paper stitched six views so
+both sides of an object were seen. A single camera above a table or basket sees the top of
+an object and at most the sides facing it, so most opposite contacts are missing. Under the
+same assumption as a height map (HAF), everything below an observed top surface down to
+surroundings is solid: wherever the height drops by more than ``min_step`` between
+neighbouring cells, a vertical wall of points is added at the cell border, from the lower
+height up to the higher one. Cells nobody observed (shadows, holes) take the lowest height
+seen within ``floor_window`` cells around. Where the top cell also holds points in the lower
+half of the step, the camera saw that wall and nothing is added. The added points are used
+like observed ones for features, pairing and collision checks (they make the collision check
+more cautious, never less).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+
+def height_map(points: np.ndarray, cell: float):
+    """Max and min z per (x, y) cell: (max (nx, ny), min (nx, ny), origin (2,)), NaN where
+    no point falls."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    origin = points[:, :2].min(axis=0)
+    index = np.floor((points[:, :2] - origin) / cell).astype(np.intp)
+    dims = index.max(axis=0) + 1
+    flat = index[:, 0] * dims[1] + index[:, 1]
+    order = np.lexsort((points[:, 2], flat))
+    flat_sorted = flat[order]
+    z_sorted = points[order, 2]
+    first = np.r_[True, flat_sorted[1:] != flat_sorted[:-1]]
+    last = np.r_[flat_sorted[1:] != flat_sorted[:-1], True]
+    highest = np.full(int(dims[0] * dims[1]), np.nan)
+    lowest = np.full(int(dims[0] * dims[1]), np.nan)
+    highest[flat_sorted[last]] = z_sorted[last]
+    lowest[flat_sorted[first]] = z_sorted[first]
+    return highest.reshape(tuple(dims)), lowest.reshape(tuple(dims)), origin
+
+
+def hidden_walls(points: np.ndarray, cell: float, min_step: float = 0.01,
+                 floor_window: int = 15, max_points: int = 400_000) -> np.ndarray:
+    """Points (M, 3) on the vertical walls a height map of ``points`` implies (z up, m).
+
+    ``cell``: grid size and the vertical spacing of the wall points (m). Walls are added
+    between 4-neighbour cells whose heights differ by more than ``min_step`` m.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if points.shape[0] < 3:
+        return np.zeros((0, 3))
+    heights, lowest, origin = height_map(points, cell)
+    empty = np.isnan(heights)
+    if empty.all():
+        return np.zeros((0, 3))
+    floor = ndimage.minimum_filter(np.where(empty, np.inf, heights), size=floor_window,
+                                   mode='nearest')
+    filled = np.where(empty, floor, heights)
+    walls = []
+    budget = max_points
+    for axis in (0, 1):
+        high = filled
+        low = np.roll(filled, -1, axis=axis)
+        valid = np.ones_like(filled, dtype=bool)
+        if axis == 0:
+            valid[-1, :] = False
+        else:
+            valid[:, -1] = False
+        valid &= np.isfinite(high) & np.isfinite(low)
+        for top, bottom, sign in ((high, low, 1.0), (low, high, -1.0)):
+            # a wall where ``top`` (this cell, or its +axis neighbour for sign -1) stands
+            # above its neighbour; only observed tops make walls
+            observed = ~empty if sign > 0 else ~np.roll(empty, -1, axis=axis)
+            top_lowest = lowest if sign > 0 else np.roll(lowest, -1, axis=axis)
+            step = np.zeros_like(filled)
+            usable = valid & observed
+            step[usable] = top[usable] - bottom[usable]
+            # a wall the camera saw has points low in the top cell: nothing to add there
+            seen = usable & (top_lowest < bottom + 0.5 * step)
+            step[seen] = 0.0
+            ix, iy = np.nonzero(step > min_step)
+            if ix.size == 0:
+                continue
+            counts = np.floor(step[ix, iy] / cell).astype(np.intp) + 1
+            total = int(counts.sum())
+            if total > budget:
+                break
+            budget -= total
+            cell_x = np.repeat(ix, counts)
+            cell_y = np.repeat(iy, counts)
+            level = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+            z = np.repeat(bottom[ix, iy], counts) + level * cell
+            x = origin[0] + (cell_x + 0.5) * cell
+            y = origin[1] + (cell_y + 0.5) * cell
+            if axis == 0:
+                x = origin[0] + (cell_x + 1.0) * cell      # on the border between the cells
+            else:
+                y = origin[1] + (cell_y + 1.0) * cell
+            walls.append(np.column_stack([x, y, z]))
+    return np.concatenate(walls) if walls else np.zeros((0, 3))
