@@ -21,6 +21,7 @@ haf_grasp_planner:
     support_from_lowest_point: false
     min_points: 30
     min_object_height: 0.01         # m
+    prefilter_feasible: true        # SVM only where the hand can go down geometrically
     # classification and selection
     svm_threshold: 0.0
     svm_precision: float32

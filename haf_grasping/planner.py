@@ -36,7 +36,7 @@ from scipy.ndimage import correlate
 from bin_picking.basket_model import BasketModel
 from bin_picking.grasp import GraspCandidate, PlanningError
 from bin_picking.hand_geometry import HandGeometry, hand_profile
-from bin_picking.haf_grasping.features import HALF_WINDOW, WINDOW
+from bin_picking.haf_grasping.features import HALF_WINDOW, WINDOW, extract_windows
 from bin_picking.haf_grasping.height_grid import HeightGrid, integral_image, make_height_grid
 from bin_picking.haf_grasping.svm import HafModel, default_model_path
 from bin_picking.settings import load_settings, setting
@@ -91,6 +91,8 @@ class HafSettings:
     min_points: int = setting('fewest cloud points in the search region', 1, 100000)
     min_object_height: float = setting('m, a grasp centre needs this much above the support',
                                        0.0, 0.2)
+    prefilter_feasible: bool = setting('classify only vertices where the hand can go down '
+                                       '(HafGeometry.feasible_windows)')
     svm_threshold: float = setting('SVM decision value above which a vertex is a grasp',
                                    -10.0, 10.0)
     svm_precision: str = setting('BLAS precision of the SVM decision function',
@@ -284,6 +286,43 @@ class HafGeometry:
         j1 = min(ny, vj + int(math.ceil(y_high / cell - 1e-9)))
         return slice(i0, max(i1, i0 + 1)), slice(j0, max(j1, j0 + 1))
 
+    def window_footprints(self, opening: float, cell: float) -> Dict[str, Tuple[slice, slice]]:
+        """Cell slices, in HAF window coordinates (centre vertex at (7, 7)), of the column
+        between the fingers, the two finger footprints and the palm footprint."""
+        hand = self.hand
+        fw, half_open, thick = hand.finger_width / 2, opening / 2, hand.finger_thickness
+
+        def span(low: float, high: float) -> slice:
+            start = max(0, HALF_WINDOW + int(math.floor(low / cell + 1e-9)))
+            stop = min(WINDOW, HALF_WINDOW + int(math.ceil(high / cell - 1e-9)))
+            return slice(start, max(stop, start + 1))
+        across = span(-fw, fw)
+        return {'centre': (across, span(-half_open, half_open)),
+                'finger_pos': (across, span(half_open, half_open + thick)),
+                'finger_neg': (across, span(-half_open - thick, -half_open)),
+                'palm': (span(-hand.palm_width / 2, hand.palm_width / 2),
+                         span(-hand.palm_depth / 2, hand.palm_depth / 2))}
+
+    def feasible_windows(self, windows: np.ndarray, opening: float, cell: float) -> np.ndarray:
+        """Mask of height windows (n, 14, 14; m above a flat support) where the hand can go
+        down: something between the fingers, and the fingertips reach ``min_pad_overlap``
+        below its top while clearing both finger footprints and keeping the palm above
+        everything (the rule of :meth:`grasp_height`, read from the window alone)."""
+        settings, hand = self.settings, self.hand
+        regions = self.window_footprints(opening, cell)
+
+        def top(name: str) -> np.ndarray:
+            rows, cols = regions[name]
+            return windows[:, rows, cols].max(axis=(1, 2))
+        centre = top('centre')
+        fingers = np.maximum(top('finger_pos'), top('finger_neg'))
+        fingertip = np.maximum.reduce([
+            centre - settings.grasp_depth - hand.pad_length / 2,
+            fingers + settings.clearance, np.full(len(windows), settings.clearance),
+            top('palm') + settings.clearance - hand.finger_length])
+        return (centre >= settings.min_object_height) & \
+            (fingertip <= centre - settings.min_pad_overlap)
+
     def grasp_height(self, grid: RollGrid, vi: int, vj: int,
                      opening: float) -> Optional[Tuple[float, float]]:
         """z_G of the TCP for a grasp at vertex (vi, vj), and the object top; None when the
@@ -470,8 +509,8 @@ class HafPlanner(HafGeometry):
                     break
                 world_r_g = grid_frame_rotation(base_rotation, roll, tilt)
                 roll_grid = self._classify(obstacle, centre, world_r_g, region_size, cell,
-                                           support_point, support_normal, base_rotation,
-                                           timings, roll, tilt)
+                                           opening, support_point, support_normal,
+                                           base_rotation, timings, roll, tilt)
                 if roll_grid is not None:
                     grids.append(roll_grid)
             if truncated:
@@ -501,7 +540,7 @@ class HafPlanner(HafGeometry):
             z = self.settings.support_z
         return np.array([0.0, 0.0, z]), np.array([0.0, 0.0, 1.0])
 
-    def _classify(self, points, pivot, world_r_g, region_size, cell, support_point,
+    def _classify(self, points, pivot, world_r_g, region_size, cell, opening, support_point,
                   support_normal, base_rotation, timings, roll, tilt) -> Optional[RollGrid]:
         started = time.perf_counter()
         built = self.build_grid(points, pivot, world_r_g, region_size, cell, support_point,
@@ -515,6 +554,10 @@ class HafPlanner(HafGeometry):
                                            heights[vi, vj - 1], heights[vi, vj]])
         occupied = centre_height >= self.settings.min_object_height
         vi, vj = vi[occupied], vj[occupied]
+        if self.settings.prefilter_feasible and len(vi):
+            # the SVM only decides where the hand can geometrically go down at all
+            feasible = self.feasible_windows(extract_windows(heights, vi, vj), opening, cell)
+            vi, vj = vi[feasible], vj[feasible]
         accumulated = integral_image(heights)
         timings['grids'] += time.perf_counter() - started
         started = time.perf_counter()

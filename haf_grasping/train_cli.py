@@ -49,6 +49,9 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--train-on', choices=('all', 'stable'), default='all',
                         help='stable: train only on windows whose label does not flip when '
                              'the grasp moves by one cell (the held-out test reports both)')
+    parser.add_argument('--all-candidates', action='store_true',
+                        help='also train on windows the planner never classifies (where the '
+                             'hand cannot go down: HafGeometry.feasible_windows)')
     parser.add_argument('--quiet', action='store_true', help='no progress bars')
 
 
@@ -67,6 +70,21 @@ def run(args: argparse.Namespace) -> int:
         scenes = data['scenes'].astype(np.int64)
         stable = data['stable'].astype(bool) if 'stable' in data else np.ones(len(labels), bool)
         dataset_metadata = json.loads(str(data['metadata']))
+    from bin_picking.haf_grasping.planner import HafGeometry, load_haf_settings
+    geometry = HafGeometry(load_haf_settings(hand_profile=dataset_metadata.get('hand',
+                                                                               'sensorhand')))
+    opening = geometry.opening_for(0.0)
+    feasible = geometry.feasible_windows(windows, opening, geometry.cell_size_for(opening))
+    prefilter = {'feasible_fraction': float(feasible.mean()),
+                 'positives_lost': int(((labels == 1) & ~feasible).sum()),
+                 'negatives_removed': int(((labels == 0) & ~feasible).sum()),
+                 'applied': not args.all_candidates}
+    print(f'haf-train: geometric prefilter keeps {feasible.mean():.1%} of the windows '
+          f'({prefilter["positives_lost"]} positives lost, {prefilter["negatives_removed"]} '
+          f'negatives removed)', flush=True)
+    if not args.all_candidates:
+        windows, labels, scenes = windows[feasible], labels[feasible], scenes[feasible]
+        stable = stable[feasible]
     if len(np.unique(labels)) < 2:
         print('haf-train: the dataset needs positives and negatives', file=sys.stderr)
         return 2
@@ -139,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
     positives = test_y == 1
     model.metadata = {
         'command': 'bin-picking haf-train ' + ' '.join(sys.argv[2:]),
-        'seed': args.seed, 'trained_on': args.train_on,
+        'seed': args.seed, 'trained_on': args.train_on, 'geometric_prefilter': prefilter,
         'dataset': {'path': str(args.dataset), 'command': dataset_metadata.get('command'),
                     'seed': dataset_metadata.get('seed'),
                     'scenes': int(len(unique_scenes)), 'hand': dataset_metadata.get('hand'),
