@@ -28,16 +28,25 @@ def _urdf_path() -> str:
     return pybullet_data.getDataPath() + '/kuka_iiwa/model.urdf'
 
 
+def make_twin(pb, table_height: float) -> Tuple[int, int]:
+    """A private DIRECT client holding only the arm, for IK: (client id, body id)."""
+    client = pb.connect(pb.DIRECT)
+    body = pb.loadURDF(_urdf_path(), [0.0, 0.0, table_height], useFixedBase=True,
+                       physicsClientId=client)
+    return client, body
+
+
 class IiwaArm:
     """The arm body in the cell's client plus its IK twin."""
 
-    def __init__(self, pb, client: int, hand_body, settings):
+    def __init__(self, pb, client: int, hand_body, settings,
+                 twin: Optional[Tuple[int, int]] = None):
         self.pb, self.client, self.hand_body, self.settings = pb, client, hand_body, settings
         base = [0.0, 0.0, settings.table_height]
         self.body = pb.loadURDF(_urdf_path(), base, useFixedBase=True, physicsClientId=client)
-        self.twin_client = pb.connect(pb.DIRECT)
-        self.twin = pb.loadURDF(_urdf_path(), base, useFixedBase=True,
-                                physicsClientId=self.twin_client)
+        if twin is None:
+            twin = make_twin(pb, settings.table_height)
+        self.twin_client, self.twin = twin
         infos = [pb.getJointInfo(self.body, j, physicsClientId=client)
                  for j in range(JOINT_COUNT)]
         self.lower = np.array([info[8] for info in infos])
@@ -72,8 +81,8 @@ class IiwaArm:
         self.path: List[np.ndarray] = []
 
     def close(self) -> None:
-        """Disconnect the IK twin."""
-        if self.twin_client is not None:
+        """Disconnect the IK twin (when the arm owns it; a shared twin is kept)."""
+        if self.twin_client is not None and not getattr(self, 'shared_twin', False):
             try:
                 self.pb.disconnect(physicsClientId=self.twin_client)
             except Exception:  # already gone

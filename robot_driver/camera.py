@@ -120,52 +120,63 @@ def render(client: int, world_T_optical: np.ndarray, width: int, height: int,
     return depth.astype(np.float32), body_ids
 
 
+def _jitter_offsets(rng: np.random.Generator, sigma: float, shape) -> np.ndarray:
+    """Integer pixel offsets distributed as round(N(0, sigma)) (int32 array of ``shape``)."""
+    if sigma <= 0.5:
+        # round(N) is in {-1, 0, 1} but for ~1e-6 of the draws: one uniform per pixel
+        from math import erf, sqrt
+        p_one = 0.5 * (1.0 - erf(0.5 / (sigma * sqrt(2.0))))
+        u = rng.random(size=shape, dtype=np.float32)
+        return (u > 1.0 - p_one).astype(np.int32) - (u < p_one).astype(np.int32)
+    return np.rint(rng.normal(0.0, sigma, size=shape)).astype(np.int32)
+
+
 def apply_noise(depth: np.ndarray, profile: CameraProfile, focal: float,
                 rng: np.random.Generator) -> np.ndarray:
     """The depth image (H, W) m as the sensor would return it (NaN = no return).
 
     Order: lateral jitter (resampling at a jittered neighbour), holes at depth edges,
-    projector shadow, disparity quantisation, axial noise, dropout. Pure numpy.
+    projector shadow, disparity quantisation, axial noise, dropout. Pure numpy, O(H W).
     """
     height, width = depth.shape
-    ideal = np.where(np.isfinite(depth), depth, np.inf).astype(np.float32)
-    out = ideal.copy()
+    ideal = np.where(np.isfinite(depth), depth, np.float32(profile.far * 2)).astype(np.float32)
     if profile.lateral_sigma > 0:
-        shift_u = np.rint(rng.normal(0.0, profile.lateral_sigma, size=depth.shape)).astype(int)
-        shift_v = np.rint(rng.normal(0.0, profile.lateral_sigma, size=depth.shape)).astype(int)
-        rows = np.clip(np.arange(height)[:, None] + shift_v, 0, height - 1)
-        cols = np.clip(np.arange(width)[None, :] + shift_u, 0, width - 1)
-        out = ideal[rows, cols]
-    hole = ~np.isfinite(out) | (out < profile.near) | (out > profile.far)
+        rows = np.arange(height, dtype=np.int32)[:, None] \
+            + _jitter_offsets(rng, profile.lateral_sigma, depth.shape)
+        cols = np.arange(width, dtype=np.int32)[None, :] \
+            + _jitter_offsets(rng, profile.lateral_sigma, depth.shape)
+        np.clip(rows, 0, height - 1, out=rows)
+        np.clip(cols, 0, width - 1, out=cols)
+        z = np.take(ideal.reshape(-1), rows * width + cols)
+    else:
+        z = ideal.copy()
+    hole = (z < profile.near) | (z > profile.far)
     # depth discontinuities: any 4-neighbour differs by more than edge_jump
-    jump = np.zeros(depth.shape, dtype=bool)
-    finite_ideal = np.where(np.isfinite(ideal), ideal, profile.far * 2)
-    dv = np.abs(np.diff(finite_ideal, axis=0)) > profile.edge_jump
-    du = np.abs(np.diff(finite_ideal, axis=1)) > profile.edge_jump
-    jump[1:, :] |= dv
-    jump[:-1, :] |= dv
-    jump[:, 1:] |= du
-    jump[:, :-1] |= du
-    hole |= jump
+    dv = np.abs(np.diff(ideal, axis=0)) > profile.edge_jump
+    du = np.abs(np.diff(ideal, axis=1)) > profile.edge_jump
+    hole[1:, :] |= dv
+    hole[:-1, :] |= dv
+    hole[:, 1:] |= du
+    hole[:, :-1] |= du
     if profile.shadow and profile.baseline > 0:
-        # the projector sits at -x of the camera: a pixel is shadowed when a pixel s columns
-        # to its left is closer by a disparity of at least s pixels
-        disparity = focal * profile.baseline / finite_ideal
-        max_shift = int(np.ceil(np.nanmax(disparity) - np.nanmin(disparity)))
-        max_shift = min(max_shift, 24)
-        for shift in range(1, max_shift + 1):
-            shadow = disparity[:, :-shift] - disparity[:, shift:] >= shift
-            hole[:, shift:] |= shadow
-    z = out
+        # projector at -x of the camera: pixel u is in shadow when some pixel u - s (s >= 1)
+        # is closer by a disparity of at least s px, i.e. d[u-s] + (u-s) >= d[u] + u:
+        # a running maximum of d + u along each row decides it exactly
+        ramp = focal * profile.baseline / ideal + np.arange(width, dtype=np.float32)
+        running = np.maximum.accumulate(ramp, axis=1)
+        hole[:, 1:] |= running[:, :-1] >= ramp[:, 1:]
     if profile.disparity_step > 0:
-        disparity = focal * profile.baseline / np.where(np.isfinite(z), z, 1.0)
-        disparity = np.rint(disparity / profile.disparity_step) * profile.disparity_step
-        z = focal * profile.baseline / np.maximum(disparity, 1e-6)
-    sigma = profile.axial_sigma + profile.axial_sigma_quadratic * (z - 0.4) ** 2
-    z = z + rng.normal(0.0, 1.0, size=z.shape).astype(np.float32) * sigma
+        scale = np.float32(focal * profile.baseline)
+        disparity = np.rint(scale / z / profile.disparity_step) * np.float32(
+            profile.disparity_step)
+        z = scale / np.maximum(disparity, np.float32(1e-6))
+    sigma = np.float32(profile.axial_sigma) \
+        + np.float32(profile.axial_sigma_quadratic) * (z - np.float32(0.4)) ** 2
+    z = z + rng.standard_normal(size=z.shape, dtype=np.float32) * sigma
     if profile.dropout > 0:
-        hole |= rng.random(size=z.shape) < profile.dropout
-    return np.where(hole, np.nan, z).astype(np.float32)
+        hole |= rng.random(size=z.shape, dtype=np.float32) < profile.dropout
+    z[hole] = np.nan
+    return z.astype(np.float32, copy=False)
 
 
 def depth_to_points(depth: np.ndarray, k: np.ndarray, world_T_optical: np.ndarray
@@ -178,11 +189,12 @@ def depth_to_points(depth: np.ndarray, k: np.ndarray, world_T_optical: np.ndarra
     height, width = depth.shape
     flat = depth.reshape(-1)
     index = np.flatnonzero(np.isfinite(flat))
-    z = flat[index].astype(np.float64)
-    x = ((index % width) - k[0, 2]) * (z / k[0, 0])
-    y = ((index // width) - k[1, 2]) * (z / k[1, 1])
+    z = flat[index].astype(np.float32)
+    x = ((index % width).astype(np.float32) - np.float32(k[0, 2])) * (z / np.float32(k[0, 0]))
+    y = ((index // width).astype(np.float32) - np.float32(k[1, 2])) * (z / np.float32(k[1, 1]))
     # element-wise rather than a (N, 3) @ (3, 3) product: BLAS threads fight the renderer's
-    rotation, origin = np.asarray(world_T_optical[:3, :3]), world_T_optical[:3, 3]
+    rotation = np.asarray(world_T_optical[:3, :3], dtype=np.float32)
+    origin = np.asarray(world_T_optical[:3, 3], dtype=np.float32)
     world = np.empty((len(index), 3), dtype=np.float32)
     for row in range(3):
         world[:, row] = rotation[row, 0] * x + rotation[row, 1] * y + rotation[row, 2] * z \

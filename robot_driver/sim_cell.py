@@ -230,6 +230,7 @@ class SimCell:
         self.objects: Dict[int, str] = {}
         self.removed: Dict[int, bool] = {}
         self.arm = None
+        self._ik_twin: Optional[Tuple[int, int]] = None
         self._build_world(self.settings.table_top, basket_of(self.settings))
 
     # --- context manager ----------------------------------------------------------------
@@ -242,8 +243,12 @@ class SimCell:
     def close(self) -> None:
         """Disconnect from pybullet (idempotent)."""
         if self.client is not None and self.client >= 0:
-            if self.arm is not None:
-                self.arm.close()
+            if self._ik_twin is not None:
+                try:
+                    self.pb.disconnect(physicsClientId=self._ik_twin[0])
+                except Exception:  # already disconnected
+                    pass
+                self._ik_twin = None
             try:
                 self.pb.disconnect(physicsClientId=self.client)
             except Exception:  # already disconnected
@@ -328,10 +333,11 @@ class SimCell:
                 self.arm.close()
             self.arm = None
         else:
-            from bin_picking.robot_driver.arm import IiwaArm
-            if self.arm is not None:
-                self.arm.close()
-            self.arm = IiwaArm(pb, c, self.hand_body, s)
+            from bin_picking.robot_driver.arm import IiwaArm, make_twin
+            if self._ik_twin is None:      # kept across resets: IK never touches the scene
+                self._ik_twin = make_twin(pb, s.table_height)
+            self.arm = IiwaArm(pb, c, self.hand_body, s, twin=self._ik_twin)
+            self.arm.shared_twin = True
             self.body_names[self.arm.body] = 'arm'
         self.robot_bodies = {self.hand_body.body} | ({self.arm.body} if self.arm else set())
         self.objects = {}
