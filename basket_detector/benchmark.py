@@ -10,6 +10,10 @@ dimensions, ``CaptureResult.point_body_ids`` for the object points kept and the 
 removed. ``--synthetic`` uses the pure-numpy ray-cast scenes of
 ``bin_picking.basket_detector.synthetic`` instead (no pybullet; they also hold 0 objects).
 
+Times: ``time_s`` is the wall time of ``detect_basket``, ``cpu_time_s`` the CPU time of this
+process during it (the two differ when other processes share the cores; the JSON records
+the load average).
+
 Errors: position = distance between the fitted and true inner floor centres; yaw = angle
 between the x axes (modulo the basket's 180 degree symmetry); tilt = angle between the z
 axes; dimension = largest absolute error of inner length, width, wall height and wall
@@ -257,7 +261,7 @@ def summarise(records: List[dict]) -> dict:
     errors = {}
     for key in ('position_error_m', 'yaw_error_deg', 'tilt_error_deg', 'dimension_error_m',
                 'inner_length_error_m', 'inner_width_error_m', 'wall_height_error_m',
-                'wall_thickness_error_m', 'time_s'):
+                'wall_thickness_error_m', 'time_s', 'cpu_time_s'):
         errors[key] = percentiles([r.get(key, float('inf')) for r in records])
     for key in POINT_BOUNDS:
         errors[key] = low_percentiles([r.get(key, 0.0) for r in records])
@@ -268,6 +272,7 @@ def summarise(records: List[dict]) -> dict:
     for key, bound in POINT_BOUNDS.items():
         within[key] = float(np.mean([not (r.get(key, 0.0) < bound) for r in records]))
     within['time_s'] = float(np.mean([r['time_s'] < TIME_BOUND_S for r in records]))
+    within['cpu_time_s'] = float(np.mean([r['cpu_time_s'] < TIME_BOUND_S for r in records]))
     within['pose_and_dimensions'] = float(np.mean(
         [all(r.get(k, np.inf) < b for k, b in BOUNDS.items()) for r in records]))
     summary['fraction_within_bounds'] = within
@@ -294,13 +299,15 @@ def run_scene(scenes, seed: int, base: BasketDetectorSettings, known: bool) -> d
     record: Dict[str, Any] = {'seed': seed, 'objects': scene['objects'],
                               'rim_objects': scene['rim_objects'],
                               'points': int(scene['points'].shape[0])}
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     try:
         detection = detect_basket(scene['points'], settings)
     except ValueError as error:
-        record.update(success=False, message=str(error), time_s=time.perf_counter() - started)
+        record.update(success=False, message=str(error), time_s=time.perf_counter() - started,
+                      cpu_time_s=time.process_time() - cpu_started)
         return record
     record['time_s'] = time.perf_counter() - started
+    record['cpu_time_s'] = time.process_time() - cpu_started
     record.update(success=True, message=detection.message)
     record.update(scene_errors(truth, detection.basket))
     fractions = point_fractions(scene['points'], scene['is_object'], scene['is_basket'],

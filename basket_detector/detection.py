@@ -211,8 +211,8 @@ def _plane_basis(normal: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
 def _fit_plane(points: np.ndarray) -> Tuple[np.ndarray, float]:
     """Least-squares plane (unit normal with positive z, offset) through (N, 3) points."""
     centroid = points.mean(axis=0)
-    covariance = np.cov(points, rowvar=False)
-    normal = np.linalg.eigh(covariance)[1][:, 0]
+    centred = points - centroid
+    normal = np.linalg.eigh(centred.T @ centred)[1][:, 0]
     if normal[2] < 0:
         normal = -normal
     return normal, float(normal @ centroid)
@@ -245,31 +245,62 @@ def _ransac_height_plane(xy: np.ndarray, h: np.ndarray, threshold: float,
     return solution, inliers
 
 
-def _box_union_sdf(local: np.ndarray, length: float, width: float, height: float,
-                   thickness: float, floor: float) -> np.ndarray:
-    """Signed distance (m) of basket-frame points to the union of the floor and wall boxes."""
+def _basket_boxes(length: float, width: float, height: float, thickness: float,
+                  floor: float) -> tuple:
+    """(centre, half extents) of the floor, the +x wall and the +y wall (basket frame, m);
+    the -x and -y walls are their mirror images."""
     half_l, half_w = length / 2.0, width / 2.0
     wall_centre_z = (height - floor) / 2.0
     wall_half_z = (height + floor) / 2.0
-    boxes = (
+    return (
         ((0.0, 0.0, -floor / 2.0), (half_l + thickness, half_w + thickness, floor / 2.0)),
         ((half_l + thickness / 2.0, 0.0, wall_centre_z),
          (thickness / 2.0, half_w + thickness, wall_half_z)),
         ((0.0, half_w + thickness / 2.0, wall_centre_z),
          (half_l, thickness / 2.0, wall_half_z)),
     )
+
+
+def box_union_sdf(local: np.ndarray, length: float, width: float, height: float,
+                  thickness: float, floor: float, gradient: bool = False):
+    """Signed distance (m) of basket-frame points to the union of the floor and wall boxes;
+    with ``gradient`` also its (N, 3) gradient with respect to the points."""
     # the basket is symmetric: fold x and y onto the positive side (walls x_pos and y_pos)
     x, y, z = np.abs(local[:, 0]), np.abs(local[:, 1]), local[:, 2]
     best = None
-    for (cx, cy, cz), (hx, hy, hz) in boxes:
+    best_q = None
+    for (cx, cy, cz), (hx, hy, hz) in _basket_boxes(length, width, height, thickness, floor):
         qx = np.abs(x - cx) - hx
         qy = np.abs(y - cy) - hy
         qz = np.abs(z - cz) - hz
         outside = np.sqrt(np.maximum(qx, 0.0) ** 2 + np.maximum(qy, 0.0) ** 2
                           + np.maximum(qz, 0.0) ** 2)
         distance = outside + np.minimum(np.maximum(np.maximum(qx, qy), qz), 0.0)
-        best = distance if best is None else np.minimum(best, distance)
-    return best
+        if best is None:
+            best = distance
+            if gradient:
+                best_q = [qx, qy, qz, x - cx, y - cy, z - cz]
+            continue
+        closer = distance < best
+        best = np.where(closer, distance, best)
+        if gradient:
+            best_q = [np.where(closer, new, old) for new, old in
+                      zip((qx, qy, qz, x - cx, y - cy, z - cz), best_q)]
+    if not gradient:
+        return best
+    q = np.column_stack(best_q[:3])
+    offset_sign = np.sign(np.column_stack(best_q[3:]))
+    positive = np.maximum(q, 0.0)
+    length_out = np.linalg.norm(positive, axis=1)
+    outside = length_out > 1e-12
+    grad = np.zeros_like(q)
+    grad[outside] = positive[outside] / length_out[outside, None]
+    inside = ~outside
+    grad[inside, np.argmax(q[inside], axis=1)] = 1.0
+    grad *= offset_sign
+    grad[:, 0] *= np.where(local[:, 0] < 0, -1.0, 1.0)  # unfold
+    grad[:, 1] *= np.where(local[:, 1] < 0, -1.0, 1.0)
+    return best, grad
 
 
 def theil_sen_slope(x: np.ndarray, y: np.ndarray) -> float:
@@ -340,7 +371,8 @@ def find_support_planes(sample: np.ndarray, settings: BasketDetectorSettings
         for _ in range(3):
             if inliers.sum() < 3:
                 break
-            normal, offset = _fit_plane(sample[inliers])
+            chosen = np.flatnonzero(inliers)
+            normal, offset = _fit_plane(sample[chosen[::max(1, chosen.size // 5000)]])
             inliers = np.abs(dot_rows(sample, normal) - offset) < band
         tilt = np.arccos(np.clip(normal[2], -1.0, 1.0))
         if tilt > settings.max_support_tilt or inliers.sum() < needed:
@@ -561,15 +593,16 @@ def _estimate_floor_depth(local: np.ndarray, half_inner: np.ndarray, support: Pl
 
 def _refine(points_local: np.ndarray, dims: np.ndarray, half_outer: np.ndarray,
             sides_seen: np.ndarray, settings: BasketDetectorSettings, fit_dims: bool,
-            iterations: int = 15) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+            iterations: int = 12) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Robust Gauss-Newton (iteratively reweighted, Cauchy weights) of the pose and, with
     ``fit_dims``, the inner length, width, wall height and wall thickness.
 
     Residuals: the signed distance of every point (floor frame, m) to the floor and wall
     boxes, and for every side seen the gap between the model's outer face and the measured
     outer rim edge (``half_outer``; these fix the wall thickness, which the inner faces alone
-    cannot). ``dims`` = (L, W, H, t). Returns (rotation increment 3x3, translation increment,
-    dims (4,)).
+    cannot). ``dims`` = (L, W, H, t). Pose derivatives are analytic (SDF gradient), the
+    dimension derivatives forward differences. Returns (rotation 3x3, translation (3,), dims
+    (4,)) of the model in the frame of ``points_local``.
     """
     floor = settings.floor_thickness
     scale = settings.fit_scale
@@ -577,42 +610,53 @@ def _refine(points_local: np.ndarray, dims: np.ndarray, half_outer: np.ndarray,
     size = 10 if fit_dims else 6
     signs = np.array([1.0, -1.0, 1.0, -1.0])
     seen = np.flatnonzero(sides_seen)
+    rotation, translation = np.eye(3), np.zeros(3)
+    dims = np.asarray(dims, dtype=float).copy()
+    step = 1e-4
 
-    def unpack(params: np.ndarray):
-        angle = float(np.linalg.norm(params[3:6]))
-        rotation = rotation_about_axis(params[3:6], angle) if angle > 1e-12 else np.eye(3)
-        current = dims + params[6:10] if fit_dims else dims
-        return rotation, params[:3], current
-
-    def residuals(params: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        rotation, translation, (length, width, height, thickness) = unpack(params)
-        local = to_frame(points_local, translation, rotation)
-        on_points = _box_union_sdf(local, length, width, height, thickness, floor)
+    def edge_residuals(translation: np.ndarray, current: np.ndarray) -> np.ndarray:
+        length, width, _, thickness = current
         outer = np.array([length, length, width, width]) / 2.0 + thickness
         shift = np.array([translation[0], translation[0], translation[1], translation[1]])
-        on_edges = (outer + signs * shift - np.repeat(half_outer, 2))[seen]
-        return on_points, on_edges
+        return (outer + signs * shift - np.repeat(half_outer, 2))[seen]
 
-    params = np.zeros(size)
-    step = 1e-4
     for _ in range(iterations):
-        on_points, on_edges = residuals(params)
+        local = to_frame(points_local, translation, rotation)
+        on_points, grad = box_union_sdf(local, *dims, floor, gradient=True)
+        on_edges = edge_residuals(translation, dims)
+        jacobian = np.zeros((on_points.size + on_edges.size, size))
+        count = on_points.size
+        # local' = R(w)^T (local - dt): d/d(dt) = -grad, d/dw = grad x local
+        jacobian[:count, 0:3] = -grad
+        jacobian[:count, 3:6] = np.cross(grad, local)
+        # edges: the translation moves in the model frame, dt maps through the rotation
+        for column in range(3):
+            jacobian[count:, column] = (edge_residuals(translation + step * rotation[:, column],
+                                                       dims) - on_edges) / step
+        if fit_dims:
+            for index in range(4):
+                shifted = dims.copy()
+                shifted[index] += step
+                jacobian[:count, 6 + index] = (box_union_sdf(local, *shifted, floor)
+                                               - on_points) / step
+                jacobian[count:, 6 + index] = (edge_residuals(translation, shifted)
+                                               - on_edges) / step
         weights = np.concatenate([1.0 / (1.0 + (on_points / scale) ** 2),
                                   edge_weight / (1.0 + (on_edges / 0.005) ** 2)])
         current = np.concatenate([on_points, on_edges])
-        jacobian = np.empty((current.size, size))
-        for index in range(size):
-            shifted = params.copy()
-            shifted[index] += step
-            jacobian[:, index] = (np.concatenate(residuals(shifted)) - current) / step
         weighted = jacobian * weights[:, None]
         normal = jacobian.T @ weighted
         normal += 1e-3 * np.diag(np.diag(normal)) + 1e-9 * np.eye(size)
         delta = -np.linalg.solve(normal, weighted.T @ current)
-        params = params + delta
-        if np.abs(delta).max() < 2e-5:
+        angle = float(np.linalg.norm(delta[3:6]))
+        turn = rotation_about_axis(delta[3:6], angle) if angle > 1e-12 else np.eye(3)
+        translation = translation + rotation @ delta[:3]
+        rotation = rotation @ turn
+        if fit_dims:
+            dims = dims + delta[6:10]
+        if np.abs(delta).max() < 5e-5:  # m and rad
             break
-    return unpack(params)
+    return rotation, translation, dims
 
 
 def _cavity_fraction(local: np.ndarray, half_inner: np.ndarray, cell: float,
@@ -698,8 +742,8 @@ def _complete_basket(sample: np.ndarray, support: Plane, candidate: _Candidate,
         dims = np.array([2 * half_inner[0], 2 * half_inner[1], depth])
     # basket frame: origin on the inner floor
     floor_local = local - np.array([0.0, 0.0, -depth])
-    sdf = _box_union_sdf(floor_local, dims[0], dims[1], dims[2], thickness,
-                         settings.floor_thickness)
+    sdf = box_union_sdf(floor_local, dims[0], dims[1], dims[2], thickness,
+                        settings.floor_thickness)
     near = np.abs(sdf) < 0.02
     fit_points = floor_local[near]
     if fit_points.shape[0] > settings.refine_points:
