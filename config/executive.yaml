@@ -26,6 +26,7 @@ executive:
     planner_timeout: 60.0
     max_grasps: 20
     max_tilt: -1.0
+    replan_captures: 2
     max_candidates: 20
     hand_profile: pg70
     pre_grasp_distance: 0.07

@@ -319,6 +319,7 @@ class EmptyBasketLoop:
                             max_consecutive_failures=request.max_consecutive_failures,
                             time_limit=request.time_limit, ground_truth=truth_start))
         objects_initial = 0
+        replans_left = self.settings.replan_captures
         try:
             perception = self._perception()
             objects_initial = perception.objects_seen
@@ -337,19 +338,29 @@ class EmptyBasketLoop:
                     break
                 candidates, plan_results, plan_time = self._plan_all(request, perception)
                 if not candidates:
-                    stop_reason = 'no_grasps'
                     message = 'the planners found no grasp: ' + '; '.join(
                         f'{r.planner}: {r.message or "nothing"}' for r in plan_results)
+                    self._event('no_grasp', message, request.planner)
+                    if replans_left > 0:      # a fresh capture may show what noise hid
+                        replans_left -= 1
+                        perception = self._perception()
+                        continue
+                    stop_reason = 'no_grasps'
                     break
                 if self._should_stop():
                     stop_reason, message = 'canceled', 'canceled before the next motion'
                     break
                 grasp, feasibility, check_info = self._choose(candidates, perception)
                 if grasp is None:
-                    stop_reason = 'no_grasps'
                     message = self._no_feasible_message(len(candidates), check_info)
                     self._event('no_feasible_grasp', message, request.planner, **check_info)
+                    if replans_left > 0:
+                        replans_left -= 1
+                        perception = self._perception()
+                        continue
+                    stop_reason = 'no_grasps'
                     break
+                replans_left = self.settings.replan_captures
                 if self._should_stop():
                     stop_reason, message = 'canceled', 'canceled before the next motion'
                     break

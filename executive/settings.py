@@ -55,6 +55,8 @@ class ExecutiveSettings:
     max_grasps: int = setting('grasps asked of each planner (0 = its own setting)', 0, 1000)
     max_tilt: float = setting('largest approach tilt from straight down asked of the '
                               'planners, rad (negative = their own setting)', -1.0, 1.6)
+    replan_captures: int = setting('fresh captures (and plans) before giving up when the '
+                                   'planners return nothing feasible', 0, 100)
     max_candidates: int = setting('hypotheses checked for feasibility per plan', 1, 1000)
     # --- feasibility -----------------------------------------------------------------------
     hand_profile: str = setting('hand geometry profile (bin_picking.hand_geometry); must be '

@@ -222,6 +222,25 @@ def test_no_grasps_stops_the_run(tmp_path):
     result = loop.run(request())
     assert result.stop_reason == 'no_grasps' and 'no grasp found' in result.message
     assert result.summary.grasp_attempts == 0
+    settings = load_executive_settings()
+    assert world.perceptions == 1 + settings.replan_captures   # fresh captures first
+
+
+def test_a_fresh_capture_is_tried_before_giving_up(tmp_path):
+    world = ToyWorld(2, seed=6)
+    calls = []
+
+    def flaky_plan(planner, perception):   # nothing on the first capture (noise, occlusion)
+        calls.append(world.perceptions)
+        if len(calls) == 1:
+            return PlanResult(planner, [], 0.0, 'no grasp found')
+        return world.plan(planner, perception)
+
+    loop, feedback = make_loop(world, tmp_path, plan=flaky_plan)
+    result = loop.run(request())
+    assert result.stop_reason == 'emptied'
+    assert calls[:2] == [1, 2]
+    assert feedback[0]['outcome'] == 'no_grasp'
 
 
 def test_cancel_stops_after_the_current_motion(tmp_path):
