@@ -120,12 +120,26 @@ class FeatureEvaluator:
                                or centres_j.max() > ny - HALF_WINDOW):
             raise ValueError('a feature window reaches outside the height grid')
         stride = accumulated.shape[1]
-        flat = accumulated.ravel()
-        base = ((centres_i - HALF_WINDOW) * stride + (centres_j - HALF_WINDOW))[:, None]
-        i0, j0, i1, j1 = (self.rectangles[:, k][None, :] for k in range(4))
-        sums = (flat[base + i1 * stride + j1] - flat[base + i0 * stride + j1]
-                - flat[base + i1 * stride + j0] + flat[base + i0 * stride + j0])
-        return sums.astype(np.float32) @ self.combination + self.offset
+        flat = np.ascontiguousarray(accumulated, dtype=np.float32).ravel()
+        corners = self._corner_offsets(stride)
+        base = ((centres_i - HALF_WINDOW) * stride + (centres_j - HALF_WINDOW)).astype(
+            np.int32)[:, None]
+        # AH(i1, j1) - AH(i0, j1) - AH(i1, j0) + AH(i0, j0): four look-ups per region
+        sums = flat[base + corners[0]]
+        sums -= flat[base + corners[1]]
+        sums -= flat[base + corners[2]]
+        sums += flat[base + corners[3]]
+        return sums @ self.combination + self.offset
+
+    def _corner_offsets(self, stride: int) -> np.ndarray:
+        """(4, U) int32 flat offsets of the corners (i1, j1), (i0, j1), (i1, j0), (i0, j0) of
+        every rectangle in an integral image with rows of ``stride`` values."""
+        if getattr(self, '_corner_stride', None) != stride:
+            i0, j0, i1, j1 = (self.rectangles[:, k] for k in range(4))
+            self._corners = np.stack([i1 * stride + j1, i0 * stride + j1, i1 * stride + j0,
+                                      i0 * stride + j0]).astype(np.int32)[:, None, :]
+            self._corner_stride = stride
+        return self._corners
 
     def evaluate_grid(self, heights: np.ndarray, centres_i: np.ndarray,
                       centres_j: np.ndarray) -> np.ndarray:

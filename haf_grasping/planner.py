@@ -32,6 +32,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 from scipy.ndimage import correlate
+from scipy.spatial import cKDTree
 
 from bin_picking.basket_model import BasketModel
 from bin_picking.grasp import GraspCandidate, PlanningError
@@ -97,6 +98,8 @@ class HafSettings:
                                    -10.0, 10.0)
     svm_precision: str = setting('BLAS precision of the SVM decision function',
                                  choices=('float32', 'float64'))
+    blas_threads: int = setting('BLAS threads while planning (0 = the library default); '
+                                '1 is fastest on a busy machine', 0, 64)
     grasp_depth: float = setting('m, TCP below the top of what lies between the fingers',
                                  0.0, 0.2)
     clearance: float = setting('m, fingertip/palm clearance above obstacles', 0.0, 0.05)
@@ -359,6 +362,12 @@ class HafGeometry:
         pose[:3, 3] = grid.pivot + grid.world_r_g @ np.array([xy[0], xy[1], tcp_z])
         return pose
 
+    def footprint_half_extents(self, opening: float) -> Tuple[float, float]:
+        """Half extents (m) along the grasp x and y of everything the hand covers."""
+        hand = self.hand
+        return (max(hand.palm_width, hand.finger_width) / 2,
+                max(hand.palm_depth / 2, opening / 2 + hand.finger_thickness))
+
     def check_and_close(self, pose: np.ndarray, points: np.ndarray,
                         opening: float) -> Optional[Tuple[float, str]]:
         """Closed width (m) of a grasp ``pose`` against the observed ``points``, or None.
@@ -368,8 +377,9 @@ class HafGeometry:
         """
         hand = self.hand
         local = (points - pose[:3, 3]) @ pose[:3, :3]
-        reach = max(hand.palm_width, hand.palm_depth, opening) + 2 * hand.finger_thickness
-        near = np.all(np.abs(local[:, :2]) <= reach, axis=1) & (local[:, 2] >= -0.5)
+        half_x, half_y = self.footprint_half_extents(opening)
+        near = (np.abs(local[:, 0]) <= half_x) & (np.abs(local[:, 1]) <= half_y) & \
+            (local[:, 2] >= -0.5)
         local = local[near]
         fw = hand.finger_width / 2
         z_tip, z_palm = hand.fingertip_z, hand.palm_face_z
@@ -452,6 +462,13 @@ class HafPlanner(HafGeometry):
 
     def plan(self, request: PlanRequest) -> PlanResult:
         """Ranked grasps for ``request``; PlanningError (a ValueError) for unusable input."""
+        if self.settings.blas_threads > 0:
+            from threadpoolctl import threadpool_limits
+            with threadpool_limits(limits=self.settings.blas_threads, user_api='blas'):
+                return self._plan(request)
+        return self._plan(request)
+
+    def _plan(self, request: PlanRequest) -> PlanResult:
         settings = self.settings
         started = time.perf_counter()
         timings = {'prepare': 0.0, 'grids': 0.0, 'features': 0.0, 'svm': 0.0,
@@ -596,6 +613,8 @@ class HafPlanner(HafGeometry):
         table = table[np.argsort(-table[:, 0], kind='stable')]
         refined: List[GraspCandidate] = []
         pool = max(5 * max_grasps, 20)
+        tree = None
+        reach = float(np.hypot(*self.footprint_half_extents(opening))) + 1e-3
         for score, index, position in table[:settings.max_refined]:
             grid = grids[int(index)]
             vi, vj = int(grid.vertex_i[int(position)]), int(grid.vertex_j[int(position)])
@@ -603,7 +622,14 @@ class HafPlanner(HafGeometry):
             if height is None:
                 continue
             pose = self._pose_of(grid, vi, vj, height[0])
-            closed = self.check_and_close(pose, points, opening)
+            if pose[2, 2] < -1.0 + 1e-9:
+                # vertical approach: only points within the hand's footprint matter
+                if tree is None:
+                    tree = cKDTree(points[:, :2])
+                nearby = points[tree.query_ball_point(pose[:2, 3], reach)]
+            else:
+                nearby = points
+            closed = self.check_and_close(pose, nearby, opening)
             if closed is None:
                 continue
             width = closed[0]

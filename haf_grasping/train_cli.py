@@ -68,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         windows = data['windows'].astype(np.float32)
         labels = data['labels'].astype(np.int64)
         scenes = data['scenes'].astype(np.int64)
+        reasons = data['reasons'].astype(np.int64)
         stable = data['stable'].astype(bool) if 'stable' in data else np.ones(len(labels), bool)
         dataset_metadata = json.loads(str(data['metadata']))
     from bin_picking.haf_grasping.planner import HafGeometry, load_haf_settings
@@ -84,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
           f'negatives removed)', flush=True)
     if not args.all_candidates:
         windows, labels, scenes = windows[feasible], labels[feasible], scenes[feasible]
-        stable = stable[feasible]
+        stable, reasons = stable[feasible], reasons[feasible]
     if len(np.unique(labels)) < 2:
         print('haf-train: the dataset needs positives and negatives', file=sys.stderr)
         return 2
@@ -101,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
         train_w, train_y, train_g = train_w[keep], train_y[keep], train_g[keep]
     test_w, test_y = windows[is_test], labels[is_test]
     test_stable = stable[is_test]
+    test_reasons = reasons[is_test]
     test_aug_w, test_aug_y, _, _ = augment(test_w, test_y, scenes[is_test],
                                            np.random.default_rng(args.seed + 1),
                                            args.invert_fraction, 3)
@@ -144,6 +146,10 @@ def run(args: argparse.Namespace) -> int:
     test_x, test_sk, test_bacc = evaluate(test_w, test_y)
     _, _, test_aug_bacc = evaluate(test_aug_w, test_aug_y)
     test_stable_bacc = balanced_accuracy(test_y[test_stable], test_sk[test_stable] > 0)
+    from bin_picking.haf_grasping.dataset import REASONS
+    per_outcome = {name: {'count': int((test_reasons == k).sum()),
+                          'accuracy': float(np.mean((test_sk[test_reasons == k] > 0) == (k == 0)))}
+                   for k, name in enumerate(REASONS) if (test_reasons == k).any()}
     _, _, train_bacc = evaluate(train_w[:20000], train_y[:20000])
     model = model_from_sklearn(classifier, features, scale, offset)
     numpy64 = model.decision_function(test_x, dtype=np.float64)
@@ -172,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
             'balanced_accuracy_with_augmentations': test_aug_bacc,
             'balanced_accuracy_stable_labels': test_stable_bacc,
             'stable_label_count': int(test_stable.sum()),
+            'accuracy_per_labeller_outcome': per_outcome,
             'counts_with_augmentations': summarise(test_aug_y)},
         'features': {'count': len(features), 'kinds': kinds,
                      'candidates': {'random2': args.random_features,
