@@ -16,9 +16,10 @@ import pytest
 
 from bin_picking.basket_detector import synthetic
 from bin_picking.basket_detector.benchmark import point_fractions, scene_errors
-from bin_picking.basket_detector.detection import (BasketDetectorSettings, detect_basket,
-                                                   load_detector_settings, min_area_rectangle,
-                                                   object_mask_in_basket, to_frame)
+from bin_picking.basket_detector.detection import (BasketDetectorSettings, box_union_sdf,
+                                                   detect_basket, load_detector_settings,
+                                                   min_area_rectangle, object_mask_in_basket,
+                                                   to_frame)
 from bin_picking.basket_model import BasketModel
 from bin_picking.settings import SettingsError
 from bin_picking.transforms import make_transform, rot_z
@@ -236,6 +237,26 @@ def test_to_frame_matches_the_matrix_product():
     rotation = rot_z(0.4) @ np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]])
     origin = np.array([0.1, -0.2, 0.3])
     assert np.allclose(to_frame(points, origin, rotation), (points - origin) @ rotation)
+
+
+def test_box_union_sdf_values_and_gradient():
+    dims = (0.4, 0.3, 0.1, 0.01, 0.01)
+    points = np.array([[0.0, 0.0, 0.05],     # inside the basket, 5 cm above the floor
+                       [0.205, 0.0, 0.05],   # in the middle of the +x wall
+                       [0.0, -0.3, 0.05],    # 14 cm outside the -y wall
+                       [0.1, 0.1, 0.15]])    # 5 cm above and 5 cm in from the +y rim
+    distance = box_union_sdf(points, *dims)
+    assert distance == pytest.approx([0.05, -0.005, 0.14, np.hypot(0.05, 0.05)], abs=1e-9)
+    rng = np.random.default_rng(4)
+    points = rng.uniform([-0.3, -0.25, -0.05], [0.3, 0.25, 0.2], (400, 3))
+    distance, gradient = box_union_sdf(points, *dims, gradient=True)
+    step = 1e-6
+    for axis in range(3):
+        shifted = points.copy()
+        shifted[:, axis] += step
+        numeric = (box_union_sdf(shifted, *dims) - distance) / step
+        assert np.median(np.abs(numeric - gradient[:, axis])) < 1e-4
+        assert np.mean(np.abs(numeric - gradient[:, axis]) < 1e-3) > 0.97  # kinks aside
 
 
 def test_object_mask_keeps_tops_above_the_rim_next_to_the_walls():
