@@ -95,9 +95,21 @@ class PlannerAdapter:
 
 
 class BaselineAdapter(PlannerAdapter):
-    """The geometric baseline: top-down across the highest blob's short axis."""
+    """The geometric baseline: top-down across the highest blob's short axis.
+
+    Its opening margin (added to the blob's short extent) is scaled to the hand: 15 % of
+    the stroke, at most the baseline's default 2 cm (10 mm for the 68 mm PG70), so a 5 cm
+    cube still fits the PG70.
+    """
 
     name = 'baseline'
+
+    def __init__(self, hand: HandGeometry) -> None:
+        super().__init__(hand)
+        from bin_picking.baseline_grasping import BaselineSettings
+        default = BaselineSettings()
+        self.settings = BaselineSettings(
+            opening_margin=min(default.opening_margin, 0.15 * hand.max_opening))
 
     def _plan(self, cloud: ObjectCloud) -> PlannerOutput:
         from bin_picking.baseline_grasping import plan_baseline_grasps
@@ -105,7 +117,7 @@ class BaselineAdapter(PlannerAdapter):
         if cloud.basket is not None:
             region = search_region(cloud)
             points = points[region.contains(points)]
-        grasps = plan_baseline_grasps(points, self.hand, cloud.support_height)
+        grasps = plan_baseline_grasps(points, self.hand, cloud.support_height, self.settings)
         return PlannerOutput(grasps, 0.0, f'{len(grasps)} baseline grasps')
 
 

@@ -195,13 +195,20 @@ def run_scene(spec: SceneSpec) -> SceneResult:
             path.unlink()
         with AttemptLog(path) as log:
             run = stages.run(request, log)
-        attempts = [_compact_attempt(record) for record in stages.attempt_records]
-    summary = run.summary.to_dict()
     timings = dict(scene_s=time.perf_counter() - started, reset_s=reset_time,
                    run_s=float(run.summary.total_time))
-    return SceneResult(spec=asdict(spec), objects_placed=list(names), summary=summary,
-                       stop_reason=run.stop_reason, message=run.message, attempts=attempts,
-                       plan_calls=stages.plan_calls, timings=timings)
+    return scene_result(spec, names, run, stages.attempt_records, stages.plan_calls, timings)
+
+
+def scene_result(spec: SceneSpec, names: Sequence[str], run, attempt_records: Sequence[Dict],
+                 plan_calls: Sequence[Dict], timings: Optional[Dict] = None) -> SceneResult:
+    """A SceneResult from the loop's RunResult, its attempt records (the loop's
+    ``attempt_records``) and the timed planning calls."""
+    return SceneResult(spec=asdict(spec), objects_placed=list(names),
+                       summary=run.summary.to_dict(), stop_reason=run.stop_reason,
+                       message=run.message,
+                       attempts=[_compact_attempt(record) for record in attempt_records],
+                       plan_calls=list(plan_calls), timings=dict(timings or {}))
 
 
 def _compact_attempt(record: Dict) -> Dict:
@@ -233,10 +240,24 @@ def _worker_init() -> None:
 
 
 def _run_job(spec: SceneSpec) -> Tuple[Optional[SceneResult], str]:
+    """One scene; (None, why) when the planner is not available. Any other exception of
+    a scene (a bug in a core) is recorded as a scene that ended in 'error' with the
+    traceback's last line, so one bad scene does not end the benchmark."""
     try:
         return run_scene(spec), ''
     except PlannerNotAvailable as error:
         return None, f'planner not available: {error}'
+    except Exception as error:  # a crashed scene is a result too: it counts as failed
+        import traceback
+        where = traceback.extract_tb(error.__traceback__)[-1]
+        message = (f'{type(error).__name__}: {error} (at {Path(where.filename).name}:'
+                   f'{where.lineno})')
+        summary = dict(objects_removed=0, basket_emptied=False, grasp_attempts=0,
+                       grasp_failures=0, first_try_successes=0, tries_per_object={},
+                       failures_per_object={}, ground_truth=False)
+        return SceneResult(spec=asdict(spec), objects_placed=['?'] * spec.object_count,
+                           summary=summary, stop_reason='error', message=message,
+                           attempts=[], plan_calls=[], error=message), ''
 
 
 def run_scenes(specs: Sequence[SceneSpec], workers: int = 1,
@@ -428,8 +449,8 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--planner', nargs='+', default=['all'],
                         choices=list(PLANNER_NAMES) + ['all'],
                         help='planner(s) to compare (default: all three)')
-    runs_help = {'single-object': 'poses per object', 'pile': 'rounds'}.get(command_name,
-                                                                          'runs')
+    runs_help = {'single-object': 'poses per object',
+                 'pile': 'rounds'}.get(command_name, 'runs')
     parser.add_argument('--runs', type=int, default=defaults['runs'],
                         help=f'{runs_help} (default {defaults["runs"]})')
     objects_help = ('objects of the set to grasp (all when the set is smaller)'

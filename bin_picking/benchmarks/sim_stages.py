@@ -11,36 +11,37 @@ World frame, metres, seconds. No rclpy.
 from __future__ import annotations
 
 import time
-from typing import Dict, List, Optional
-
-import numpy as np
+from typing import Dict, List
 
 from bin_picking.benchmarks.planners import ObjectCloud, PlannerAdapter
 from bin_picking.executive.feasibility import feasibility_from_settings
-from bin_picking.executive.loop import EmptyBasketLoop, ExecutionResult, Perception
+from bin_picking.executive.in_process import InProcessStages
+from bin_picking.executive.loop import EmptyBasketLoop, Perception
 from bin_picking.executive.loop import PerceptionFailure, PlanResult, RunRequest, RunResult
 from bin_picking.executive.records import AttemptLog
 from bin_picking.executive.settings import ExecutiveSettings
-from bin_picking.grasp import GraspCandidate, PlanningError
+from bin_picking.grasp import PlanningError
 
 
-class SimStages:
-    """Stage callables of the loop on one SimCell, detector settings and planner.
+class SimStages(InProcessStages):
+    """Stage callables of the loop on one SimCell, detector settings and planner adapter.
 
-    Every planning call is timed and kept in :attr:`plan_calls` (planner, seconds, number of
-    grasps, message), including the calls after which the loop stopped.
+    Capture, reachability, execution and ground truth are the executive's own in-process
+    stages (:class:`bin_picking.executive.in_process.InProcessStages`); this class adds the
+    detector settings of the protocol (basket or table-top mode), turns a failed detection
+    into the loop's PerceptionFailure, passes the camera position as the planners'
+    viewpoint, and times every planning call in :attr:`plan_calls` (planner, seconds,
+    number of grasps, message), including the calls after which the loop stopped.
     """
 
     def __init__(self, cell, detector_settings, planner: PlannerAdapter,
                  settings: ExecutiveSettings) -> None:
-        self.cell = cell
+        super().__init__(cell, settings, {planner.name: planner.plan})
         self.detector_settings = detector_settings
         self.planner = planner
-        self.settings = settings
         self.plan_calls: List[Dict] = []
-        self.perceptions = 0
+        self.attempt_records: List[Dict] = []
 
-    # --- stages ---------------------------------------------------------------------------
     def perceive(self) -> Perception:
         """Capture the scene and cut out the object points (basket detector core)."""
         from bin_picking.basket_detector.detection import detect_basket
@@ -50,7 +51,6 @@ class SimStages:
             detection = detect_basket(capture.points, self.detector_settings)
         except ValueError as error:
             raise PerceptionFailure(f'basket detection failed: {error}') from error
-        self.perceptions += 1
         perception = Perception(object_points=capture.points[detection.object_mask],
                                 basket=detection.basket,
                                 support_height=float(detection.support_height),
@@ -76,41 +76,6 @@ class SimStages:
                                     points=int(len(perception.object_points))))
         return PlanResult(self.planner.name, grasps, elapsed, message)
 
-    def reachable(self, pose: np.ndarray, opening: float, distance: float):
-        """(reachable, message) from the cell's inverse kinematics; nothing moves."""
-        outcome = self.cell.execute_grasp(pose, float(opening), float(distance),
-                                          check_only=True)
-        return bool(outcome.reachable), outcome.message
-
-    def execute(self, grasp: GraspCandidate) -> ExecutionResult:
-        """Execute ``grasp`` in the cell (opening clamped to the stroke)."""
-        opening = grasp.opening_width if grasp.opening_width > 0 else self.cell.hand.max_opening
-        opening = float(min(opening, self.cell.hand.max_opening))
-        try:
-            outcome = self.cell.execute_grasp(grasp.pose, opening, grasp.pre_grasp_distance)
-        except ValueError as error:
-            return ExecutionResult('invalid_request', [], str(error), 0.0, False)
-        return ExecutionResult(outcome.outcome, list(outcome.held_objects), outcome.message,
-                               float(outcome.duration), bool(outcome.reachable))
-
-    def identify(self, grasp: GraspCandidate, result: ExecutionResult) -> str:
-        """Ground truth (evaluation only): the object in the basket nearest to the TCP."""
-        best, name = np.inf, ''
-        for item in self.cell.scene_state().objects:
-            if not item.in_basket:
-                continue
-            distance = float(np.linalg.norm(item.pose[:3, 3] - grasp.position))
-            if distance < best:
-                best, name = distance, item.name
-        return name
-
-    def truth(self) -> Dict:
-        """Ground-truth counts for the loop's summary."""
-        state = self.cell.scene_state()
-        return dict(objects_in_basket=int(state.objects_in_basket),
-                    objects_removed=int(state.objects_removed),
-                    objects=[o.name for o in state.objects if o.in_basket])
-
     # --- one run ----------------------------------------------------------------------------
     def run(self, request: RunRequest, log: AttemptLog) -> RunResult:
         """One run of the executive's loop on the current scene."""
@@ -130,11 +95,3 @@ def make_request(planner: str, max_attempts: int, max_consecutive_failures: int,
     return RunRequest(planner=planner, allow_fallback=False, max_attempts=int(max_attempts),
                       max_consecutive_failures=int(max_consecutive_failures),
                       time_limit=float(time_limit))
-
-
-def first_object_name(records: List[Dict]) -> Optional[str]:
-    """The object the first attempt aimed at (or held), None without attempts."""
-    for record in records:
-        if record.get('type') == 'attempt':
-            return record.get('object_name') or None
-    return None
