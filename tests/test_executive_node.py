@@ -1,0 +1,200 @@
+"""The executive node against the real nodes, each in its own process: faults.
+
+- a planner that is down: the executive says so in feedback and uses the other planner when
+  the goal allows it, and aborts with a message naming the planner when it does not;
+- a planner that times out (the executive's planner_timeout below the planner's run time);
+- the robot driver dying mid-run: the action aborts with a clear message, the JSON Lines
+  log stays complete and parseable;
+- cancel: the run stops after the current motion, the goal ends canceled.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import List, Tuple
+
+import pytest
+
+from bin_picking.executive.records import read_log
+from conftest import call_service
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+CONFIG = Path(sys.prefix) / 'share' / 'bin_picking' / 'config'
+
+
+def node_args(name: str, *parameters: str) -> List[str]:
+    """--ros-args with the node's installed config file and ``name:=value`` overrides."""
+    arguments = ['--ros-args', '--params-file', str(CONFIG / f'{name}.yaml')]
+    for parameter in parameters:
+        arguments += ['-p', parameter]
+    return arguments
+
+
+def executive_args(log_directory: Path, *parameters: str) -> List[str]:
+    return node_args('executive', f'log_directory:={log_directory}', 'service_wait:=2.0',
+                     *parameters)
+
+
+def reset_scene(node, executor, objects: int, seed: int) -> list:
+    from bin_picking_interfaces.srv import ResetScene
+    reply = call_service(node, executor, ResetScene, '/robot_driver/reset_scene',
+                         ResetScene.Request(seed=seed, object_count=objects), timeout=120.0)
+    assert reply.success, reply.message
+    return list(reply.object_names)
+
+
+def run_goal(node, executor, goal, timeout: float, on_feedback=None
+             ) -> Tuple[int, object, list]:
+    """Send an EmptyBasket goal from ``node``; return (status, result, feedback list)."""
+    from rclpy.action import ActionClient
+
+    from bin_picking_interfaces.action import EmptyBasket
+    client = ActionClient(node, EmptyBasket, '/executive/empty_basket')
+    deadline = time.monotonic() + 60.0
+    while not client.server_is_ready():
+        executor.spin_once(timeout_sec=0.1)
+        assert time.monotonic() < deadline, 'the executive action server never appeared'
+    feedback = []
+
+    def collect(message):
+        feedback.append(message.feedback)
+        if on_feedback is not None:
+            on_feedback(message.feedback)
+
+    send = client.send_goal_async(goal, feedback_callback=collect)
+    deadline = time.monotonic() + timeout
+    while not send.done():
+        executor.spin_once(timeout_sec=0.05)
+        assert time.monotonic() < deadline
+    handle = send.result()
+    assert handle.accepted
+    node.goal_handles = [handle]
+    result = handle.get_result_async()
+    while not result.done():
+        executor.spin_once(timeout_sec=0.05)
+        assert time.monotonic() < deadline, f'no result within {timeout} s; feedback {feedback}'
+    client.destroy()
+    return result.result().status, result.result().result, feedback
+
+
+@pytest.fixture
+def client_node(ros_context, ros_executor):
+    from rclpy.node import Node
+    node = Node('executive_test_client', context=ros_context)
+    ros_executor.add_node(node)
+    yield node
+    node.destroy_node()
+
+
+def assert_log_complete(path: str) -> list:
+    """Every line of the log parses; the run's first and last records are there."""
+    lines = [line for line in Path(path).read_text().splitlines() if line.strip()]
+    records = read_log(path)
+    assert len(records) == len(lines), 'a log line does not parse'
+    assert records[0]['type'] == 'run_start' and records[-1]['type'] == 'run_end'
+    return records
+
+
+def test_planner_down_or_timing_out(start_node, client_node, ros_executor, tmp_path):
+    from action_msgs.msg import GoalStatus
+
+    from bin_picking_interfaces.action import EmptyBasket
+    start_node('robot_driver', node_args('robot_driver'))
+    start_node('basket_detector', node_args('basket_detector'))
+    start_node('locomo_grasp_planner', node_args('locomo_grasp_planner'))
+    executive = start_node('executive', executive_args(tmp_path))     # no HAF planner running
+    reset_scene(client_node, ros_executor, objects=2, seed=3)
+
+    status, result, feedback = run_goal(
+        client_node, ros_executor,
+        EmptyBasket.Goal(planner='haf', allow_fallback=True, max_attempts=1), timeout=240.0)
+    assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    down = [f for f in feedback if f.outcome == 'planner_unavailable']
+    assert down and 'haf' in down[0].reason and 'not available' in down[0].reason
+    attempts = [f for f in feedback if f.attempt >= 1 and f.outcome not in
+                ('planner_unavailable', 'planner_fallback', 'no_feasible_grasp')]
+    assert result.grasp_attempts == len(attempts) <= 1
+    assert all(f.planner == 'locomo' for f in attempts)
+    assert result.stop_reason in ('max_attempts', 'emptied', 'no_grasps'), result.message
+    records = assert_log_complete(result.log_file)
+    assert any(r.get('event') == 'planner_fallback' for r in records)
+
+    status, result, feedback = run_goal(
+        client_node, ros_executor,
+        EmptyBasket.Goal(planner='haf', allow_fallback=False, max_attempts=1), timeout=120.0)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert result.stop_reason == 'error' and 'haf' in result.message
+    assert 'fallback is not allowed' in result.message
+    assert result.grasp_attempts == 0
+    assert executive.process.poll() is None, 'the executive must keep serving'
+
+    # cancel: the run stops after the current motion
+    reset_scene(client_node, ros_executor, objects=3, seed=4)
+    handles = []
+
+    def cancel_after_first_attempt(feedback):
+        if feedback.attempt >= 1 and not handles:
+            handles.append(feedback.attempt)
+            for goal_handle in list(client_node.goal_handles):
+                goal_handle.cancel_goal_async()
+
+    status, result, feedback = run_goal(
+        client_node, ros_executor, EmptyBasket.Goal(planner='locomo', allow_fallback=False),
+        timeout=240.0, on_feedback=cancel_after_first_attempt)
+    assert handles, f'no attempt before the run ended: {result.message}'
+    assert status == GoalStatus.STATUS_CANCELED, result.message
+    assert result.stop_reason == 'canceled'
+    assert 1 <= result.grasp_attempts <= 2     # the motion under way when canceled finishes
+    assert_log_complete(result.log_file)[-1]['stop_reason'] == 'canceled'
+    executive.stop()
+
+    # the real LoCoMo planner cannot answer in 10 ms: a timeout, reported as such
+    start_node('executive', executive_args(tmp_path, 'planner_timeout:=0.01'))
+    status, result, feedback = run_goal(
+        client_node, ros_executor,
+        EmptyBasket.Goal(planner='locomo', allow_fallback=False, max_attempts=1),
+        timeout=120.0)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert 'did not answer within' in result.message and 'locomo' in result.message
+    timed_out = [f for f in feedback if f.outcome == 'planner_unavailable']
+    assert timed_out and 'did not answer within' in timed_out[0].reason
+
+
+def test_driver_dying_mid_run_aborts_with_the_log_intact(start_node, client_node,
+                                                         ros_executor, tmp_path):
+    from action_msgs.msg import GoalStatus
+
+    from bin_picking_interfaces.action import EmptyBasket
+    driver = start_node('robot_driver', node_args('robot_driver'))
+    start_node('basket_detector', node_args('basket_detector'))
+    start_node('locomo_grasp_planner', node_args('locomo_grasp_planner'))
+    executive = start_node('executive', executive_args(tmp_path))
+    reset_scene(client_node, ros_executor, objects=4, seed=5)
+    killed_after = []
+
+    def kill_driver_after_first_attempt(feedback):
+        if feedback.attempt >= 1 and not killed_after:
+            killed_after.append(feedback.attempt)
+            os.killpg(driver.process.pid, signal.SIGKILL)
+
+    started = time.monotonic()
+    status, result, feedback = run_goal(
+        client_node, ros_executor, EmptyBasket.Goal(planner='locomo', allow_fallback=True),
+        timeout=300.0, on_feedback=kill_driver_after_first_attempt)
+    assert killed_after, 'no attempt happened before the driver was to be killed'
+    assert status == GoalStatus.STATUS_ABORTED
+    assert result.stop_reason == 'error'
+    assert 'robot_driver' in result.message
+    assert 'not available' in result.message or 'went away' in result.message \
+        or 'did not answer' in result.message
+    records = assert_log_complete(result.log_file)
+    attempts = [r for r in records if r['type'] == 'attempt']
+    assert len(attempts) >= 1 and attempts[0]['attempt'] == 1
+    assert records[-1]['stop_reason'] == 'error'
+    assert any(r.get('event') == 'stage_error' for r in records)
+    assert time.monotonic() - started < 240
+    assert executive.process.poll() is None, 'the executive must survive the driver'
