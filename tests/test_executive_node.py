@@ -149,7 +149,7 @@ def test_planner_down_or_timing_out(start_node, client_node, ros_executor, tmp_p
     assert status == GoalStatus.STATUS_CANCELED, result.message
     assert result.stop_reason == 'canceled'
     assert 1 <= result.grasp_attempts <= 2     # the motion under way when canceled finishes
-    assert_log_complete(result.log_file)[-1]['stop_reason'] == 'canceled'
+    assert assert_log_complete(result.log_file)[-1]['stop_reason'] == 'canceled'
     executive.stop()
 
     # the real LoCoMo planner cannot answer in 10 ms: a timeout, reported as such
