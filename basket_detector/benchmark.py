@@ -38,6 +38,7 @@ from bin_picking.basket_model import BasketModel
 from bin_picking.transforms import make_transform, rot_z, rotation_about_axis
 
 BOUNDS = {'position_error_m': 0.01, 'yaw_error_deg': 2.0, 'dimension_error_m': 0.01}
+TABLE_BOUNDS = {'support_height_error_m': 0.005}
 POINT_BOUNDS = {'object_points_kept': 0.98, 'basket_points_removed': 0.99}
 TIME_BOUND_S = 0.2
 NOT_OBJECTS = ('basket', 'table', 'floor', 'hand', 'arm')
@@ -57,6 +58,8 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--max-objects', type=int, default=10, help='most objects per scene')
     parser.add_argument('--rim-objects', type=int, default=2,
                         help='most static boxes lying over the rim per scene')
+    parser.add_argument('--table-top', action='store_true',
+                        help='table-top scenes (no basket): only the table plane is removed')
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                         help='override a detector parameter (YAML value), repeatable')
     parser.add_argument('--quiet', action='store_true', help='no line per scene')
@@ -150,10 +153,10 @@ def scene_errors(truth: BasketModel, fitted: BasketModel) -> Dict[str, float]:
 
 
 def point_fractions(points: np.ndarray, is_object: np.ndarray, is_basket: np.ndarray,
-                    truth: BasketModel, object_mask: np.ndarray) -> Dict[str, float]:
-    """Share of the object points inside the true basket that are kept, and of the basket
-    points that are removed (NaN when a scene has none)."""
-    inside = truth.inside_mask(points)
+                    truth: Optional[BasketModel], object_mask: np.ndarray) -> Dict[str, float]:
+    """Share of the object points inside the true basket (all of them without a basket) that
+    are kept, and of the basket (or table) points that are removed (NaN when none)."""
+    inside = truth.inside_mask(points) if truth is not None else np.ones(len(points), bool)
     objects_inside = is_object & inside
     kept = float(object_mask[objects_inside].mean()) if objects_inside.any() else float('nan')
     removed = float(1.0 - object_mask[is_basket].mean()) if is_basket.any() else float('nan')
@@ -171,6 +174,8 @@ class _CellScenes:
         self.args = args
 
     def make(self, seed: int) -> dict:
+        if self.args.table_top:
+            return self._make_table_top(seed)
         rng = np.random.default_rng([seed, 4242])
         basket = random_basket_pose(rng, np.radians(self.args.max_tilt_deg),
                                     self.settings.table_height)
@@ -194,6 +199,24 @@ class _CellScenes:
                     is_basket=np.isin(ids, basket_ids), truth=truth, objects=count,
                     rim_objects=occluders)
 
+    def _make_table_top(self, seed: int) -> dict:
+        rng = np.random.default_rng([seed, 4244])
+        table_z = self.settings.table_height
+        target = np.array([*self.settings.basket_position[:2], table_z])
+        position = target + np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1),
+                                      rng.uniform(0.9, 1.2)])
+        camera = look_at_pose(position, target, rng.uniform(-np.pi, np.pi))
+        count = int(rng.integers(1, max(1, self.args.max_objects) + 1))
+        self.cell.reset(seed=seed, object_count=count, table_top=True, camera_pose=camera)
+        capture = self.cell.capture()
+        names = capture.body_names
+        ids = capture.point_body_ids
+        object_ids = [body for body, name in names.items() if name not in NOT_OBJECTS]
+        table_ids = [body for body, name in names.items() if name == 'table']
+        return dict(points=capture.points, is_object=np.isin(ids, object_ids),
+                    is_basket=np.isin(ids, table_ids), truth=None, objects=count,
+                    rim_objects=0, table_top=True, support_z=table_z)
+
     def close(self) -> None:
         self.cell.close()
 
@@ -202,6 +225,9 @@ class _SyntheticScenes:
     """Random pure-numpy scenes (``bin_picking.basket_detector.synthetic``)."""
 
     def __init__(self, args: argparse.Namespace):
+        if args.table_top:
+            raise SystemExit('bench basket: --table-top needs the simulated cell (no '
+                             '--synthetic)')
         self.args = args
 
     def make(self, seed: int) -> dict:
@@ -253,28 +279,36 @@ def low_percentiles(values: List[float]) -> Dict[str, Optional[float]]:
             'p5': float(np.percentile(array, 5)), 'p50': float(np.percentile(array, 50))}
 
 
-def summarise(records: List[dict]) -> dict:
-    """Percentiles of every error and the share of scenes within the issue's bounds."""
+def summarise(records: List[dict], table_top: bool = False) -> dict:
+    """Percentiles of every error and the share of scenes within the issue's bounds.
+
+    In table-top mode the pose errors are replaced by the support height error and
+    ``basket_points_removed`` counts the table's points.
+    """
     count = len(records)
     summary: Dict[str, Any] = {'scenes': count,
                                'failures': sum(1 for r in records if not r['success'])}
     errors = {}
-    for key in ('position_error_m', 'yaw_error_deg', 'tilt_error_deg', 'dimension_error_m',
-                'inner_length_error_m', 'inner_width_error_m', 'wall_height_error_m',
-                'wall_thickness_error_m', 'time_s', 'cpu_time_s'):
+    bounds = TABLE_BOUNDS if table_top else BOUNDS
+    keys = (('support_height_error_m',) if table_top else
+            ('position_error_m', 'yaw_error_deg', 'tilt_error_deg', 'dimension_error_m',
+             'inner_length_error_m', 'inner_width_error_m', 'wall_height_error_m',
+             'wall_thickness_error_m'))
+    for key in keys + ('time_s', 'cpu_time_s'):
         errors[key] = percentiles([r.get(key, float('inf')) for r in records])
     for key in POINT_BOUNDS:
         errors[key] = low_percentiles([r.get(key, 0.0) for r in records])
     summary['percentiles'] = errors
     within = {}
-    for key, bound in BOUNDS.items():
+    for key, bound in bounds.items():
         within[key] = float(np.mean([r.get(key, np.inf) < bound for r in records]))
     for key, bound in POINT_BOUNDS.items():
         within[key] = float(np.mean([not (r.get(key, 0.0) < bound) for r in records]))
     within['time_s'] = float(np.mean([r['time_s'] < TIME_BOUND_S for r in records]))
     within['cpu_time_s'] = float(np.mean([r['cpu_time_s'] < TIME_BOUND_S for r in records]))
-    within['pose_and_dimensions'] = float(np.mean(
-        [all(r.get(k, np.inf) < b for k, b in BOUNDS.items()) for r in records]))
+    if not table_top:
+        within['pose_and_dimensions'] = float(np.mean(
+            [all(r.get(k, np.inf) < b for k, b in BOUNDS.items()) for r in records]))
     summary['fraction_within_bounds'] = within
     object_total = sum(r.get('object_points', 0) for r in records)
     basket_total = sum(r.get('basket_points', 0) for r in records)
@@ -286,7 +320,7 @@ def summarise(records: List[dict]) -> dict:
                                   if basket_total else None),
         'mean_points_per_cloud': float(np.mean([r['points'] for r in records])),
     }
-    summary['bounds'] = {**BOUNDS, **POINT_BOUNDS, 'time_s': TIME_BOUND_S,
+    summary['bounds'] = {**bounds, **POINT_BOUNDS, 'time_s': TIME_BOUND_S,
                          'required_fraction_of_scenes': 0.95}
     return summary
 
@@ -295,7 +329,11 @@ def run_scene(scenes, seed: int, base: BasketDetectorSettings, known: bool) -> d
     """Make one scene, detect, score; returns a JSON-ready record."""
     scene = scenes.make(seed)
     truth = scene['truth']
-    settings = _settings_for(base, truth, known)
+    if scene.get('table_top'):
+        from dataclasses import replace
+        settings = replace(base, table_top=True)
+    else:
+        settings = _settings_for(base, truth, known)
     record: Dict[str, Any] = {'seed': seed, 'objects': scene['objects'],
                               'rim_objects': scene['rim_objects'],
                               'points': int(scene['points'].shape[0])}
@@ -309,9 +347,14 @@ def run_scene(scenes, seed: int, base: BasketDetectorSettings, known: bool) -> d
     record['time_s'] = time.perf_counter() - started
     record['cpu_time_s'] = time.process_time() - cpu_started
     record.update(success=True, message=detection.message)
-    record.update(scene_errors(truth, detection.basket))
-    fractions = point_fractions(scene['points'], scene['is_object'], scene['is_basket'],
-                                truth, detection.object_mask)
+    if scene.get('table_top'):
+        record['support_height_error_m'] = abs(detection.support_height - scene['support_z'])
+        fractions = point_fractions(scene['points'], scene['is_object'], scene['is_basket'],
+                                    None, detection.object_mask)
+    else:
+        record.update(scene_errors(truth, detection.basket))
+        fractions = point_fractions(scene['points'], scene['is_object'], scene['is_basket'],
+                                    truth, detection.object_mask)
     record.update(fractions)
     record['object_points_kept_count'] = (0 if np.isnan(fractions['object_points_kept'])
                                           else round(fractions['object_points_kept']
@@ -325,6 +368,10 @@ def run_scene(scenes, seed: int, base: BasketDetectorSettings, known: bool) -> d
 def _line(record: dict) -> str:
     if not record['success']:
         return f"seed {record['seed']}: FAILED ({record['message']})"
+    if 'support_height_error_m' in record:
+        return (f"seed {record['seed']}: table {record['support_height_error_m'] * 1000:.1f} mm"
+                f" off, kept {record['object_points_kept']:.3f}, table removed "
+                f"{record['basket_points_removed']:.4f}, {record['time_s'] * 1000:.0f} ms")
     return (f"seed {record['seed']}: pos {record['position_error_m'] * 1000:.1f} mm, yaw "
             f"{record['yaw_error_deg']:.2f} deg, dims {record['dimension_error_m'] * 1000:.1f} mm,"
             f" kept {record['object_points_kept']:.3f}, removed "
@@ -350,10 +397,11 @@ def run(args: argparse.Namespace) -> int:
                 print(_line(record), flush=True)
     finally:
         scenes.close()
-    summary = summarise(records)
+    summary = summarise(records, args.table_top)
     result = {
         'benchmark': 'basket', 'source': 'synthetic' if args.synthetic else 'sim_cell',
         'seed': args.seed, 'known_dimensions': bool(args.known_dimensions),
+        'table_top': bool(args.table_top),
         'max_tilt_deg': args.max_tilt_deg, 'max_objects': args.max_objects,
         'rim_objects': args.rim_objects, 'wall_time_s': time.perf_counter() - started,
         'machine': {'cpu_count': os.cpu_count(), 'machine': platform.machine(),
