@@ -30,19 +30,22 @@ def oracle_top_down_grasps(capture, state, hand: HandGeometry, rolls: int = 8,
 
     For each object still in the basket: its cloud points (by body id); for ``rolls`` closing
     directions, the pads just outside the object's extent, the fingertips 5 cm below its
-    top (not below its bottom); kept when no cloud point lies within ``margin`` m of the
-    palm or finger boxes. Returns (top height m, 4x4 world_T_grasp, opening m, name).
+    top (not below the basket floor, which is read from ground truth); kept when no cloud
+    point lies within ``margin`` m of the palm or finger boxes. Returns (top height m,
+    4x4 world_T_grasp, opening m, name) tuples.
     """
     found = []
     points = capture.points
+    support = float(state.basket.pose[2, 3]) if state.basket is not None else float(
+        np.percentile(points[:, 2], 5))
     for truth in state.objects:
         if not truth.in_basket:
             continue
         own = points[capture.point_body_ids == truth.body_id]
         if len(own) < 50:
             continue
-        top, bottom = np.percentile(own[:, 2], 97), np.percentile(own[:, 2], 1)
-        tcp_z = max(bottom + 0.006, top - 0.05) + hand.pad_length / 2.0
+        top = np.percentile(own[:, 2], 97)
+        tcp_z = max(support + 0.006, top - 0.05) + hand.pad_length / 2.0
         nearby = points[np.abs(points[:, :2] - own[:, :2].mean(axis=0)).max(axis=1) < 0.15]
         for k in range(rolls):
             angle = np.pi * k / rolls
@@ -83,43 +86,84 @@ def _machine() -> dict:
             'load_average': list(os.getloadavg()) if hasattr(os, 'getloadavg') else None}
 
 
+def naive_top_down_grasp(capture, state, hand: HandGeometry
+                         ) -> Optional[Tuple[float, np.ndarray, float, str]]:
+    """A top-down grasp at the centre of the highest object still in the basket, closing
+    along world y with the full stroke (used when the oracle finds nothing)."""
+    best = None
+    for truth in state.objects:
+        own = capture.points[capture.point_body_ids == truth.body_id]
+        if truth.in_basket and len(own) >= 20:
+            top = float(np.percentile(own[:, 2], 97))
+            if best is None or top > best[0]:
+                centre = own[:, :2].mean(axis=0)
+                pose = make_transform(rot_y(np.pi), [centre[0], centre[1], top - 0.02])
+                best = (top, pose, hand.max_opening, truth.name)
+    return best
+
+
+class _Timer:
+    """Wall and CPU (all threads of this process) seconds of a block."""
+
+    def __enter__(self) -> '_Timer':
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.wall = time.perf_counter() - self.wall
+        self.cpu = time.process_time() - self.cpu
+
+
 def bench_pile(cell, scenes: int, seed: int, objects: int, grasps_per_scene: int,
                captures_per_scene: int) -> dict:
-    """Reset, capture and oracle-grasp timings over ``scenes`` seeded piles."""
-    reset_times, capture_times, grasp_times, settle_steps = [], [], [], []
+    """Reset, capture and grasp timings (wall and CPU) over ``scenes`` seeded piles."""
+    times: Dict[str, List[float]] = {k: [] for k in (
+        'reset', 'reset_cpu', 'capture', 'capture_cpu', 'grasp', 'grasp_cpu')}
+    settle_steps: List[int] = []
     outcome_times: Dict[str, List[float]] = {}
     outcomes: Counter = Counter()
-    no_grasp_scenes = 0
+    naive_grasps = 0
     for scene in range(scenes):
-        started = time.perf_counter()
-        cell.reset(seed=seed + scene, object_count=objects)
-        reset_times.append(time.perf_counter() - started)
+        with _Timer() as timer:
+            cell.reset(seed=seed + scene, object_count=objects)
+        times['reset'].append(timer.wall)
+        times['reset_cpu'].append(timer.cpu)
         settle_steps.append(cell.last_settle_steps)
         for _ in range(captures_per_scene):
-            started = time.perf_counter()
-            capture = cell.capture()
-            capture_times.append(time.perf_counter() - started)
+            with _Timer() as timer:
+                capture = cell.capture()
+            times['capture'].append(timer.wall)
+            times['capture_cpu'].append(timer.cpu)
         for _ in range(grasps_per_scene):
             capture = cell.capture()
-            grasps = oracle_top_down_grasps(capture, cell.scene_state(), cell.hand)
+            state = cell.scene_state()
+            grasps = oracle_top_down_grasps(capture, state, cell.hand)
             if not grasps:
-                no_grasp_scenes += 1
-                break
+                naive = naive_top_down_grasp(capture, state, cell.hand)
+                if naive is None:
+                    break
+                grasps = [naive]
+                naive_grasps += 1
             _, pose, width, _ = grasps[0]
-            result = cell.execute_grasp(pose, width)
-            grasp_times.append(result.duration)
+            with _Timer() as timer:
+                result = cell.execute_grasp(pose, width)
+            times['grasp'].append(timer.wall)
+            times['grasp_cpu'].append(timer.cpu)
             outcomes[result.outcome] += 1
-            outcome_times.setdefault(result.outcome, []).append(result.duration)
-    return {'reset_s': _stats(reset_times), 'settle_steps': _stats(settle_steps),
-            'capture_s': _stats(capture_times), 'grasp_s': _stats(grasp_times),
+            outcome_times.setdefault(result.outcome, []).append(timer.wall)
+    return {'reset_s': _stats(times['reset']), 'reset_cpu_s': _stats(times['reset_cpu']),
+            'settle_steps': _stats(settle_steps),
+            'capture_s': _stats(times['capture']),
+            'capture_cpu_s': _stats(times['capture_cpu']),
+            'grasp_s': _stats(times['grasp']), 'grasp_cpu_s': _stats(times['grasp_cpu']),
             'grasp_s_by_outcome': {k: _stats(v) for k, v in sorted(outcome_times.items())},
-            'outcomes': dict(outcomes), 'scenes_without_oracle_grasp': no_grasp_scenes}
+            'outcomes': dict(outcomes), 'naive_grasps': naive_grasps}
 
 
 def bench_single_object(cell, trials: int, seed: int) -> dict:
     """Floating-hand (or arm) trials on one 5 cm cube at random places in the basket."""
     rng = np.random.default_rng(seed)
-    times, simulated, outcomes = [], [], Counter()
+    times, cpu, simulated, outcomes = [], [], [], Counter()
     for trial in range(trials):
         cell.reset(seed=seed + trial, object_count=1, object_set='cube')
         basket = cell.basket
@@ -130,11 +174,14 @@ def bench_single_object(cell, trials: int, seed: int) -> dict:
         cell.set_object_pose('cube_small', make_transform(rotation, centre))
         cube = cell.object_pose(cell.body_of('cube_small'))
         grasp = make_transform(rotation @ rot_y(np.pi), cube[:3, 3])
-        result = cell.execute_grasp(grasp, cell.hand.max_opening)
-        times.append(result.duration)
+        with _Timer() as timer:
+            result = cell.execute_grasp(grasp, cell.hand.max_opening)
+        times.append(timer.wall)
+        cpu.append(timer.cpu)
         simulated.append(result.simulated_time)
         outcomes[result.outcome] += 1
-    return {'grasp_s': _stats(times), 'simulated_s': _stats(simulated),
+    return {'grasp_s': _stats(times), 'grasp_cpu_s': _stats(cpu),
+            'simulated_s': _stats(simulated),
             'outcomes': dict(outcomes)}
 
 
@@ -173,8 +220,7 @@ def run(args: argparse.Namespace) -> int:
                                      args.captures)
         results['pile']['mode'] = 'floating_hand' if args.floating else 'arm'
         results['hand'] = cell.hand.name
-        results['renderer'] = 'egl' if cell.renderer == cell.pb.ER_BULLET_HARDWARE_OPENGL \
-            else 'tiny'
+        results['renderer'] = cell.renderer_name
     if args.single_trials > 0:
         with SimCell(load_cell_settings(floating_hand=True, **overrides)) as cell:
             results['single_object_floating'] = bench_single_object(cell, args.single_trials,
@@ -192,22 +238,28 @@ def _print_summary(results: dict, stream=None) -> None:
     stream = stream or sys.stdout
     pile = results['pile']
 
-    def line(label: str, stats: Optional[dict]) -> None:
+    def line(label: str, stats: Optional[dict], cpu: Optional[dict] = None) -> None:
         if not stats or not stats.get('count'):
             print(f'{label:34s} (none)', file=stream)
             return
-        print(f'{label:34s} median {stats["median"]:.3f} s  p90 {stats["p90"]:.3f} s  '
-              f'(n={stats["count"]})', file=stream)
+        text = f'{label:34s} median {stats["median"]:.3f} s  p90 {stats["p90"]:.3f} s'
+        if cpu and cpu.get('count'):
+            text += f'  (CPU median {cpu["median"]:.3f} s)'
+        print(text + f'  n={stats["count"]}', file=stream)
 
+    load = results['machine'].get('load_average')
     print(f'cell benchmark: {results["hand"]} hand, {pile["mode"]}, renderer '
-          f'{results["renderer"]}, {results["machine"]["cpu_count"]} cores', file=stream)
-    line(f'reset ({results["options"]["objects"]} objects, settled)', pile['reset_s'])
-    line('capture (primary camera, noise)', pile['capture_s'])
-    line(f'grasp execution ({pile["mode"]})', pile['grasp_s'])
+          f'{results["renderer"]}, {results["machine"]["cpu_count"]} cores, load average at '
+          f'the start {load[0] if load else float("nan"):.1f}', file=stream)
+    line(f'reset ({results["options"]["objects"]} objects, settled)', pile['reset_s'],
+         pile['reset_cpu_s'])
+    line('capture (primary camera, noise)', pile['capture_s'], pile['capture_cpu_s'])
+    line(f'grasp execution ({pile["mode"]})', pile['grasp_s'], pile['grasp_cpu_s'])
     for outcome, stats in pile['grasp_s_by_outcome'].items():
         line(f'  {outcome}', stats)
-    print(f'outcomes: {pile["outcomes"]}', file=stream)
+    print(f'outcomes: {pile["outcomes"]} ({pile["naive_grasps"]} naive grasps where the '
+          f'oracle found none)', file=stream)
     single = results.get('single_object_floating')
     if single:
-        line('single cube, floating hand', single['grasp_s'])
+        line('single cube, floating hand', single['grasp_s'], single['grasp_cpu_s'])
         print(f'single cube outcomes: {single["outcomes"]}', file=stream)

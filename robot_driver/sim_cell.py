@@ -33,6 +33,7 @@ TABLE_SIZE = (1.6, 1.6, 0.05)          # m, the table box (its top at table_heig
 TABLE_CENTRE_XY = (0.5, 0.0)
 FLOOR_BELOW_TABLE = 0.75               # m
 PARK_POSITION = (0.0, -1.2, 1.5)       # m, floating hand out of every camera's view
+_EGL_OWNER: Optional[int] = None       # id() of the cell rendering through the EGL plugin
 
 
 @dataclass(frozen=True)
@@ -241,8 +242,11 @@ class SimCell:
         self.close()
 
     def close(self) -> None:
-        """Disconnect from pybullet (idempotent)."""
+        """Disconnect from pybullet (idempotent); releases the EGL plugin if it owns it."""
+        global _EGL_OWNER
         if self.client is not None and self.client >= 0:
+            if _EGL_OWNER == id(self):
+                _EGL_OWNER = None
             if self._ik_twin is not None:
                 try:
                     self.pb.disconnect(physicsClientId=self._ik_twin[0])
@@ -257,21 +261,39 @@ class SimCell:
 
     # --- world building -----------------------------------------------------------------
     def _load_renderer(self) -> int:
+        """EGL (about 3x faster) for the first cell of a process, else the tiny renderer.
+
+        pybullet's EGL plugin keeps one scene per process: two cells rendering through it
+        see each other's objects, so only one live cell may own it (measured here).
+        """
+        global _EGL_OWNER
         pb = self.pb
         if self.settings.gui or self.settings.renderer == 'tiny':
             return pb.ER_BULLET_HARDWARE_OPENGL if self.settings.gui else pb.ER_TINY_RENDERER
+        if _EGL_OWNER is not None:
+            if self.settings.renderer == 'egl':
+                raise RuntimeError('renderer egl requested but another SimCell of this '
+                                   'process owns the EGL plugin (one per process)')
+            return pb.ER_TINY_RENDERER
         try:
             import pkgutil
             egl = pkgutil.get_loader('eglRenderer')
             if egl is not None and pb.loadPlugin(egl.get_filename(), '_eglRendererPlugin',
                                                  physicsClientId=self.client) >= 0:
-                self._egl_file = egl.get_filename()
+                _EGL_OWNER = id(self)
                 return pb.ER_BULLET_HARDWARE_OPENGL
         except Exception:  # no EGL here: fall back to the software renderer
             pass
         if self.settings.renderer == 'egl':
             raise RuntimeError('renderer egl requested but the EGL plugin did not load')
         return pb.ER_TINY_RENDERER
+
+    @property
+    def renderer_name(self) -> str:
+        """'egl', 'tiny' or 'gui': what renders this cell's depth images."""
+        if self.settings.gui:
+            return 'gui'
+        return 'egl' if self.renderer == self.pb.ER_BULLET_HARDWARE_OPENGL else 'tiny'
 
     def _configure_physics(self) -> None:
         pb, c = self.pb, self.client
@@ -756,8 +778,8 @@ class SimCell:
         position_error = float(np.linalg.norm(reached[:3, 3] - motion['grasp'][:3, 3]))
         cos = (np.trace(reached[:3, :3].T @ motion['grasp'][:3, :3]) - 1.0) / 2.0
         angle_error = float(np.arccos(np.clip(cos, -1.0, 1.0)))
-        if position_error > max(s.reach_position_tolerance, 0.002) * 2 \
-                or angle_error > s.reach_orientation_tolerance * 2:
+        if position_error > s.reach_position_tolerance \
+                or angle_error > s.reach_orientation_tolerance:
             force, touched = self._contact_force()
             reason = (f'the hand stopped {position_error * 1000:.1f} mm / '
                       f'{np.degrees(angle_error):.1f} deg from the grasp pose')

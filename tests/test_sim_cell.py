@@ -177,3 +177,23 @@ def test_object_set_from_a_folder_of_obj_and_urdf_files(tmp_path, floating_cell)
     empty.mkdir()
     with pytest.raises(ValueError, match='no .urdf or .obj'):
         floating_cell.reset(seed=0, object_set=str(empty))
+
+
+def test_two_cells_in_one_process_render_their_own_scenes():
+    settings = load_cell_settings(floating_hand=True, camera_noise=False)
+    with SimCell(settings) as first:
+        first.reset(seed=0, object_count=2)
+        before = first.capture()
+        with SimCell(settings) as second:
+            second.reset(seed=1, object_count=1)
+            other = second.capture()
+            if first.renderer_name == 'egl':
+                assert second.renderer_name == 'tiny'     # one EGL scene per process
+            during = first.capture()
+        after = first.capture()
+    np.testing.assert_array_equal(before.points, during.points)
+    np.testing.assert_array_equal(before.points, after.points)
+    own = {before.body_names[b] for b in np.unique(before.point_body_ids) if b >= 0}
+    seen_by_second = {other.body_names[b] for b in np.unique(other.point_body_ids) if b >= 0}
+    assert len(own - {'basket', 'table', 'floor'}) == 2
+    assert len(seen_by_second - {'basket', 'table', 'floor'}) == 1

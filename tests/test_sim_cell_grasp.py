@@ -169,3 +169,17 @@ def test_sensorhand_profile_grasps_a_wider_object():
         assert outcome.outcome == 'success', outcome.message
         assert outcome.held_objects == ['wide_box']
         assert 0.078 < outcome.final_opening < 0.0805
+
+
+def test_benchmark_oracle_grasp_on_a_lone_cube_succeeds(hand_cell):
+    from bin_picking.robot_driver.benchmark import bench_single_object, oracle_top_down_grasps
+    cube_in_basket_centre(hand_cell, yaw=0.4)
+    capture = hand_cell.capture()
+    grasps = oracle_top_down_grasps(capture, hand_cell.scene_state(), hand_cell.hand)
+    assert len(grasps) == 1 and grasps[0][3] == 'cube_small'
+    _, pose, width, _ = grasps[0]
+    assert 0.05 < width <= hand_cell.hand.max_opening
+    outcome = hand_cell.execute_grasp(pose, width)
+    assert outcome.outcome == 'success', outcome.message
+    single = bench_single_object(hand_cell, trials=2, seed=3)
+    assert single['outcomes'] == {'success': 2} and single['grasp_s']['count'] == 2
