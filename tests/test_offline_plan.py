@@ -142,3 +142,43 @@ def test_papers_planners_on_the_real_kinect_table_scene(haf_pcd_dir, tmp_path, p
     assert report['grasps']
     assert all(g['position'][2] > report['support_height'] for g in report['grasps'])
     assert (out / f'table1_mult_obj_{planner}.png').read_bytes()[:8] == PNG_MAGIC
+
+
+@pytest.fixture
+def analytic_haf_model(tmp_path, monkeypatch):
+    """A one-feature HAF model written by hand (not trained): the mean height of the window
+    centre minus the mean height under both fingers, an RBF 'SVM' with one support vector
+    that is positive for a centre 1.2 to 7.8 cm above the finger regions. It stands in for
+    the trained model so the HAF planner and its pictures can be exercised here."""
+    from bin_picking.haf_grasping.features import FeatureSet, MAX_REGIONS
+    from bin_picking.haf_grasping.svm import HafModel
+    regions = np.zeros((1, MAX_REGIONS, 4), dtype=np.int16)
+    weights = np.zeros((1, MAX_REGIONS))
+    regions[0, 0], weights[0, 0] = (4, 5, 10, 9), 1.0 / 24       # centre, 6 x 4 cells
+    regions[0, 1], weights[0, 1] = (4, 0, 10, 3), -0.5 / 18      # under the -y finger
+    regions[0, 2], weights[0, 2] = (4, 11, 10, 14), -0.5 / 18    # under the +y finger
+    model = HafModel(features=FeatureSet(regions, weights, np.array(['designed'])),
+                     scale=np.array([1.0 / 0.03]), offset=np.zeros(1),
+                     support_vectors=np.array([[1.5]]), dual_coef=np.array([1.0]),
+                     intercept=-0.3, gamma=1.0, metadata={'analytic_test_model': True})
+    path = tmp_path / 'analytic_haf_model.npz'
+    model.save(path)
+    monkeypatch.setenv('BIN_PICKING_HAF_MODEL', str(path))
+    return path
+
+
+def test_haf_plan_and_pictures_with_an_analytic_model(scene_file, tmp_path,
+                                                      analytic_haf_model):
+    out = tmp_path / 'haf'
+    code = main(['plan', str(scene_file), '--planner', 'haf', '--remove', 'table',
+                 '--out-dir', str(out), '--max-grasps', '5'])
+    report = json.loads((out / 'scene_haf.json').read_text())
+    assert code == 0, report['message']
+    assert report['timings_s']['planner_svm'] >= 0.0
+    for grasp in report['grasps']:
+        position = np.asarray(grasp['position'])
+        assert (np.linalg.norm(position[:2] - [-0.08, 0.02]) < 0.05
+                or np.linalg.norm(position[:2] - [0.09, -0.03]) < 0.05)
+    picture = out / 'scene_haf.png'
+    assert picture.read_bytes()[:8] == PNG_MAGIC
+    assert picture.stat().st_size > 20000          # three panels, not an empty figure
