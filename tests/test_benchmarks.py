@@ -275,3 +275,17 @@ def test_bench_command_writes_json_markdown_and_png(tmp_path):
     assert summary['planner'] == 'baseline' and summary['objects_total'] == 2
     assert '| declutter rate |' in (out / 'pile.md').read_text()
     assert (out / 'pile.png').read_bytes()[:4] == b'\x89PNG'
+
+
+def test_unfinished_scene_causes(tmp_path):
+    assert protocols.unfinished_cause('no_grasps', 'the planners found no grasp: x') == \
+        'planner found no grasp'
+    assert protocols.unfinished_cause(
+        'no_grasps', 'none of the 3 hypotheses is feasible; first rejection: unreachable: '
+        'no IK') == 'no feasible grasp (reachability)'
+    assert protocols.unfinished_cause(
+        'no_grasps', 'none of the 3 hypotheses is feasible; first rejection: palm hits '
+        'basket:wall_x_neg at the grasp') == 'no feasible grasp (collision check)'
+    result, _ = run_scripted(tmp_path, 'pile', ['a', 'b'], ['slipped', 'slipped'], 2)
+    summary = summarise('pile', 'fake', [result])
+    assert summary['scenes_left_unfinished'] == {'failures in a row limit': 1}

@@ -126,6 +126,22 @@ def failure_class(outcome: str) -> str:
     return FAILURE_CLASSES.get(outcome, 'bad or missing data')
 
 
+def unfinished_cause(stop_reason: str, message: str) -> str:
+    """Why a scene ended with objects left, from the loop's stop reason and message."""
+    if stop_reason == 'no_grasps':
+        if message.startswith('the planners found no grasp'):
+            return 'planner found no grasp'
+        if 'unreachable' in message:
+            return 'no feasible grasp (reachability)'
+        if 'hits' in message or 'collision' in message:
+            return 'no feasible grasp (collision check)'
+        return 'no feasible grasp'
+    return {'max_consecutive_failures': 'failures in a row limit',
+            'max_attempts': 'attempt limit', 'time_limit': 'time limit',
+            'error': 'perception or core error', 'canceled': 'canceled'}.get(stop_reason,
+                                                                             stop_reason)
+
+
 def _cell_settings(spec: SceneSpec):
     from bin_picking.robot_driver.sim_cell import load_cell_settings
     overrides = dict(hand_profile=spec.hand_profile, camera_profile=spec.camera_profile,
@@ -356,6 +372,7 @@ def summarise(protocol: str, planner: str, results: Sequence[SceneResult]) -> Di
     totals = dict(objects_total=0, objects_removed=0, baskets_emptied=0, grasp_attempts=0,
                   grasp_failures=0, first_try_successes=0)
     no_grasp_runs = 0
+    unfinished: Dict[str, int] = {}
     for result in results:
         s = result.summary
         placed = len(result.objects_placed)
@@ -369,6 +386,9 @@ def summarise(protocol: str, planner: str, results: Sequence[SceneResult]) -> Di
         stop_reasons[result.stop_reason] = stop_reasons.get(result.stop_reason, 0) + 1
         if result.stop_reason in ('no_grasps', 'error') and removed < placed:
             no_grasp_runs += 1
+        if removed < placed:
+            cause = unfinished_cause(result.stop_reason, result.message)
+            unfinished[cause] = unfinished.get(cause, 0) + 1
         for name, tries in s.get('tries_per_object', {}).items():
             entry = per_object.setdefault(name, {'tries': 0, 'failures': 0, 'scenes': 0})
             entry['tries'] += int(tries)
@@ -403,7 +423,8 @@ def summarise(protocol: str, planner: str, results: Sequence[SceneResult]) -> Di
                    median_planning_s=float(np.median(plan_times)) if plan_times else 0.0,
                    planning_calls=len(plan_times),
                    failure_causes=causes, outcomes=outcomes, stop_reasons=stop_reasons,
-                   runs_ended_without_grasp=no_grasp_runs, per_object=per_object,
+                   runs_ended_without_grasp=no_grasp_runs,
+                   scenes_left_unfinished=unfinished, per_object=per_object,
                    per_run=per_run)
     if protocol == 'single-object':
         objects: Dict[str, Dict[str, int]] = {}

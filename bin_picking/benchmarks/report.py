@@ -139,6 +139,12 @@ def markdown_report(protocol: str, summaries: Sequence[Dict], unavailable: Dict[
                     headline_rows(protocol, summaries))
     lines += ['', 'Failure causes (classes of the HAF paper\'s Table IV, plus collisions):', '']
     lines += _table(['cause'] + planners, failure_rows(summaries))
+    causes = sorted({c for s in summaries for c in s.get('scenes_left_unfinished', {})})
+    if causes:
+        lines += ['', 'Why scenes ended with objects left (scenes):', '']
+        lines += _table(['cause'] + planners,
+                        [[cause] + [str(s.get('scenes_left_unfinished', {}).get(cause, 0))
+                                    for s in summaries] for cause in causes])
     lines += ['', 'How scenes ended: ' + '; '.join(
         f'{s["planner"]}: ' + ', '.join(f'{k} {v}' for k, v in sorted(s['stop_reasons'].items()))
         for s in summaries), '']
