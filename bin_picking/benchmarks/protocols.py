@@ -511,6 +511,9 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--out', default='',
                         help='output folder (default bench_results/<protocol>)')
     parser.add_argument('--no-plots', action='store_true', help='do not write PNG plots')
+    parser.add_argument('--from-results', nargs='+', metavar='DIR', default=None,
+                        help='run nothing: merge the <protocol>_<planner>.json summaries '
+                             'found in these folders into one report in --out')
     parser.add_argument('--quiet', action='store_true', help='no progress bar')
 
 
@@ -527,6 +530,8 @@ def run(args: argparse.Namespace) -> int:
     protocol = args.command_name
     out = Path(args.out or os.path.join('bench_results', protocol))
     out.mkdir(parents=True, exist_ok=True)
+    if args.from_results:
+        return _merge_results(protocol, args, out)
     planners = _planner_list(args.planner)
     if args.runs < 1 or args.objects < 1 or args.workers < 1:
         print(f'bench {protocol}: --runs, --objects and --workers must be at least 1',
@@ -604,4 +609,32 @@ def run(args: argparse.Namespace) -> int:
     print(text)
     print(f'wrote {out}/{protocol}.md, {protocol}_<planner>.json'
           + ('' if args.no_plots else f', {protocol}.png'))
+    return 0
+
+
+def _merge_results(protocol: str, args: argparse.Namespace, out: Path) -> int:
+    """Render one report from summaries written by earlier runs (planner order kept)."""
+    from bin_picking.benchmarks import report
+    found: Dict[str, Dict] = {}
+    for folder in args.from_results:
+        for planner in PLANNER_NAMES:
+            path = Path(folder) / f'{protocol}_{planner}.json'
+            if path.is_file():
+                found[planner] = json.loads(path.read_text())
+    wanted = _planner_list(args.planner)
+    summaries = [found[name] for name in wanted if name in found]
+    if not summaries:
+        print(f'bench {protocol}: no {protocol}_<planner>.json in {args.from_results}',
+              file=sys.stderr)
+        return 1
+    missing = {name: 'no results found' for name in wanted if name not in found}
+    wall = sum(s.get('wall_time_s', 0.0) for s in summaries)
+    text = report.markdown_report(protocol, summaries, missing, wall)
+    (out / f'{protocol}.md').write_text(text)
+    for summary in summaries:
+        with open(out / f'{protocol}_{summary["planner"]}.json', 'w') as stream:
+            json.dump(summary, stream, indent=2)
+    if not args.no_plots:
+        report.plot_protocol(protocol, summaries, out / f'{protocol}.png')
+    print(text)
     return 0

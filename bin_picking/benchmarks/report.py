@@ -15,6 +15,10 @@ from bin_picking.benchmarks.protocols import FAILURE_CLASS_ORDER, machine_descri
 from bin_picking.benchmarks.protocols import PAPER_FIGURES
 
 
+# the issue's aims beyond the papers: grasp success (single-object success) per protocol
+TARGETS = {'empty-basket': 0.90, 'pile': 0.90, 'single-object': 0.97}
+
+
 def _percent(value: float) -> str:
     return f'{100.0 * value:.1f} %'
 
@@ -120,6 +124,12 @@ def run_rows(summary: Dict) -> List[List[str]]:
     return rows
 
 
+def _scenes_text(settings: Dict) -> str:
+    return (f'{settings["runs"]} x {settings["objects"]} ({settings["object_set"]} objects, '
+            f'{"table" if settings["table_top"] else "basket"}, hand {settings["hand"]}, '
+            f'camera {settings["camera"]}, seed {settings["seed"]})')
+
+
 def markdown_report(protocol: str, summaries: Sequence[Dict], unavailable: Dict[str, str],
                     wall_time: float) -> str:
     """The whole Markdown report of one protocol run."""
@@ -128,13 +138,13 @@ def markdown_report(protocol: str, summaries: Sequence[Dict], unavailable: Dict[
     settings = summaries[0]['settings']
     machine = summaries[0].get('machine') or machine_description()
     lines = [f'## `{protocol}`: ' + ', '.join(planners), '',
-             f'Command: `{summaries[0].get("command", "")}`  ',
+             'Command: ' + ', '.join(sorted({f'`{s.get("command", "")}`'
+                                             for s in summaries})) + '  ',
              f'Machine: {machine["cpu_count"]} cores ({machine["cpu"]}), Python '
              f'{machine["python"]}; wall time {wall_time:.0f} s with '
              f'{settings["workers"]} worker(s).  ',
-             f'Scenes: {settings["runs"]} x {settings["objects"]} ({settings["object_set"]} '
-             f'objects, {"table" if settings["table_top"] else "basket"}, hand '
-             f'{settings["hand"]}, camera {settings["camera"]}, seed {settings["seed"]}).', '']
+             'Scenes: ' + '; '.join(sorted({_scenes_text(s['settings'])
+                                           for s in summaries})) + '.', '']
     lines += _table(['metric'] + planners + [f'paper ({paper.get("source", "-")})'],
                     headline_rows(protocol, summaries))
     lines += ['', 'Failure causes (classes of the HAF paper\'s Table IV, plus collisions):', '']
@@ -182,6 +192,15 @@ def plot_protocol(protocol: str, summaries: Sequence[Dict], path: Path) -> Path:
         bars = axes[0].bar(x + (k - (len(rates) - 1) / 2) * width, 100 * np.asarray(values),
                            width, label=label)
         axes[0].bar_label(bars, fmt='%.0f', fontsize=7)
+    paper = PAPER_FIGURES.get(protocol, {})
+    reference = paper.get('success_rate', paper.get('grasp_success_rate'))
+    if reference:
+        axes[0].axhline(100 * reference, color='k', linestyle='--', linewidth=1.0,
+                        label=f'paper {100 * reference:.1f} %')
+    target = TARGETS.get(protocol)
+    if target:
+        axes[0].axhline(100 * target, color='tab:red', linestyle=':', linewidth=1.0,
+                        label=f'target {100 * target:.0f} %')
     axes[0].set_xticks(x, planners)
     axes[0].set_ylim(0, 110)
     axes[0].set_ylabel('%')
@@ -193,6 +212,7 @@ def plot_protocol(protocol: str, summaries: Sequence[Dict], path: Path) -> Path:
         axes[1].bar(x, values, 0.6, bottom=bottom, label=name)
         bottom += values
     axes[1].set_xticks(x, planners)
+    axes[1].set_ylim(0, max(1.0, float(bottom.max()) * 1.15))
     axes[1].set_ylabel('failed grasps')
     axes[1].set_title('failure causes')
     axes[1].legend(fontsize=7)
