@@ -22,9 +22,11 @@ final cut touches every point):
    cavity (a box top or a table is not a basket).
 5. Refinement: robust (Cauchy) least squares of the signed distance of the points near the
    model to the floor and wall boxes, over the pose (6) and, for unknown dimensions, inner
-   length, width and wall height; the wall thickness is then measured from the rim top.
-6. Cut: points inside the inner walls (less ``wall_margin``) and above the floor (more
-   ``floor_margin``).
+   length, width, wall height and wall thickness (the thickness through the outer rim
+   edges).
+6. Cut: points inside the inner walls (less ``wall_margin``) and above the floor by more
+   than ``floor_margin`` or, when the floor is noisier, ``floor_noise_factor`` robust
+   standard deviations of its points (sensor noise grows with the square of the distance).
 
 Table-top mode removes only the support plane. Bad input raises ValueError with a message
 saying what is wrong (empty cloud, no basket in view, two planes, ...).
@@ -85,8 +87,13 @@ class BasketDetectorSettings:
                                0.0005, 0.05)
     wall_margin: float = setting('object points keep this distance from the inner walls, m',
                                  0.0, 0.1)
-    floor_margin: float = setting('object points lie this far above the basket floor, m',
-                                  0.0, 0.1)
+    floor_margin: float = setting('object points lie at least this far above the basket '
+                                  'floor, m', 0.0, 0.1)
+    floor_noise_factor: float = setting('object points lie this many robust standard '
+                                        'deviations of the floor points above the floor '
+                                        '(when more than floor_margin)', 0.0, 10.0)
+    max_floor_margin: float = setting('largest floor margin the noise may ask for, m',
+                                      0.0, 0.1)
     table_margin: float = setting('table-top mode: object points lie this far above the '
                                   'table plane, m', 0.0, 0.1)
     min_points: int = setting('fewest finite points accepted in a cloud', 1, 10000000)
@@ -130,6 +137,7 @@ class BasketDetection:
     support_height: float
     message: str
     timings: Dict[str, float] = field(default_factory=dict)
+    floor_margin: float = 0.0   # m, the margin above the floor (or table) that was cut
 
     @property
     def basket_found(self) -> bool:
@@ -471,10 +479,12 @@ class _NotABasket(Exception):
     """A candidate that turned out not to be a basket (reason in the message)."""
 
 
-def _side_edges(local: np.ndarray, half_outer: np.ndarray, band: float, step: float = 0.01
+def _side_edges(local: np.ndarray, half_outer: np.ndarray, step: float = 0.01
                 ) -> Tuple[np.ndarray, float, int]:
     """Outer rim edge of each side from rim-layer points (basket-aligned ``local``, z = height
-    above the rim plane).
+    above the rim plane). All the rim layer on a side's half counts, not only a band at the
+    footprint's edge: something outside the basket (an object fallen next to it) may have
+    stretched the footprint far beyond the rim.
 
     Per side: the outermost point of every ``step`` bin along it and the Theil-Sen slope of
     those; the yaw correction is the median over the sides (a side mostly hidden by objects
@@ -494,9 +504,9 @@ def _side_edges(local: np.ndarray, half_outer: np.ndarray, band: float, step: fl
     # on the -x and +y sides
     turn_sign = np.array([-1.0, 1.0, 1.0, -1.0])
     selections = [None] * 4
-    for side, (out, along, half_across, half_along) in enumerate(sides):
+    for side, (out, along, _, half_along) in enumerate(sides):
         usable = half_along - CORNER_GAP
-        chosen = (out > half_across - band) & (np.abs(along) < usable)
+        chosen = (out > 0.0) & (np.abs(along) < usable)
         if chosen.sum() < 10 or usable <= step:
             continue
         bins = np.clip(((along[chosen] + usable) / step).astype(np.int64), 0,
@@ -555,7 +565,7 @@ def _fit_candidate(points: np.ndarray, support: Plane, component_uv: np.ndarray,
         origin = rim_point
         local = to_frame(points, origin, rotation)
         rim_layer = local[np.abs(local[:, 2]) < 0.006]
-        edges, turn, seen = _side_edges(rim_layer, half, band)
+        edges, turn, seen = _side_edges(rim_layer, half)
         if seen < 3:
             raise _NotABasket(f'the rim is seen on only {seen} sides')
         sides_seen = np.isfinite(edges)
@@ -802,6 +812,26 @@ def object_mask_in_basket(points: np.ndarray, basket: BasketModel, wall_margin: 
     return inside
 
 
+def floor_margin_from_noise(sample: np.ndarray, basket: BasketModel,
+                            settings: BasketDetectorSettings) -> float:
+    """Margin (m) above the inner floor below which points count as floor: ``floor_margin``,
+    or the median plus ``floor_noise_factor`` robust standard deviations (1.4826 MAD) of the
+    heights of the points within 1.5 cm of the floor when that is larger (capped at
+    ``max_floor_margin``)."""
+    local = to_frame(sample, basket.pose[:3, 3], basket.pose[:3, :3])
+    near_floor = ((np.abs(local[:, 0]) < basket.inner_length / 2.0 - 0.01)
+                  & (np.abs(local[:, 1]) < basket.inner_width / 2.0 - 0.01)
+                  & (np.abs(local[:, 2]) < 0.015))
+    if near_floor.sum() < 50:
+        return settings.floor_margin
+    heights = local[near_floor, 2]
+    median = float(np.median(heights))
+    sigma = 1.4826 * float(np.median(np.abs(heights - median)))
+    margin = median + settings.floor_noise_factor * sigma
+    return float(np.clip(margin, settings.floor_margin,
+                         max(settings.floor_margin, settings.max_floor_margin)))
+
+
 def _plane_summary(planes: List[Plane]) -> str:
     return ', '.join(f'z = {p.height_at(0.0, 0.0):.3f} m ({100 * p.fraction:.0f} % of the '
                      'points)' for p in planes)
@@ -844,17 +874,18 @@ def detect_basket(points: np.ndarray, settings: BasketDetectorSettings) -> Baske
         raise ValueError('no basket in view: ' + '; '.join(unique_reasons[:3])
                          + (f' (support plane: {_plane_summary(planes)})' if planes else ''))
     cut_started = time.perf_counter()
+    floor_margin = floor_margin_from_noise(sample, basket, settings)
     mask = np.zeros(np.asarray(points).shape[0], dtype=bool)
     mask[np.flatnonzero(finite)] = object_mask_in_basket(
-        finite_points, basket, settings.wall_margin, settings.floor_margin)
+        finite_points, basket, settings.wall_margin, floor_margin)
     timings['cut'] = time.perf_counter() - cut_started
     timings['total'] = time.perf_counter() - started
     message = (f'basket {basket.inner_length:.3f} x {basket.inner_width:.3f} x '
                f'{basket.wall_height:.3f} m (wall {basket.wall_thickness * 1000:.1f} mm) at '
                f'({basket.pose[0, 3]:.3f}, {basket.pose[1, 3]:.3f}, {basket.pose[2, 3]:.3f}) m; '
-               f'{int(mask.sum())} object points')
+               f'{int(mask.sum())} object points (floor margin {floor_margin * 1000:.1f} mm)')
     return BasketDetection(basket, mask, chosen_support, float(basket.pose[2, 3]), message,
-                           timings)
+                           timings, floor_margin)
 
 
 def _detect_table(points: np.ndarray, finite_points: np.ndarray, finite: np.ndarray,

@@ -31,6 +31,8 @@ basket_detector:
     fit_scale: 0.003
     # cut
     wall_margin: 0.003
-    floor_margin: 0.006
+    floor_margin: 0.005
+    floor_noise_factor: 2.5
+    max_floor_margin: 0.012
     table_margin: 0.008
     min_points: 500
