@@ -17,6 +17,7 @@ locomo_grasp_planner:
     min_finger_probability: 0.1
     finger_weights: [0.5, 0.5]
     tilt_exponent: 1.0
+    antipodal_exponent: 2.0
     max_tilt: 1.5708
     finger_clearance: 0.006
     min_grasp_width: 0.005

@@ -6,14 +6,15 @@ PlanGrasps service specifies.
 LoCoMo pairs two observed contacts whose normals oppose; the paper stitched six views so
 both sides of an object were seen. A single camera above a table or basket sees the top of
 an object and at most the sides facing it, so most opposite contacts are missing. Under the
-same assumption as a height map (HAF), everything below an observed top surface down to
-surroundings is solid: wherever the height drops by more than ``min_step`` between
+same assumption as a height map (HAF), everything below an observed top surface, down to its
+surroundings is solid: where the height drops by more than ``min_step`` between
 neighbouring cells, a vertical wall of points is added at the cell border, from the lower
 height up to the higher one. Cells nobody observed (shadows, holes) take the lowest height
 seen within ``floor_window`` cells around. Where the top cell also holds points in the lower
-half of the step, the camera saw that wall and nothing is added. The added points are used
-like observed ones for features, pairing and collision checks (they make the collision check
-more cautious, never less).
+half of the step, the camera saw that wall and nothing is added; tops that are not part of a
+surface (fewer than 3 of their 8 neighbour cells observed) add nothing either. The added
+points are used like observed ones for features, pairing and collision checks (they make the
+collision check more cautious, never less).
 """
 from __future__ import annotations
 
@@ -55,6 +56,10 @@ def hidden_walls(points: np.ndarray, cell: float, min_step: float = 0.01,
     empty = np.isnan(heights)
     if empty.all():
         return np.zeros((0, 3))
+    # only tops that belong to an observed surface (3 of their 8 neighbours seen) make walls
+    seen_around = ndimage.convolve((~empty).astype(np.int32), np.ones((3, 3), np.int32),
+                                   mode='constant') - (~empty)
+    surface = ~empty & (seen_around >= 3)
     floor = ndimage.minimum_filter(np.where(empty, np.inf, heights), size=floor_window,
                                    mode='nearest')
     filled = np.where(empty, floor, heights)
@@ -72,7 +77,7 @@ def hidden_walls(points: np.ndarray, cell: float, min_step: float = 0.01,
         for top, bottom, sign in ((high, low, 1.0), (low, high, -1.0)):
             # a wall where ``top`` (this cell, or its +axis neighbour for sign -1) stands
             # above its neighbour; only observed tops make walls
-            observed = ~empty if sign > 0 else ~np.roll(empty, -1, axis=axis)
+            observed = surface if sign > 0 else np.roll(surface, -1, axis=axis)
             top_lowest = lowest if sign > 0 else np.roll(lowest, -1, axis=axis)
             step = np.zeros_like(filled)
             usable = valid & observed

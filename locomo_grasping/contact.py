@@ -19,7 +19,7 @@ diagonal here: (sigma_normal**2, sigma_tangential**2).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -81,24 +81,37 @@ class FingerModel:
 
 
 def finger_model(hand: HandGeometry, rho: float, spacing: float = 0.001) -> FingerModel:
-    """The pad of ``hand`` sampled every ``spacing`` m with its zero-moment shift (radius rho)."""
+    """The pad of ``hand`` sampled every ``spacing`` m with its zero-moment shift (radius rho).
+
+    The features describe the pad's surface shape, not its outline: they are computed on the
+    pad's face extended by rho on every side (a flat pad has zero shift everywhere, a rounded
+    one a constant shift along its normal); the pad's finite size enters C_i through the
+    integration over its rectangle (eq. 7).
+    """
     pad = hand.pad_points(spacing)
     nx = np.unique(pad[:, 0]).size
     nz = np.unique(pad[:, 2]).size
-    # outward normals of the face: +y for a flat pad, radial for a rounded one
-    normals = np.zeros_like(pad)
+    extended_hand = replace(hand, finger_width=hand.finger_width + 2 * rho,
+                            pad_length=hand.pad_length + 2 * rho)
+    extended = extended_hand.pad_points(spacing)
     if hand.pad_radius > 0:
-        radial = np.column_stack([pad[:, 0], pad[:, 1] + hand.pad_radius, np.zeros(len(pad))])
+        extended = extended[np.abs(extended[:, 0]) <= hand.pad_radius]
+    # outward normals of the face: +y for a flat pad, radial for a rounded one
+    normals = np.zeros_like(extended)
+    if hand.pad_radius > 0:
+        radial = np.column_stack([extended[:, 0], extended[:, 1] + hand.pad_radius,
+                                  np.zeros(len(extended))])
         normals = radial / np.linalg.norm(radial, axis=1, keepdims=True)
     else:
         normals[:, 1] = 1.0
-    _, along, tangential, _ = zero_moment_shift(pad, normals, rho)
+    _, along, tangential, _ = zero_moment_shift(extended, normals, rho)
+    _, nearest = cKDTree(extended[:, [0, 2]]).query(pad[:, [0, 2]])
     return FingerModel(width=hand.finger_width, length=hand.pad_length,
                        pad_radius=hand.pad_radius,
                        spacing_x=hand.finger_width / max(nx - 1, 1),
                        spacing_z=hand.pad_length / max(nz - 1, 1),
-                       shift_normal=along.reshape(nx, nz),
-                       shift_tangential=tangential.reshape(nx, nz))
+                       shift_normal=along[nearest].reshape(nx, nz),
+                       shift_tangential=tangential[nearest].reshape(nx, nz))
 
 
 def patch_probability(finger: FingerModel, offsets: np.ndarray, shift_normal: np.ndarray,

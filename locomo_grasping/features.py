@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Optional, Tuple
 
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 
@@ -212,8 +213,9 @@ def orient_by_free_space(points: np.ndarray, normals: np.ndarray, valid: np.ndar
                          voxel_size: float, reach: float, skip: int = 3) -> np.ndarray:
     """Flip normals that point into an object: a visibility test on the cloud's voxel grid.
 
-    For each valid normal, rays from the point along +n and -n are marched in steps of
-    ``voxel_size`` m from ``skip`` steps out to ``reach`` m. When the ray along +n meets
+    For each valid normal, rays from the point along +n and -n are marched in half steps of
+    ``voxel_size`` m from ``skip`` steps out to ``reach`` m through the occupied cubes
+    (dilated by one). When the ray along +n meets
     another observed cube and the ray along -n meets none, the point's outside is on the -n
     side (a complete or stitched scan: the ray along +n crossed the object to its far face),
     so the normal is flipped. Otherwise it is kept (single views: the far side of an object
@@ -230,8 +232,10 @@ def orient_by_free_space(points: np.ndarray, normals: np.ndarray, valid: np.ndar
     dims = cells.max(axis=0) + steps + 3
     occupied = np.zeros(tuple(dims), dtype=bool)
     occupied[cells[:, 0], cells[:, 1], cells[:, 2]] = True
+    # one cube of dilation and half-cube steps: a ray cannot slip through a thin surface
+    occupied = ndimage.binary_dilation(occupied)
     flat_occupied = occupied.ravel()
-    distances = voxel_size * np.arange(skip, steps + 1)
+    distances = voxel_size * np.arange(skip, steps + 0.5, 0.5)
 
     def blocked(direction_sign: float) -> np.ndarray:
         rays = points[index, None, :] + direction_sign * distances[None, :, None] \

@@ -56,8 +56,10 @@ class DistanceGrid:
     Queries outside the grid are clipped to its border cubes.
     """
 
+    MAX_CELLS = 16_000_000      # float32 cube indices stay exact below 2**24
+
     def __init__(self, points: np.ndarray, voxel_size: float, lower: np.ndarray,
-                 upper: np.ndarray, max_cells: int = 16_000_000):
+                 upper: np.ndarray, max_cells: int = MAX_CELLS):
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if voxel_size <= 0:
             raise ValueError('distance grid voxel size must be positive')

@@ -45,6 +45,7 @@ from .geometry import spheres_clear
 
 NODE_NAME = 'locomo_grasp_planner'
 PLANNER_NAME = 'locomo'
+MIN_TILT = np.radians(2.0)   # rad, smallest tilt allowance (a request for 0 gets this)
 
 
 @dataclass(frozen=True)
@@ -82,6 +83,9 @@ class LocomoSettings:
                                                 0.0, 1.0)
     tilt_exponent: float = setting('k = cos(tilt)^tilt_exponent in eq. 6 (0: the paper\'s '
                                    'pure ranking)', 0.0, 20.0)
+    antipodal_exponent: float = setting('k also has (cos a_1 cos a_2)^antipodal_exponent, a_i '
+                                        'the angle between contact normal and closing axis',
+                                        0.0, 20.0)
     max_tilt: float = setting('rad, largest angle between approach and the requested '
                               'direction when the request does not say', 0.0, 3.1416)
     finger_clearance: float = setting('m, added on each side of the contact width to get '
@@ -206,6 +210,8 @@ class LocomoPlanner:
         approach = self._approach(request)
         max_tilt = s.max_tilt if request.max_tilt is None or request.max_tilt < 0 \
             else float(request.max_tilt)
+        # a contact line is never exactly perpendicular to the approach on real data
+        max_tilt = max(max_tilt, MIN_TILT)
         stroke = self.hand.max_opening
         if request.gripper_opening:
             if request.gripper_opening <= 0 or not np.isfinite(request.gripper_opening):
@@ -478,7 +484,11 @@ class LocomoPlanner:
         w_i, w_j = s.finger_weights
         ranking = np.power(c_i, w_i) * np.power(c_j, w_j)
         tilt_rep = np.repeat(tilt, n_depth)
-        score = ranking * np.power(np.cos(tilt_rep), s.tilt_exponent)
+        # k of eq. 6: a preference for the requested approach and for antipodal contacts
+        antipodal = -np.einsum('ij,ij->i', normals[i], direction) \
+            * np.einsum('ij,ij->i', normals[j], direction)
+        score = ranking * np.power(np.cos(tilt_rep), s.tilt_exponent) \
+            * np.power(np.clip(antipodal[pair_rep], 0.0, 1.0), s.antipodal_exponent)
         # keep only what the collision stage can use: the best few times num_hypotheses
         limit = min(score.size, max(50 * s.num_hypotheses, 20000))
         order = np.argpartition(-score, limit - 1)[:limit] if limit < score.size \
@@ -539,7 +549,11 @@ class LocomoPlanner:
         lower = np.maximum(hyp.centre.min(axis=0) - reach, cloud.min(axis=0) - margin)
         upper = np.minimum(hyp.centre.max(axis=0) + reach, cloud.max(axis=0) + margin)
         nearby = cloud[np.all((cloud >= lower - margin) & (cloud <= upper + margin), axis=1)]
-        grid = DistanceGrid(nearby, s.collision_voxel, lower, upper)
+        voxel = s.collision_voxel
+        while np.prod(np.floor((upper - lower) / voxel) + 1) > DistanceGrid.MAX_CELLS:
+            voxel *= 1.5          # a huge planning volume: coarser but still bounded
+        stats['collision_voxel_mm'] = int(round(voxel * 1000))
+        grid = DistanceGrid(nearby, voxel, lower, upper)
         boxes = self._hand_boxes(0.0, sweep)
         palm_centres, palm_radius = sphere_cover(boxes[0][0], boxes[0][1],
                                                  s.palm_sample_spacing)
@@ -672,6 +686,7 @@ class LocomoPlanner:
                                             float(hyp.probability[h, 1])),
                 pre_grasp_distance=s.pre_grasp_distance,
                 details={'ranking': float(hyp.ranking[h]),
+                         'C': (float(hyp.probability[h, 0]), float(hyp.probability[h, 1])),
                          'contact_width': float(width),
                          'contacts': [features.points[first].tolist(),
                                       features.points[second].tolist()],

@@ -1,0 +1,358 @@
+"""LoCoMo core (no ROS): zero-moment shift, contact probability, pairing, ranking, checks."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from bin_picking.basket_model import BasketModel
+from bin_picking.grasp import PlanningError
+from bin_picking.hand_geometry import hand_profile, OrientedBox
+from bin_picking.locomo_grasping import synthetic
+from bin_picking.locomo_grasping.completion import hidden_walls
+from bin_picking.locomo_grasping.contact import (expected_points_on_pad, finger_model,
+                                                 finger_pose_probabilities,
+                                                 locomo_probability)
+from bin_picking.locomo_grasping.features import (compute_features, tangent_bases,
+                                                  voxel_downsample, zero_moment_shift)
+from bin_picking.locomo_grasping.geometry import boxes_overlap, DistanceGrid, sphere_cover
+from bin_picking.locomo_grasping.planner import (default_settings, GraspRequest,
+                                                 LocomoPlanner)
+from bin_picking.transforms import make_transform, rot_x, rot_z
+
+RHO = 0.012
+
+
+def fibonacci_sphere(radius: float, count: int) -> np.ndarray:
+    """Near-uniform points on a sphere (deterministic)."""
+    k = np.arange(count) + 0.5
+    polar = np.arccos(1 - 2 * k / count)
+    azimuth = np.pi * (1 + 5 ** 0.5) * k
+    return radius * np.column_stack([np.sin(polar) * np.cos(azimuth),
+                                     np.sin(polar) * np.sin(azimuth), np.cos(polar)])
+
+
+@pytest.fixture(scope='module')
+def planner() -> LocomoPlanner:
+    return LocomoPlanner(default_settings())
+
+
+@pytest.fixture(scope='module')
+def table_scene():
+    return synthetic.table_scene(noise=0.0005, seed=3)
+
+
+@pytest.fixture(scope='module')
+def table_plan(planner, table_scene):
+    return planner.plan(table_scene['points'])
+
+
+# --- features ----------------------------------------------------------------------------
+def test_zero_moment_shift_of_a_plane_is_zero_along_the_normal():
+    points = synthetic.with_noise(synthetic.plane(0.2, 0.2, 0.002), 0.0, 0)
+    features = compute_features(points, None, RHO, RHO, np.array([0.0, 0.0, 1.0]))
+    interior = np.all(np.abs(points[:, :2]) < 0.1 - RHO, axis=1)
+    assert features.valid[interior].all()
+    np.testing.assert_allclose(features.normals[interior],
+                               np.tile([0.0, 0.0, 1.0], (int(interior.sum()), 1)), atol=1e-9)
+    assert np.abs(features.shift_normal[interior]).max() < 1e-12
+    assert features.shift_tangential[interior].max() < 1e-9
+    # at the border the shift turns inwards (tangential), still nothing along the normal
+    border = np.abs(points[:, 0]) > 0.1 - 0.001
+    assert features.shift_tangential[border].min() > 0.3 * RHO
+    assert np.abs(features.shift_normal[border]).max() < 1e-12
+
+
+@pytest.mark.parametrize('radius', [0.03, 0.06])
+def test_zero_moment_shift_of_a_sphere_points_to_its_centre(radius):
+    points = fibonacci_sphere(radius, int(6e6 * radius ** 2))    # about 2 mm apart
+    outward = points / radius
+    shift, along, tangential, count = zero_moment_shift(points, outward, RHO)
+    expected = RHO ** 2 / (4 * radius)          # half the height of the spherical cap
+    assert count.min() > 100
+    np.testing.assert_allclose(-along, expected, rtol=0.05)
+    assert np.median(tangential) < 0.2 * expected
+    cosine = np.einsum('ij,ij->i', shift, -outward) / np.linalg.norm(shift, axis=1)
+    assert np.percentile(cosine, 5) > 0.9
+
+
+def test_normals_face_the_viewpoint_and_flip_outwards_on_closed_surfaces():
+    points = synthetic.box((0.04, 0.04, 0.04), 0.002, centre=(0.3, 0.0, 0.02))
+    above = np.array([0.0, 0.0, 1.0])              # to the -x side of the box, high up
+    plain = compute_features(points, None, RHO, RHO, above)
+    fixed = compute_features(points, None, RHO, RHO, above, free_space_reach=0.07,
+                             voxel_size=0.002)
+    far_face = (points[:, 0] > 0.3 + 0.02 - 1e-6) & (np.abs(points[:, 2] - 0.02) < 0.01) \
+        & (np.abs(points[:, 1]) < 0.01)
+    assert far_face.sum() > 10
+    # facing the viewpoint makes the far face's normals point into the box ...
+    assert np.all(plain.normals[far_face, 0] < -0.9)
+    # ... and the free-space test turns them outwards
+    assert np.mean(fixed.normals[far_face, 0] > 0.9) > 0.95
+
+
+def test_voxel_downsample_keeps_the_centroids_and_counts():
+    rng = np.random.default_rng(4)
+    points = rng.uniform(0, 0.1, size=(5000, 3))
+    centroids, counts = voxel_downsample(points, 0.02)
+    assert counts.sum() == 5000 and len(centroids) == 125
+    np.testing.assert_allclose((centroids * counts[:, None]).sum(axis=0), points.sum(axis=0))
+    again, _ = voxel_downsample(points[rng.permutation(5000)], 0.02)
+    np.testing.assert_allclose(again, centroids)
+
+
+# --- contact probability -----------------------------------------------------------------
+def test_locomo_probability_is_one_at_zero_error_and_gaussian_beyond():
+    assert locomo_probability(0.0, 0.0, 0.001, 0.002) == 1.0
+    assert locomo_probability(0.001, 0.0, 0.001, 0.002) == pytest.approx(math.exp(-0.5))
+    assert locomo_probability(0.0, 0.004, 0.001, 0.002) == pytest.approx(math.exp(-2.0))
+    with pytest.raises(ValueError):
+        locomo_probability(0.0, 0.0, 0.0, 0.001)
+
+
+def _pad_on_surface(points: np.ndarray, contact: np.ndarray, normal: np.ndarray,
+                    finger) -> float:
+    """C_i of a pad centred on ``contact`` (approach along the first tangent)."""
+    features = compute_features(points, None, RHO, RHO, contact + 0.5 * normal)
+    index = int(np.argmin(np.linalg.norm(points - contact, axis=1)))
+    normals = features.normals[index:index + 1]
+    first, second = tangent_bases(normals)
+    expected = expected_points_on_pad(finger, features.neighbours, features.shift,
+                                      features.valid, RHO)
+    value = finger_pose_probabilities(
+        points, features.shift_normal, features.shift_tangential, points[index:index + 1],
+        normals, first, second, np.array([0.0]), finger, 0.0015, 0.003, 0.004,
+        np.array([expected]))
+    return float(value[0, 0])
+
+
+def test_contact_probability_is_one_for_identical_patches_and_falls_with_curvature():
+    hand = hand_profile('pg70')
+    finger = finger_model(hand, RHO)
+    # the flat pad's own features: no shift (its surface shape, not its outline)
+    assert np.abs(finger.shift_normal).max() < 1e-12
+    assert finger.shift_tangential.max() < 1e-4
+    # a rounded pad (sensorhand) is convex: its shift points behind its face
+    rounded = finger_model(hand_profile('sensorhand'), RHO)
+    middle = rounded.shift_normal.shape[0] // 2
+    assert rounded.shift_normal[middle, :].max() < -0.0005
+    # a flat patch as large as the pad: C = 1 (identical surfaces)
+    flat = synthetic.plane(0.1, 0.1, 0.0017)     # not commensurate with the pad
+    assert _pad_on_surface(flat, np.zeros(3), np.array([0, 0, 1.0]), finger) \
+        == pytest.approx(1.0, abs=0.05)
+    # cylinders of decreasing radius, pad along the axis: C falls with the mismatch
+    values = []
+    for radius in (0.1, 0.05, 0.02, 0.01):
+        cylinder = synthetic.cylinder(radius, 0.06, 0.0017, cap=False, lying=True)
+        top = np.array([0.0, 0.0, radius])
+        values.append(_pad_on_surface(cylinder, top, np.array([0, 0, 1.0]), finger))
+    assert values[0] > 0.9
+    assert all(a > b for a, b in zip(values, values[1:])), values
+    assert values[-1] < 0.5
+
+
+# --- geometry helpers --------------------------------------------------------------------
+def test_distance_grid_is_close_to_the_exact_nearest_distance():
+    rng = np.random.default_rng(5)
+    points = rng.uniform(0, 0.2, size=(3000, 3))
+    grid = DistanceGrid(points, 0.004, np.zeros(3), np.full(3, 0.2))
+    queries = rng.uniform(0, 0.2, size=(5000, 3)).astype(np.float32)
+    exact, _ = cKDTree(points).query(queries)
+    error = grid.query(queries) - exact
+    assert np.abs(error).max() < 0.004 * math.sqrt(3)            # within a cube diagonal
+    assert np.percentile(np.abs(error), 90) < 0.002
+
+
+def test_sphere_cover_covers_the_box():
+    centres, radius = sphere_cover((0.01, 0.0, -0.02), (0.01, 0.005, 0.065), 0.006)
+    rng = np.random.default_rng(6)
+    inside = rng.uniform(-1, 1, size=(20000, 3)) * [0.01, 0.005, 0.065] + [0.01, 0.0, -0.02]
+    nearest, _ = cKDTree(centres).query(inside)
+    assert nearest.max() <= radius + 1e-12
+
+
+def test_boxes_overlap_agrees_with_sampling():
+    rng = np.random.default_rng(7)
+    obstacle = OrientedBox('wall', (0.0, 0.0, 0.0), (0.1, 0.01, 0.05),
+                           tuple(map(tuple, rot_z(0.3))))
+    half = np.array([0.02, 0.03, 0.04])
+    centres = rng.uniform(-0.15, 0.15, size=(300, 3))
+    rotations = np.stack([rot_z(a) @ rot_x(b) for a, b in rng.uniform(0, 3, size=(300, 2))])
+    result = boxes_overlap(centres, rotations, half, obstacle)
+    samples = rng.uniform(-1, 1, size=(4000, 3)) * half
+    for k in range(300):
+        world = centres[k] + samples @ rotations[k].T
+        if obstacle.contains(world).any():
+            assert result[k]                      # sampled overlap => SAT overlap
+    assert 20 < result.sum() < 280
+
+
+def test_hidden_walls_fill_the_unseen_side_of_a_box_seen_from_above():
+    spacing = 0.003
+    table = synthetic.plane(0.3, 0.3, spacing)
+    top = synthetic.plane(0.04, 0.04, spacing, z=0.05)
+    footprint = np.all(np.abs(table[:, :2]) <= 0.02 + spacing, axis=1)
+    walls = hidden_walls(np.vstack([table[~footprint], top]), 0.004)
+    assert len(walls) > 100
+    assert walls[:, 2].min() >= -1e-9 and walls[:, 2].max() <= 0.05 + 1e-9
+    # the walls stand on the box's outline (within a cell)
+    outline = np.abs(np.abs(walls[:, :2]).max(axis=1) - 0.02)
+    assert np.percentile(outline, 95) < 0.0045
+    # a box whose sides were seen gets (almost) no extra wall
+    seen = synthetic.box((0.04, 0.04, 0.05), spacing, centre=(0, 0, 0.025))
+    assert len(hidden_walls(np.vstack([table[~footprint], seen]), 0.004)) < 0.2 * len(walls)
+
+
+# --- planning ----------------------------------------------------------------------------
+def _object_of(grasp, scene) -> str:
+    centre = grasp.position
+    if np.linalg.norm(centre[:2] - scene['box_centre'][:2]) < 0.035:
+        return 'box'
+    if np.linalg.norm(centre[:2] - scene['cylinder_centre'][:2]) < 0.03:
+        return 'cylinder'
+    return 'none'
+
+
+def test_box_and_cylinder_get_grasps_across_them_with_fingers_on_opposite_faces(
+        table_plan, table_scene):
+    grasps = table_plan.grasps
+    assert len(grasps) >= 5
+    objects = [_object_of(g, table_scene) for g in grasps[:5]]
+    assert 'none' not in objects and {'box', 'cylinder'} <= set(objects)
+    scores = [g.score for g in grasps]
+    assert scores == sorted(scores, reverse=True)
+    yaw = table_scene['box_yaw']
+    box_axes = rot_z(yaw)[:, :2].T                       # the box's x and y axes (world)
+    for grasp in grasps[:5]:
+        normals = np.asarray(grasp.details['contact_normals'])
+        closing = grasp.closing_axis
+        assert normals[0] @ normals[1] < -math.cos(2 * 0.35)          # opposite faces
+        assert normals[0] @ closing < -0.9 and normals[1] @ closing > 0.9
+        assert tuple(grasp.finger_contact_probability) == tuple(grasp.details['C'])
+        assert grasp.score <= grasp.details['ranking'] * math.cos(grasp.tilt) + 1e-9
+        contacts = np.asarray(grasp.details['contacts'])
+        assert contacts[:, 2].min() > 0.005                   # never on the table
+        if _object_of(grasp, table_scene) == 'box':
+            across = np.abs(box_axes @ closing).max()
+            assert across > 0.95                               # along one box axis
+            size = table_scene['box_size'][int(np.argmax(np.abs(box_axes @ closing)))]
+            assert grasp.details['contact_width'] == pytest.approx(size, abs=0.008)
+        else:
+            centre = table_scene['cylinder_centre']
+            # the closing line passes through the cylinder's axis, the width is its diameter
+            offset = (grasp.position - centre)[:2]
+            lateral = offset - (offset @ closing[:2]) * closing[:2]
+            assert np.linalg.norm(lateral) < 0.006
+            assert grasp.details['contact_width'] == pytest.approx(0.05, abs=0.008)
+        assert grasp.opening_width <= hand_profile('pg70').max_opening + 1e-9
+        assert grasp.pre_grasp_pose()[2, 3] > grasp.position[2]        # from above
+
+
+def test_flat_support_surface_is_not_graspable(planner):
+    plane = synthetic.with_noise(synthetic.plane(0.3, 0.3, 0.003), 0.0005, 1)
+    with pytest.raises(PlanningError, match='one plane'):
+        planner.plan(plane)
+
+
+def test_table_points_get_high_probability_but_no_grasp(table_plan, table_scene):
+    # the flat pad matches the flat table (eq. 3 high) - it is the pairing that rules it out
+    table_like = table_plan.points[:, 2] < 0.002
+    assert np.median(table_plan.point_probability[table_like]) > 0.5
+    for grasp in table_plan.grasps:
+        assert np.asarray(grasp.details['contacts'])[:, 2].min() > 0.005
+
+
+def test_requests_are_respected(planner, table_scene):
+    points = table_scene['points']
+    region = OrientedBox('region', tuple(table_scene['cylinder_centre']), (0.05, 0.05, 0.1))
+    result = planner.plan(points, GraspRequest(search_region=region, max_grasps=3,
+                                               max_tilt=math.radians(10)))
+    assert 0 < len(result.grasps) <= 3
+    for grasp in result.grasps:
+        assert _object_of(grasp, table_scene) == 'cylinder'
+        assert grasp.tilt <= math.radians(10) + 1e-6
+        assert region.contains(np.asarray(grasp.details['contacts'])).all()
+    # a narrower hand opening rules out the 5 cm box side and the cylinder
+    with pytest.raises(PlanningError):
+        planner.plan(points, GraspRequest(gripper_opening=0.045, search_region=region))
+
+
+def test_plan_is_deterministic(planner, table_scene, table_plan):
+    again = planner.plan(table_scene['points'])
+    assert len(again.grasps) == len(table_plan.grasps)
+    for a, b in zip(again.grasps, table_plan.grasps):
+        np.testing.assert_allclose(a.pose, b.pose)
+        assert a.score == b.score
+
+
+def test_basket_walls_are_kept_clear(planner):
+    # a box against the inside of a basket wall: no grasp may put a finger into the wall
+    basket = BasketModel(pose=make_transform(translation=(0.0, 0.0, 0.0)), inner_length=0.3,
+                         inner_width=0.2, wall_height=0.08, wall_thickness=0.01)
+    spacing = 0.003
+    box = synthetic.box((0.04, 0.04, 0.05), spacing, centre=(0.13 - 0.005, 0.0, 0.025))
+    floor = synthetic.plane(0.3, 0.2, spacing)
+    floor = floor[~np.all(np.abs(floor[:, :2] - [0.125, 0.0]) <= 0.02 + spacing, axis=1)]
+    result = planner.plan(np.vstack([floor, box]), GraspRequest(basket=basket))
+    hand = planner.hand
+    assert result.grasps
+    for grasp in result.grasps:
+        for part in hand.collision_boxes(grasp.opening_width):
+            world = part.transformed(grasp.pose)
+            for obstacle in basket.boxes():
+                assert not boxes_overlap(np.asarray(world.centre)[None],
+                                         np.asarray(world.rotation)[None],
+                                         world.half_extents, obstacle)[0]
+    # the grasps close along y (parallel to the wall), never across it
+    assert all(abs(g.closing_axis[0]) < 0.5 for g in result.grasps)
+
+
+# --- bad input ---------------------------------------------------------------------------
+@pytest.mark.parametrize('points, message', [
+    (np.zeros((0, 3)), 'empty'),
+    (np.full((10, 3), np.nan), 'finite'),
+    (np.zeros((10, 2)), 'shape'),
+    (synthetic.plane(0.02, 0.02, 0.004), 'too few points'),
+])
+def test_bad_clouds_raise_planning_errors(planner, points, message):
+    with pytest.raises(PlanningError, match=message):
+        planner.plan(points)
+
+
+def test_no_normals_computable(planner):
+    rng = np.random.default_rng(8)
+    sparse = rng.uniform(0, 1.0, size=(400, 3))          # no point has neighbours
+    with pytest.raises(PlanningError, match='no normals computable'):
+        planner.plan(sparse)
+    line = np.column_stack([np.linspace(0, 0.6, 400), np.zeros(400), np.zeros(400)])
+    with pytest.raises(PlanningError, match='no normals computable'):
+        planner.plan(line)
+
+
+def test_region_without_points(planner, table_scene):
+    region = OrientedBox('far', (5.0, 5.0, 5.0), (0.1, 0.1, 0.1))
+    with pytest.raises(PlanningError, match='search region'):
+        planner.plan(table_scene['points'], GraspRequest(search_region=region))
+
+
+# --- the real Kinect scene of haf_grasping -----------------------------------------------
+def test_real_cluttered_table_best_grasp_on_an_object_fingers_free(planner, haf_pcd_dir):
+    import open3d as o3d
+    cloud = o3d.io.read_point_cloud(str(haf_pcd_dir / 'table1_mult_obj.pcd'))
+    points = np.asarray(cloud.points)
+    assert len(points) > 100000
+    result = planner.plan(points, GraspRequest(time_budget=30.0))
+    best = result.grasps[0]
+    # the table is at z = 0: the best grasp's contacts are on an object, well above it
+    contacts = np.asarray(best.details['contacts'])
+    assert contacts[:, 2].min() > 0.02
+    assert best.position[2] > 0.02
+    # closed on the contact width, the fingers' boxes hold no observed point (0.5 mm slack)
+    local = (points - best.position) @ best.pose[:3, :3]
+    for box in planner.hand.finger_boxes(best.details['contact_width']):
+        assert not box.contains(local, margin=-0.0005).any()
+    for box in planner.hand.finger_boxes(best.opening_width):
+        assert not box.contains(local).any()
+    assert best.finger_contact_probability[0] > 0.3 and best.finger_contact_probability[1] > 0.3
