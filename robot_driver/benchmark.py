@@ -45,8 +45,21 @@ def oracle_top_down_grasps(capture, state, hand: HandGeometry, rolls: int = 8,
         if len(own) < 50:
             continue
         top = np.percentile(own[:, 2], 97)
-        tcp_z = max(support + 0.006, top - 0.05) + hand.pad_length / 2.0
         nearby = points[np.abs(points[:, :2] - own[:, :2].mean(axis=0)).max(axis=1) < 0.15]
+        candidate = _free_grasp(own, nearby, top, support, hand, rolls, margin)
+        if candidate is not None:
+            found.append((float(top), candidate[0], candidate[1], truth.name))
+    found.sort(key=lambda item: -item[0])
+    return found
+
+
+def _free_grasp(own: np.ndarray, nearby: np.ndarray, top: float, support: float,
+                hand: HandGeometry, rolls: int, margin: float
+                ) -> Optional[Tuple[np.ndarray, float]]:
+    """The first (deepest, then roll by roll) top-down grasp on ``own`` points whose hand
+    boxes hold none of the ``nearby`` points: (4x4 pose, opening) or None."""
+    for depth in (0.05, 0.035, 0.02):
+        tcp_z = max(support + 0.006, top - depth) + hand.pad_length / 2.0
         for k in range(rolls):
             angle = np.pi * k / rolls
             closing = np.array([np.cos(angle), np.sin(angle), 0.0])
@@ -62,13 +75,10 @@ def oracle_top_down_grasps(capture, state, hand: HandGeometry, rolls: int = 8,
                 + (along_across.max() + along_across.min()) / 2.0 * across[:2]
             pose = make_transform(np.column_stack([across, closing, approach]),
                                   [centre[0], centre[1], tcp_z])
-            if any(box.transformed(pose).contains(nearby, margin).any()
-                   for box in hand.collision_boxes(width)):
-                continue
-            found.append((float(top), pose, width, truth.name))
-            break
-    found.sort(key=lambda item: -item[0])
-    return found
+            if not any(box.transformed(pose).contains(nearby, margin).any()
+                       for box in hand.collision_boxes(width)):
+                return pose, width
+    return None
 
 
 def _stats(values: List[float]) -> Dict[str, float]:
@@ -121,6 +131,7 @@ def bench_pile(cell, scenes: int, seed: int, objects: int, grasps_per_scene: int
         'reset', 'reset_cpu', 'capture', 'capture_cpu', 'grasp', 'grasp_cpu')}
     settle_steps: List[int] = []
     outcome_times: Dict[str, List[float]] = {}
+    outcome_cpu: Dict[str, List[float]] = {}
     outcomes: Counter = Counter()
     naive_grasps = 0
     for scene in range(scenes):
@@ -151,12 +162,14 @@ def bench_pile(cell, scenes: int, seed: int, objects: int, grasps_per_scene: int
             times['grasp_cpu'].append(timer.cpu)
             outcomes[result.outcome] += 1
             outcome_times.setdefault(result.outcome, []).append(timer.wall)
+            outcome_cpu.setdefault(result.outcome, []).append(timer.cpu)
     return {'reset_s': _stats(times['reset']), 'reset_cpu_s': _stats(times['reset_cpu']),
             'settle_steps': _stats(settle_steps),
             'capture_s': _stats(times['capture']),
             'capture_cpu_s': _stats(times['capture_cpu']),
             'grasp_s': _stats(times['grasp']), 'grasp_cpu_s': _stats(times['grasp_cpu']),
             'grasp_s_by_outcome': {k: _stats(v) for k, v in sorted(outcome_times.items())},
+            'grasp_cpu_s_by_outcome': {k: _stats(v) for k, v in sorted(outcome_cpu.items())},
             'outcomes': dict(outcomes), 'naive_grasps': naive_grasps}
 
 
@@ -256,7 +269,7 @@ def _print_summary(results: dict, stream=None) -> None:
     line('capture (primary camera, noise)', pile['capture_s'], pile['capture_cpu_s'])
     line(f'grasp execution ({pile["mode"]})', pile['grasp_s'], pile['grasp_cpu_s'])
     for outcome, stats in pile['grasp_s_by_outcome'].items():
-        line(f'  {outcome}', stats)
+        line(f'  {outcome}', stats, pile['grasp_cpu_s_by_outcome'][outcome])
     print(f'outcomes: {pile["outcomes"]} ({pile["naive_grasps"]} naive grasps where the '
           f'oracle found none)', file=stream)
     single = results.get('single_object_floating')
