@@ -619,8 +619,14 @@ def _merge_results(protocol: str, args: argparse.Namespace, out: Path) -> int:
     for folder in args.from_results:
         for planner in PLANNER_NAMES:
             path = Path(folder) / f'{protocol}_{planner}.json'
-            if path.is_file():
-                found[planner] = json.loads(path.read_text())
+            if not path.is_file():
+                continue
+            summary = json.loads(path.read_text())
+            scenes = Path(folder) / f'{protocol}_{planner}_scenes.json'
+            if scenes.is_file():   # summarise again: reports gain what summarise adds later
+                results = [SceneResult(**values) for values in json.loads(scenes.read_text())]
+                summary = dict(summary, **summarise(protocol, planner, results))
+            found[planner] = summary
     wanted = _planner_list(args.planner)
     summaries = [found[name] for name in wanted if name in found]
     if not summaries:
