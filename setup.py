@@ -41,7 +41,9 @@ def _write_launchers() -> list:
                 '#!/usr/bin/env python3\n'
                 f'"""Start the {name} node (installed for ros2 run)."""\n'
                 'import sys\n\n'
-                f'from {module} import {function}\n\n'
+                'from bin_picking.launcher_support import ensure_own_ros_libraries\n\n'
+                'ensure_own_ros_libraries()\n\n'
+                f'from {module} import {function}  # noqa: E402\n\n'
                 f'sys.exit({function}())\n')
         os.chmod(path, 0o755)
         paths.append(os.path.relpath(path, here))
