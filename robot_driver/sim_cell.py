@@ -11,6 +11,7 @@ motors and constraints: straight approach, force-limited closing, lift, hold.
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field, replace
 from typing import Dict, List, Optional, Tuple
@@ -217,9 +218,13 @@ class SimCell:
         self.pb = pybullet
         self.settings = settings or load_cell_settings()
         self.hand: HandGeometry = hand_of(self.settings)
+        if self.settings.gui and not (os.environ.get('DISPLAY')
+                                      or os.environ.get('WAYLAND_DISPLAY')):
+            raise ValueError('gui is true but there is no display (DISPLAY is not set); '
+                             'run headless with gui false')
         self.client = pybullet.connect(pybullet.GUI if self.settings.gui else pybullet.DIRECT)
         if self.client < 0:
-            raise RuntimeError('pybullet could not connect (GUI needs a display)')
+            raise RuntimeError('pybullet could not connect (the GUI needs a display)')
         self.renderer = self._load_renderer()
         self.object_sources_cache: Dict[str, List[ObjectSource]] = {}
         self.basket: Optional[BasketModel] = None
@@ -439,6 +444,18 @@ class SimCell:
             self.removed[body] = False
             self.body_names[body] = sources[int(pick)].name
         self.last_settle_steps = self._settle(s.settle_max_steps)
+        # an object that bounced out (or lies on the rim) is dropped again, up to 3 times
+        for _ in range(3):
+            strays = [b for b in sorted(self.objects) if not self.object_in_basket(b)]
+            if not strays:
+                break
+            for index, body in enumerate(strays):
+                position, orientation = self._drop_pose(rng, index)
+                self.pb.resetBasePositionAndOrientation(body, position, orientation,
+                                                        physicsClientId=self.client)
+                self.pb.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0],
+                                          physicsClientId=self.client)
+            self.last_settle_steps += self._settle(s.settle_max_steps)
         self._warm_up_renderer()
         return [self.objects[b] for b in sorted(self.objects)]
 

@@ -197,3 +197,10 @@ def test_two_cells_in_one_process_render_their_own_scenes():
     seen_by_second = {other.body_names[b] for b in np.unique(other.point_body_ids) if b >= 0}
     assert len(own - {'basket', 'table', 'floor'}) == 2
     assert len(seen_by_second - {'basket', 'table', 'floor'}) == 1
+
+
+def test_gui_without_a_display_is_refused_with_a_clear_message(monkeypatch):
+    monkeypatch.delenv('DISPLAY', raising=False)
+    monkeypatch.delenv('WAYLAND_DISPLAY', raising=False)
+    with pytest.raises(ValueError, match='no display'):
+        SimCell(load_cell_settings(gui=True))
