@@ -281,6 +281,13 @@ def test_unfinished_scene_causes(tmp_path):
     assert protocols.unfinished_cause('no_grasps', 'the planners found no grasp: x') == \
         'planner found no grasp'
     assert protocols.unfinished_cause(
+        'no_grasps', 'the planners found no grasp: locomo: all 9 kinematically feasible '
+        'grasps collide with the observed cloud') == \
+        'planner found no grasp (all its grasps collide)'
+    assert protocols.unfinished_cause(
+        'no_grasps', 'none of the 1 hypotheses is feasible; 1 repeat grasps that already '
+        'failed') == 'no feasible grasp (only repeats of failed grasps)'
+    assert protocols.unfinished_cause(
         'no_grasps', 'none of the 3 hypotheses is feasible; first rejection: unreachable: '
         'no IK') == 'no feasible grasp (reachability)'
     assert protocols.unfinished_cause(

@@ -130,7 +130,13 @@ def unfinished_cause(stop_reason: str, message: str) -> str:
     """Why a scene ended with objects left, from the loop's stop reason and message."""
     if stop_reason == 'no_grasps':
         if message.startswith('the planners found no grasp'):
+            if 'collide' in message:
+                return 'planner found no grasp (all its grasps collide)'
+            if 'too wide' in message or 'wider than' in message:
+                return 'planner found no grasp (objects too wide for the hand)'
             return 'planner found no grasp'
+        if 'repeat grasps' in message and 'first rejection' not in message:
+            return 'no feasible grasp (only repeats of failed grasps)'
         if 'unreachable' in message:
             return 'no feasible grasp (reachability)'
         if 'hits' in message or 'collision' in message:
