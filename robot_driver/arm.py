@@ -1,10 +1,11 @@
 """The KUKA LBR iiwa of pybullet_data with the parallel-jaw hand on its flange.
 
-The arm is fixed at the world origin (on the table top) and driven by joint position
-servos through joint waypoints. Inverse kinematics runs in a private kinematic twin (a second
-pybullet DIRECT client holding only the arm), so checking reachability never moves the
-simulated robot. Every IK solution is verified by forward kinematics (the reached-pose check).
-The hand is a separate multibody held at the flange by a stiff fixed constraint.
+The arm base is fixed at the world origin (on the table top by default) and driven by
+joint position servos through joint waypoints. Inverse kinematics runs in a private
+kinematic twin (a second pybullet DIRECT client holding only the arm), so checking
+reachability never moves the simulated robot. Every IK solution is verified by forward
+kinematics (the reached-pose check). The hand is a separate multibody held at the flange
+by a stiff fixed constraint.
 """
 from __future__ import annotations
 
@@ -28,10 +29,11 @@ def _urdf_path() -> str:
     return pybullet_data.getDataPath() + '/kuka_iiwa/model.urdf'
 
 
-def make_twin(pb, table_height: float) -> Tuple[int, int]:
-    """A private DIRECT client holding only the arm, for IK: (client id, body id)."""
+def make_twin(pb) -> Tuple[int, int]:
+    """A private DIRECT client holding only the arm (base at the origin), for IK:
+    (client id, body id)."""
     client = pb.connect(pb.DIRECT)
-    body = pb.loadURDF(_urdf_path(), [0.0, 0.0, table_height], useFixedBase=True,
+    body = pb.loadURDF(_urdf_path(), [0.0, 0.0, 0.0], useFixedBase=True,
                        physicsClientId=client)
     return client, body
 
@@ -42,10 +44,11 @@ class IiwaArm:
     def __init__(self, pb, client: int, hand_body, settings,
                  twin: Optional[Tuple[int, int]] = None):
         self.pb, self.client, self.hand_body, self.settings = pb, client, hand_body, settings
-        base = [0.0, 0.0, settings.table_height]
-        self.body = pb.loadURDF(_urdf_path(), base, useFixedBase=True, physicsClientId=client)
+        # the arm base is the world origin (the table top may sit above or below it)
+        self.body = pb.loadURDF(_urdf_path(), [0.0, 0.0, 0.0], useFixedBase=True,
+                                physicsClientId=client)
         if twin is None:
-            twin = make_twin(pb, settings.table_height)
+            twin = make_twin(pb)
         self.twin_client, self.twin = twin
         infos = [pb.getJointInfo(self.body, j, physicsClientId=client)
                  for j in range(JOINT_COUNT)]

@@ -362,7 +362,7 @@ class SimCell:
         else:
             from bin_picking.robot_driver.arm import IiwaArm, make_twin
             if self._ik_twin is None:      # kept across resets: IK never touches the scene
-                self._ik_twin = make_twin(pb, s.table_height)
+                self._ik_twin = make_twin(pb)
             self.arm = IiwaArm(pb, c, self.hand_body, s, twin=self._ik_twin)
             self.arm.shared_twin = True
             self.body_names[self.arm.body] = 'arm'
