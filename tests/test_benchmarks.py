@@ -296,3 +296,19 @@ def test_unfinished_scene_causes(tmp_path):
     result, _ = run_scripted(tmp_path, 'pile', ['a', 'b'], ['slipped', 'slipped'], 2)
     summary = summarise('pile', 'fake', [result])
     assert summary['scenes_left_unfinished'] == {'failures in a row limit': 1}
+
+
+def test_setting_overrides_are_parsed_and_validated():
+    parsed = protocols.parse_overrides(['executive.hand_padding=0.003',
+                                        'cell.basket_tilt=[0.1, 0.0]', 'detector.table_top=true'])
+    assert parsed == (('executive', 'hand_padding', 0.003), ('cell', 'basket_tilt', (0.1, 0.0)),
+                      ('detector', 'table_top', True))
+    protocols.validate_overrides(parsed)
+    with pytest.raises(ValueError, match='section.field=value'):
+        protocols.parse_overrides(['hand_padding=0.003'])
+    with pytest.raises(ValueError, match='unknown section'):
+        protocols.parse_overrides(['robot.speed=1'])
+    with pytest.raises(ValueError, match='no_such_field'):
+        protocols.validate_overrides(protocols.parse_overrides(['executive.no_such_field=1']))
+    with pytest.raises(ValueError, match='outside its range'):
+        protocols.validate_overrides(protocols.parse_overrides(['executive.hand_padding=5']))

@@ -89,6 +89,7 @@ class SceneSpec:
     max_consecutive_failures: int = 8
     time_limit: float = 900.0
     planner_time_budget: float = 30.0
+    overrides: Tuple[Tuple[str, str, object], ...] = ()   # (section, field, value)
     check_reachability: bool = True
     log_directory: str = ''
 
@@ -148,10 +149,62 @@ def unfinished_cause(stop_reason: str, message: str) -> str:
                                                                              stop_reason)
 
 
+OVERRIDE_SECTIONS = ('executive', 'cell', 'detector', 'haf', 'locomo')
+
+
+def parse_overrides(texts: Sequence[str]) -> Tuple[Tuple[str, str, object], ...]:
+    """``section.field=value`` strings (value in YAML) -> ((section, field, value), ...).
+
+    Sections: executive (config/executive.yaml), cell (robot_driver.yaml), detector
+    (basket_detector.yaml), haf, locomo (the planners' files). Raises ValueError for a
+    malformed text or an unknown section; unknown fields fail when the settings load.
+    """
+    import yaml
+    parsed = []
+    for text in texts or ():
+        name, separator, value = text.partition('=')
+        section, dot, field_name = name.strip().partition('.')
+        if not separator or not dot or not field_name:
+            raise ValueError(f'override {text!r} is not section.field=value')
+        if section not in OVERRIDE_SECTIONS:
+            raise ValueError(f'override {text!r}: unknown section {section!r}; use one of '
+                             f'{list(OVERRIDE_SECTIONS)}')
+        value = yaml.safe_load(value)
+        if isinstance(value, list):
+            value = tuple(value)
+        parsed.append((section, field_name.strip(), value))
+    return tuple(parsed)
+
+
+def validate_overrides(overrides: Sequence[Tuple[str, str, object]]) -> None:
+    """Load every overridden settings type once: SettingsError (ValueError) names an
+    unknown field or a value out of range before any scene starts."""
+    sections: Dict[str, Dict[str, object]] = {}
+    for section, name, value in overrides:
+        sections.setdefault(section, {})[name] = value
+    for section, values in sections.items():
+        if section == 'executive':
+            from bin_picking.executive.settings import load_executive_settings as load
+        elif section == 'cell':
+            from bin_picking.robot_driver.sim_cell import load_cell_settings as load
+        elif section == 'detector':
+            from bin_picking.basket_detector.detection import load_detector_settings as load
+        elif section == 'haf':
+            from bin_picking.haf_grasping.planner import load_haf_settings as load
+        else:
+            from bin_picking.locomo_grasping.planner import default_settings as load
+        load(**values)
+
+
+def _section(spec: SceneSpec, section: str) -> Dict[str, object]:
+    return {name: value for where, name, value in spec.overrides if where == section}
+
+
 def _cell_settings(spec: SceneSpec):
     from bin_picking.robot_driver.sim_cell import load_cell_settings
     overrides = dict(hand_profile=spec.hand_profile, camera_profile=spec.camera_profile,
                      table_top=spec.table_top, object_count=spec.object_count)
+    overrides.update(_section(spec, 'cell'))
     if spec.basket_size:
         length, width, height = spec.basket_size
         overrides.update(basket_inner_length=float(length), basket_inner_width=float(width),
@@ -164,9 +217,11 @@ _PLANNER_CACHE: Dict[Tuple, object] = {}
 
 def _planner_for(spec: SceneSpec, hand):
     from bin_picking.benchmarks.planners import make_planner
-    key = (spec.planner, hand, spec.planner_time_budget)
+    planner_overrides = _section(spec, spec.planner)
+    key = (spec.planner, hand, spec.planner_time_budget, tuple(sorted(planner_overrides.items())))
     if key not in _PLANNER_CACHE:
-        _PLANNER_CACHE[key] = make_planner(spec.planner, hand, spec.planner_time_budget)
+        _PLANNER_CACHE[key] = make_planner(spec.planner, hand, spec.planner_time_budget,
+                                           planner_overrides)
     return _PLANNER_CACHE[key]
 
 
@@ -199,11 +254,13 @@ def run_scene(spec: SceneSpec) -> SceneResult:
         names = cell.reset(spec.seed, object_count=spec.object_count, object_set=object_set,
                            table_top=spec.table_top)
         reset_time = time.perf_counter() - started
-        executive = load_executive_settings(hand_profile=cell.hand.name,
-                                            check_reachability=spec.check_reachability,
-                                            max_attempts=spec.max_attempts,
-                                            max_consecutive_failures=spec.max_consecutive_failures)
-        detector = load_detector_settings(table_top=spec.table_top)
+        executive = load_executive_settings(**dict(
+            dict(hand_profile=cell.hand.name, check_reachability=spec.check_reachability,
+                 max_attempts=spec.max_attempts,
+                 max_consecutive_failures=spec.max_consecutive_failures),
+            **_section(spec, 'executive')))
+        detector = load_detector_settings(**dict(dict(table_top=spec.table_top),
+                                                 **_section(spec, 'detector')))
         stages = SimStages(cell, detector, planner, executive)
         request = make_request(spec.planner, spec.max_attempts, spec.max_consecutive_failures,
                                spec.time_limit)
@@ -512,6 +569,11 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
                              'so results do not depend on the machine load)')
     parser.add_argument('--no-reachability', action='store_true',
                         help='skip the arm IK check before executing')
+    parser.add_argument('--set', dest='overrides', action='append', default=[],
+                        metavar='SECTION.FIELD=VALUE',
+                        help='override a setting for this benchmark, e.g. '
+                             'executive.hand_padding=0.003 or locomo.max_tilt=0.5 (sections: '
+                             + ', '.join(OVERRIDE_SECTIONS) + '); repeatable')
     parser.add_argument('--workers', type=int, default=1,
                         help='scenes run in parallel processes (same results as 1)')
     parser.add_argument('--out', default='',
@@ -543,7 +605,13 @@ def run(args: argparse.Namespace) -> int:
         print(f'bench {protocol}: --runs, --objects and --workers must be at least 1',
               file=sys.stderr)
         return 2
-    common = dict(hand_profile=args.hand, camera_profile=args.camera,
+    try:
+        overrides = parse_overrides(args.overrides)
+        validate_overrides(overrides)
+    except ValueError as error:
+        print(f'bench {protocol}: {error}', file=sys.stderr)
+        return 2
+    common = dict(hand_profile=args.hand, camera_profile=args.camera, overrides=overrides,
                   basket_size=tuple(args.basket_size or ()), max_attempts=args.max_attempts,
                   max_consecutive_failures=args.max_consecutive_failures,
                   time_limit=args.time_limit, planner_time_budget=args.planner_time_budget,
