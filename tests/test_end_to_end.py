@@ -1,7 +1,7 @@
 """End to end: the start script runs all five nodes as processes and empties a basket.
 
-``scripts/empty_basket.sh`` (the installed copy) on a 3-object basket with the LoCoMo
-planner: the basket must be emptied (ground truth from the driver), the JSON Lines log must
+``scripts/empty_basket.sh`` (the installed copy) on a 3-object basket (cube set) with the
+LoCoMo planner: the basket must be emptied (ground truth from the driver), the JSON Lines log must
 hold one record per attempt with its timings, the summary must be printed, and no process of
 the run may be left behind. A second test interrupts a run like Ctrl-C does.
 """
@@ -23,7 +23,10 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 SCRIPT = Path(sys.prefix) / 'share' / 'bin_picking' / 'scripts' / 'empty_basket.sh'
 E2E_PLANNER = 'locomo'   # the HAF planner needs a trained model; LoCoMo needs none
-E2E_SEED = 8
+# the cube set: graspable by any planner from the top view, so the test checks the graph,
+# not the planner's quality (the default set is measured by the benchmarks, see the docs)
+E2E_OBJECT_SET = 'cube'
+E2E_SEED = 1
 
 
 def _env() -> dict:
@@ -63,8 +66,9 @@ def test_start_script_empties_a_three_object_basket(tmp_path):
     assert SCRIPT.is_file(), f'{SCRIPT} is not installed'
     run_dir = tmp_path / 'run'
     process = subprocess.Popen(
-        ['bash', str(SCRIPT), '--planner', E2E_PLANNER, '--objects', '3', '--seed',
-         str(E2E_SEED), '--run-dir', str(run_dir), '--wait', '120', '--max-attempts', '12'],
+        ['bash', str(SCRIPT), '--planner', E2E_PLANNER, '--objects', '3', '--object-set',
+         E2E_OBJECT_SET, '--seed', str(E2E_SEED), '--run-dir', str(run_dir), '--wait', '120',
+         '--max-attempts', '12'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(),
         start_new_session=True)
     try:
@@ -96,14 +100,14 @@ def test_start_script_empties_a_three_object_basket(tmp_path):
         assert record['outcome'] and 'pose' in record['grasp']
         assert 'objects_seen_left' in record
     removed = [name for r in attempts for name in r['held_objects']]
-    assert len(set(removed)) == 3
+    assert len(removed) == 3          # (the cube set's objects share one name)
 
 
 def test_ctrl_c_stops_every_process(tmp_path):
     run_dir = tmp_path / 'run'
     process = subprocess.Popen(
-        ['bash', str(SCRIPT), '--planner', E2E_PLANNER, '--objects', '5', '--seed', '2',
-         '--run-dir', str(run_dir), '--wait', '120'],
+        ['bash', str(SCRIPT), '--planner', E2E_PLANNER, '--objects', '5', '--object-set',
+         E2E_OBJECT_SET, '--seed', '2', '--run-dir', str(run_dir), '--wait', '120'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(),
         start_new_session=True)
     output = []
