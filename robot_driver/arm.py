@@ -102,10 +102,22 @@ class IiwaArm:
                                 physicsClientId=twin)
         return make_transform(quaternion_to_matrix(state[5]), state[4]) @ self.link_T_tcp
 
-    def solve(self, tcp_pose: np.ndarray, seed: Sequence[float]
+    def solve(self, tcp_pose: np.ndarray, seed: Sequence[float], near_seed: bool = False
               ) -> Tuple[np.ndarray, float, float]:
         """IK for a TCP pose from ``seed``: (joints, position error m, angle error rad),
-        errors measured by forward kinematics of the clipped solution."""
+        errors measured by forward kinematics of the clipped solution.
+
+        ``near_seed``: the seed solves a pose a few cm away (the previous waypoint), so a
+        few damped least-squares steps from it are tried first (about 10x cheaper).
+        """
+        if near_seed:
+            tcp_pose = np.asarray(tcp_pose, dtype=float)
+            start = np.asarray(seed, dtype=float)
+            _, position_error, angle_error = self._errors(tcp_pose, start)
+            refined = self._refine(tcp_pose, (start, position_error, angle_error),
+                                   iterations=12)
+            if refined[1] < 2e-4 and refined[2] < 2e-3:
+                return refined
         pb, twin = self.pb, self.twin_client
         target = np.asarray(tcp_pose, dtype=float) @ self.tcp_T_link
         position = target[:3, 3].tolist()
@@ -178,7 +190,7 @@ class IiwaArm:
         seed = np.array(REST_JOINTS)
         path = []
         for index, pose in enumerate(poses):
-            joints, position_error, angle_error = self.solve(pose, seed)
+            joints, position_error, angle_error = self.solve(pose, seed, near_seed=index > 0)
             if index == 0 and (position_error > s.reach_position_tolerance
                                or angle_error > s.reach_orientation_tolerance):
                 # a second start from the park configuration
