@@ -204,19 +204,26 @@ class ExecutiveNode(Node):
                                     s.service_wait, DriverFailure)
         if not capture.success:
             raise PerceptionFailure(f'capture failed: {capture.message}')
+        captured = time.perf_counter()
         detection = self.detect.call(DetectBasket.Request(cloud=capture.cloud),
                                      s.detect_timeout, s.service_wait, PerceptionFailure)
         if not detection.success:
             raise PerceptionFailure(f'basket detection failed: {detection.message}')
+        detected = time.perf_counter()
         try:
             basket = msg_to_basket(detection.basket) if detection.basket_found else None
             points = cloud_to_xyz(detection.object_cloud)
         except ValueError as error:
             raise PerceptionFailure(f'basket detector reply is unusable: {error}') from error
+        finished = time.perf_counter()
         perception = Perception(object_points=points, basket=basket,
                                 support_height=float(detection.support_height),
-                                duration=time.perf_counter() - started,
-                                message=detection.message)
+                                duration=finished - started, message=detection.message,
+                                stage_times=dict(capture=captured - started,
+                                                 detect=detected - captured,
+                                                 convert=finished - detected,
+                                                 cloud_points=float(capture.cloud.width
+                                                                    * capture.cloud.height)))
         perception.source = detection   # the messages are reused for planning
         return perception
 

@@ -62,6 +62,7 @@ class Perception:
     duration: float = 0.0                  # s wall
     message: str = ''
     source: Any = None                     # transport data (e.g. the ROS replies), opaque
+    stage_times: Dict[str, float] = field(default_factory=dict)   # s, e.g. capture, detect
 
 
 @dataclass
@@ -388,7 +389,9 @@ class EmptyBasketLoop:
                                      variations_checked=feasibility.variations_checked,
                                      reachability_checks=feasibility.reachability_checks,
                                      offset=list(feasibility.offset), **check_info),
-                    timings=dict(perceive=perception_used.duration, plan=plan_time,
+                    timings=dict(perceive=perception_used.duration,
+                                 perceive_stages=dict(perception_used.stage_times),
+                                 plan=plan_time,
                                  planner_core={r.planner: r.planning_time for r in plan_results},
                                  check=check_info['check_time'], execute=result.duration,
                                  verify=self._clock() - verify_started),
