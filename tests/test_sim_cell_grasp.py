@@ -149,12 +149,12 @@ def test_bad_grasp_requests_raise_and_leave_the_scene_unchanged(arm_cell, pose, 
 
 def test_floating_hand_trial_on_a_single_object_is_fast(hand_cell):
     cube = cube_in_basket_centre(hand_cell)
-    started = time.perf_counter()
+    started = time.process_time()     # CPU time: the shared test machine may be loaded
     outcome = hand_cell.execute_grasp(top_down_grasp(cube[:3, 3]), 0.068)
-    wall = time.perf_counter() - started
+    cpu = time.process_time() - started
     assert outcome.outcome == 'success'
     assert outcome.simulated_time > 2.5          # approach, close, lift 20 cm, hold 2 s
-    assert wall < 1.0
+    assert cpu < 0.8                             # about 0.2 s measured here
 
 
 def test_sensorhand_profile_grasps_a_wider_object():
