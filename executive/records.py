@@ -136,12 +136,14 @@ def summarise_attempts(records: Sequence[Dict[str, Any]], run: str, planner: str
 
     An attempt's object is its ``object_name`` (the held object on success, the object the
     grasp aimed at otherwise when known, else ``'unknown'``). A first-try success is an
-    object removed by the first attempt that aimed at it. ``objects_removed`` defaults to
+    object removed with no failed attempt aimed at it (at its name, since the last removal
+    of an object of that name: objects of a set may share a name). ``objects_removed`` defaults to
     the number of objects held in successful attempts.
     """
     failures: Dict[str, int] = {}
     tries: Dict[str, int] = {}
     outcomes: Dict[str, int] = {}
+    failed_since_removal: Dict[str, int] = {}   # objects may share a name (a cube set)
     removed = 0
     first_try = 0
     attempts = failures_total = 0
@@ -158,11 +160,14 @@ def summarise_attempts(records: Sequence[Dict[str, Any]], run: str, planner: str
             tries[name] = tries.get(name, 0) + 1
         if outcome in REMOVAL_OUTCOMES:
             removed += max(1, len(held))
-            first_try += sum(1 for name in names if tries[name] == 1)
+            first_try += sum(1 for name in names if failed_since_removal.get(name, 0) == 0)
+            for name in names:
+                failed_since_removal[name] = 0
         else:
             failures_total += 1
             name = names[0]
             failures[name] = failures.get(name, 0) + 1
+            failed_since_removal[name] = failed_since_removal.get(name, 0) + 1
     for name in tries:
         failures.setdefault(name, 0)
     return RunSummary(

@@ -208,3 +208,16 @@ def test_log_is_durable_and_summary_has_the_paper_tables(tmp_path):
     paths = write_summary(summary, tmp_path, 'run1')
     assert json.loads(paths['json'].read_text())['grasp_failures'] == 2
     assert 'Table III' in paths['text'].read_text()
+
+
+def test_first_tries_with_objects_sharing_a_name():
+    records = [dict(type='attempt', outcome='success', held_objects=['cube'],
+                    object_name='cube'),
+               dict(type='attempt', outcome='slipped', held_objects=[], object_name='cube'),
+               dict(type='attempt', outcome='success', held_objects=['cube'],
+                    object_name='cube'),
+               dict(type='attempt', outcome='success', held_objects=['cube'],
+                    object_name='cube')]
+    summary = summarise_attempts(records, 'r', 'locomo', 3, True, 'emptied', '', 1.0)
+    assert summary.first_try_successes == 2 and summary.objects_removed == 3
+    assert summary.tries_per_object == {'cube': 4} and summary.failures_per_object == {'cube': 1}
