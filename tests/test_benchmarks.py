@@ -282,8 +282,12 @@ def test_unfinished_scene_causes(tmp_path):
         'planner found no grasp'
     assert protocols.unfinished_cause(
         'no_grasps', 'the planners found no grasp: locomo: all 9 kinematically feasible '
-        'grasps collide with the observed cloud') == \
-        'planner found no grasp (all its grasps collide)'
+        'grasps collide with the observed cloud; all 12 points lie on one plane') == \
+        'planner found no grasp: all N kinematically feasible grasps collide with the ' \
+        'observed cloud'
+    assert protocols.unfinished_cause(
+        'no_grasps', 'the planners found no grasp: baseline: baseline: no blob fits') == \
+        'planner found no grasp: no blob fits'
     assert protocols.unfinished_cause(
         'no_grasps', 'none of the 1 hypotheses is feasible; 1 repeat grasps that already '
         'failed') == 'no feasible grasp (only repeats of failed grasps)'

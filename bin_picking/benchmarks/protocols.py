@@ -22,6 +22,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -131,11 +132,14 @@ def unfinished_cause(stop_reason: str, message: str) -> str:
     """Why a scene ended with objects left, from the loop's stop reason and message."""
     if stop_reason == 'no_grasps':
         if message.startswith('the planners found no grasp'):
-            if 'collide' in message:
-                return 'planner found no grasp (all its grasps collide)'
-            if 'too wide' in message or 'wider than' in message:
-                return 'planner found no grasp (objects too wide for the hand)'
-            return 'planner found no grasp'
+            # the planner's own first reason, numbers replaced by N so that scenes group
+            parts = message.split(': ', 2)
+            if len(parts) < 3:
+                return 'planner found no grasp'
+            reason = re.sub(r'\d+(\.\d+)?', 'N', parts[2].split(';')[0]).strip()
+            reason = reason.removeprefix(f'{parts[1].strip()}: ')
+            return 'planner found no grasp: ' + (reason[:90] + '...' if len(reason) > 90
+                                                 else reason)
         if 'repeat grasps' in message and 'first rejection' not in message:
             return 'no feasible grasp (only repeats of failed grasps)'
         if 'unreachable' in message:
