@@ -180,3 +180,24 @@ def test_capture_of_an_unknown_camera_is_refused(driver, ros_executor):
     future = client.create_client(Capture, '/robot_driver/capture').call_async(
         Capture.Request(camera='primary'))
     assert spin_until_done(ros_executor, future, 30.0).success
+
+
+def test_reset_with_the_ensenso_profile_and_a_camera_pose(driver, ros_executor):
+    from geometry_msgs.msg import Pose
+
+    from bin_picking.robot_driver.camera import look_at
+    from bin_picking.ros_conversions import cloud_to_xyz, matrix_to_pose
+    from bin_picking_interfaces.srv import Capture
+    node, client = driver
+    camera: Pose = matrix_to_pose(look_at([0.6, 0.1, 0.9], [0.6, 0.0, 0.0]))
+    reply = reset(client, ros_executor, seed=2, object_count=2, camera_profile='ensenso',
+                  override_camera_pose=True, camera_pose=camera)
+    assert reply.success, reply.message
+    captured = call_service(client, ros_executor, Capture, '/robot_driver/capture',
+                            Capture.Request())
+    assert captured.success and 'ensenso_1' in captured.message
+    assert (captured.camera_info.width, captured.camera_info.height) == (640, 512)
+    assert captured.camera_pose.pose.position.y == pytest.approx(0.1)
+    primary = call_service(client, ros_executor, Capture, '/robot_driver/capture',
+                           Capture.Request(camera='primary'))
+    assert len(cloud_to_xyz(primary.cloud)) < len(cloud_to_xyz(captured.cloud))
