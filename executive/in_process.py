@@ -188,33 +188,49 @@ def run_in_process(cell, request: RunRequest, log_directory: Path,
 
 
 def main(argv=None) -> int:
-    """Command line: one run in process, printed like the start script prints it."""
+    """Command line: runs in process (seeds seed .. seed + runs - 1), printed like the start
+    script prints them, then Tables II and III over all runs."""
     parser = argparse.ArgumentParser(prog='bin_picking.executive.in_process')
     parser.add_argument('--planner', choices=('haf', 'locomo', 'both'), default='locomo')
     parser.add_argument('--objects', type=int, default=3)
     parser.add_argument('--object-set', default='')
     parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--runs', type=int, default=1, help='scenes, seeds seed, seed + 1, ...')
     parser.add_argument('--max-attempts', type=int, default=0)
     parser.add_argument('--log-dir', default='bin_picking_runs')
+    parser.add_argument('--quiet', action='store_true', help='no feedback lines')
     parser.add_argument('--baseline-as', choices=('haf', 'locomo'), default=None,
                         help='serve this planner with the geometric baseline core')
     args = parser.parse_args(argv)
+    from bin_picking.executive.records import format_table_ii, format_table_iii
     from bin_picking.robot_driver.sim_cell import load_cell_settings, SimCell
     settings = load_executive_settings()
-    with SimCell(load_cell_settings()) as cell:
-        cell.reset(args.seed, args.objects, args.object_set or None)
 
-        def show(values: Dict) -> None:
+    def show(values: Dict) -> None:
+        if not args.quiet:
             print(f'[feedback] attempt {values["attempt"]} {values["planner"] or "-"} '
                   f'{values["outcome"]}: {values["reason"]} | {values["object_name"] or "?"} '
                   f'| seen left {values["objects_seen_left"]} | {values["elapsed"]:.1f} s',
                   flush=True)
-        result = run_in_process(cell, RunRequest.from_goal(settings, args.planner,
-                                                           max_attempts=args.max_attempts),
-                                Path(args.log_dir), settings, show,
-                                {args.baseline_as: 'baseline'} if args.baseline_as else None)
-    print(format_summary_text(result.summary))
-    return 0 if result.summary.basket_emptied else 1
+    summaries = []
+    with SimCell(load_cell_settings()) as cell:
+        for seed in range(args.seed, args.seed + max(1, args.runs)):
+            cell.reset(seed, args.objects, args.object_set or None)
+            result = run_in_process(
+                cell, RunRequest.from_goal(settings, args.planner,
+                                           max_attempts=args.max_attempts),
+                Path(args.log_dir), settings, show,
+                {args.baseline_as: 'baseline'} if args.baseline_as else None)
+            summaries.append(result.summary)
+            print(f'[run] seed {seed}: {result.summary.objects_removed}/'
+                  f'{result.summary.objects_initial} removed, {result.stop_reason}, '
+                  f'{result.summary.total_time:.1f} s', flush=True)
+    if len(summaries) == 1:
+        print(format_summary_text(summaries[0]))
+    else:
+        print('Table II (HAF paper form)\n' + format_table_ii(summaries))
+        print('\nTable III (grasp failures per object)\n' + format_table_iii(summaries))
+    return 0 if all(s.basket_emptied for s in summaries) else 1
 
 
 if __name__ == '__main__':
