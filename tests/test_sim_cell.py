@@ -204,3 +204,18 @@ def test_gui_without_a_display_is_refused_with_a_clear_message(monkeypatch):
     monkeypatch.delenv('WAYLAND_DISPLAY', raising=False)
     with pytest.raises(ValueError, match='no display'):
         SimCell(load_cell_settings(gui=True))
+
+
+def test_kinect_shadow_band_lies_beside_an_occluding_edge(floating_cell):
+    floating_cell.reset(seed=0, object_count=1, object_set='cube', table_top=True)
+    floating_cell.set_object_pose('cube_small', make_transform(None, [0.3, 0.4, 0.0251]))
+    floating_cell.add_box('tower', [0.1, 0.1, 0.2], [0.6, 0.0, 0.1])
+    depth = floating_cell.capture().depth_image
+    rows = slice(200, 280)
+    near = np.nanmin(np.where(np.isnan(depth[rows]), 9.0, depth[rows]), axis=0) < 0.85
+    left, right = np.flatnonzero(near).min(), np.flatnonzero(near).max()
+    # the projector 7.5 cm to the camera's left: a band of f b (1/0.8 - 1/1.0) = 11 px
+    # beyond the right edge gets no pattern; the left side stays measured
+    assert np.isnan(depth[rows, right + 2:right + 10]).mean() > 0.9
+    assert np.isnan(depth[rows, left - 10:left - 2]).mean() < 0.1
+    assert np.isnan(depth[rows, right + 16:right + 30]).mean() < 0.1
