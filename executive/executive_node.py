@@ -49,6 +49,7 @@ from bin_picking_interfaces.srv import SceneState
 WORLD_FRAME = 'world'
 VANISH_POLL = 0.25     # s between checks that a called service is still in the graph
 VANISH_GRACE = 1.0     # s a service may be missing from the graph before a call is given up
+KNOWN_DOWN_WAIT = 0.3  # s to wait for a service that was absent at its last call
 
 
 class ServiceCaller:
@@ -58,11 +59,20 @@ class ServiceCaller:
     def __init__(self, node: Node, service_type, name: str, group) -> None:
         self.name = name
         self.client = node.create_client(service_type, name, callback_group=group)
+        self.known_down = False     # absent at the last call: do not wait long again
 
     def call(self, request, timeout: float, wait: float, error_type=StageError):
-        """The response, or ``error_type`` when the service is absent or silent."""
+        """The response, or ``error_type`` when the service is absent or silent.
+
+        A service found absent is waited for only ``KNOWN_DOWN_WAIT`` s at the next calls
+        (a planner that is down does not cost ``wait`` s per plan), until it is back.
+        """
+        if self.known_down:
+            wait = min(wait, KNOWN_DOWN_WAIT)
         if not self.client.wait_for_service(timeout_sec=wait):
+            self.known_down = True
             raise error_type(f'{self.name} is not available (waited {wait:.1f} s)')
+        self.known_down = False
         future = self.client.call_async(request)
         done = threading.Event()
         future.add_done_callback(lambda _: done.set())

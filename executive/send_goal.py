@@ -68,21 +68,38 @@ class GoalClient(Node):
         from bin_picking_interfaces.action import EmptyBasket
         self.action = ActionClient(self, EmptyBasket, ACTION)
 
-    def wait_for_graph(self, services: List[Tuple[str, str]], timeout: float) -> List[str]:
-        """Names of the services (and the action) still missing after ``timeout`` s."""
+    def wait_for_graph(self, services: List[Tuple[str, str]], timeout: float,
+                       planners_any: Sequence[str] = (), grace: float = 15.0) -> List[str]:
+        """Names of the services (and the action) still missing after ``timeout`` s.
+
+        ``planners_any``: planner services of which one is enough (the goal allows a
+        fallback): once everything else and one of them answer, the others get ``grace``
+        more seconds and are then left out (reported, not missing).
+        """
         import bin_picking_interfaces.srv as srv
         clients = {name: self.create_client(getattr(srv, kind), name)
                    for name, kind in services}
         deadline = time.monotonic() + timeout
+        grace_deadline = None
         missing = list(clients)
-        while time.monotonic() < deadline:
+        while True:
             missing = [name for name, client in clients.items() if not client.service_is_ready()]
-            if not missing and self.action.server_is_ready():
-                break
-            time.sleep(0.2)
-        else:
             if not self.action.server_is_ready():
                 missing.append(ACTION)
+            if not missing:
+                break
+            now = time.monotonic()
+            if planners_any and set(missing) < set(planners_any):   # one planner is up
+                if grace_deadline is None:
+                    grace_deadline = now + grace
+                elif now > grace_deadline:
+                    _print('[send_goal] not answering, the run goes on without: '
+                           + ', '.join(missing))
+                    missing = []
+                    break
+            if now > deadline:
+                break
+            time.sleep(0.2)
         for client in clients.values():
             self.destroy_client(client)
         return missing
@@ -116,7 +133,10 @@ def run(args: argparse.Namespace, client: GoalClient) -> int:
     services = [(n, k) for n, k in required_services(args.planner)
                 if not any(n == PLANNER_SERVICES.get(p) for p in optional)]
     started = time.monotonic()
-    missing = client.wait_for_graph(services, args.wait)
+    planners = ['haf', 'locomo'] if args.planner == 'both' else [args.planner]
+    any_of = [PLANNER_SERVICES[p] for p in planners] if args.planner == 'both' \
+        and not args.no_fallback else []
+    missing = client.wait_for_graph(services, args.wait, any_of)
     if missing:
         _print(f'[send_goal] the graph is not complete after {args.wait:.0f} s; missing: '
                + ', '.join(missing))
