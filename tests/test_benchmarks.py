@@ -316,3 +316,26 @@ def test_setting_overrides_are_parsed_and_validated():
         protocols.validate_overrides(protocols.parse_overrides(['executive.no_such_field=1']))
     with pytest.raises(ValueError, match='outside its range'):
         protocols.validate_overrides(protocols.parse_overrides(['executive.hand_padding=5']))
+
+
+def test_table_obstacle_rejects_fingertips_below_the_table():
+    from bin_picking.benchmarks.sim_stages import TableAwareFeasibility
+    from bin_picking.executive.feasibility import feasibility_from_settings
+    from bin_picking.hand_geometry import hand_profile
+    hand = hand_profile('pg70')
+    settings = load_executive_settings(check_reachability=False)
+    plain = feasibility_from_settings(settings, hand, None)
+    aware = TableAwareFeasibility(plain.checker, plain.octree_resolution, plain.hand_padding,
+                                  plain.cloud_contact_tolerance)
+    world = ScriptedWorld(['a'], [])
+    perception = world.perceive()                   # a 4 cm cube on a table at z = 0
+
+    def grasp_at(tcp_z: float) -> GraspCandidate:
+        pose = grasp_pose((0.0, 0.0, tcp_z), (0, 0, -1), (1, 0, 0))
+        return GraspCandidate(pose=pose, opening_width=0.06, score=1.0, planner='test',
+                              finger_points=finger_points_of(pose, 0.04))
+    low = grasp_at(hand.pad_length / 2 - 0.004)     # fingertips 4 mm into the table
+    assert plain(low, perception).feasible          # the cloud alone does not see the table
+    result = aware(low, perception)
+    assert not result.feasible and 'basket:floor' in result.reason
+    assert aware(grasp_at(0.025), perception).feasible

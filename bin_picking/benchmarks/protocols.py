@@ -91,6 +91,7 @@ class SceneSpec:
     time_limit: float = 900.0
     planner_time_budget: float = 30.0
     overrides: Tuple[Tuple[str, str, object], ...] = ()   # (section, field, value)
+    table_obstacle: bool = False            # the table top as an obstacle of the checks
     check_reachability: bool = True
     log_directory: str = ''
 
@@ -277,7 +278,7 @@ def run_scene(spec: SceneSpec) -> SceneResult:
         if path.exists():
             path.unlink()
         with AttemptLog(path) as log:
-            run = stages.run(request, log)
+            run = stages.run(request, log, spec.table_obstacle)
     timings = dict(scene_s=time.perf_counter() - started, reset_s=reset_time,
                    run_s=float(run.summary.total_time))
     return scene_result(spec, names, run, stages.attempt_records, stages.plan_calls, timings)
@@ -571,6 +572,9 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--planner-time-budget', type=float, default=30.0,
                         help='search time budget of HAF and LoCoMo, s (generous by default '
                              'so results do not depend on the machine load)')
+    parser.add_argument('--table-obstacle', action='store_true',
+                        help='on a table, add the table top to the executive\'s collision '
+                             'check (it knows only the object cloud and baskets)')
     parser.add_argument('--no-reachability', action='store_true',
                         help='skip the arm IK check before executing')
     parser.add_argument('--set', dest='overrides', action='append', default=[],
@@ -620,6 +624,7 @@ def run(args: argparse.Namespace) -> int:
                   max_consecutive_failures=args.max_consecutive_failures,
                   time_limit=args.time_limit, planner_time_budget=args.planner_time_budget,
                   check_reachability=not args.no_reachability,
+                  table_obstacle=args.table_obstacle,
                   log_directory=str((out / 'logs').resolve()))
     try:
         specs = {planner: scene_specs(protocol, planner, args.runs, args.objects, args.seed,

@@ -13,14 +13,19 @@ from __future__ import annotations
 import time
 from typing import Dict, List
 
+import numpy as np
+
 from bin_picking.benchmarks.planners import ObjectCloud, PlannerAdapter
-from bin_picking.executive.feasibility import feasibility_from_settings
+from bin_picking.basket_model import BasketModel
+from bin_picking.executive.feasibility import CollisionScene, feasibility_from_settings
+from bin_picking.executive.feasibility import PerceptionFeasibility
 from bin_picking.executive.in_process import InProcessStages
 from bin_picking.executive.loop import EmptyBasketLoop, Perception
 from bin_picking.executive.loop import PerceptionFailure, PlanResult, RunRequest, RunResult
 from bin_picking.executive.records import AttemptLog
 from bin_picking.executive.settings import ExecutiveSettings
 from bin_picking.grasp import PlanningError
+from bin_picking.transforms import make_transform
 
 
 class SimStages(InProcessStages):
@@ -77,12 +82,21 @@ class SimStages(InProcessStages):
         return PlanResult(self.planner.name, grasps, elapsed, message)
 
     # --- one run ----------------------------------------------------------------------------
-    def run(self, request: RunRequest, log: AttemptLog) -> RunResult:
-        """One run of the executive's loop on the current scene."""
+    def run(self, request: RunRequest, log: AttemptLog, table_obstacle: bool = False
+            ) -> RunResult:
+        """One run of the executive's loop on the current scene.
+
+        ``table_obstacle``: on a table (no basket) the executive's collision check knows
+        only the object cloud (the detector removed the table); with this flag the table
+        top becomes an obstacle box too (see :func:`table_slab`).
+        """
         reachable = self.reachable if self.settings.check_reachability else None
+        check = feasibility_from_settings(self.settings, self.cell.hand, reachable)
+        if table_obstacle:
+            check = TableAwareFeasibility(check.checker, check.octree_resolution,
+                                          check.hand_padding, check.cloud_contact_tolerance)
         loop = EmptyBasketLoop(
-            self.settings, self.perceive, self.plan,
-            feasibility_from_settings(self.settings, self.cell.hand, reachable), self.execute,
+            self.settings, self.perceive, self.plan, check, self.execute,
             log, identify=self.identify, truth=self.truth)
         result = loop.run(request)
         self.attempt_records = loop.attempt_records
@@ -95,3 +109,34 @@ def make_request(planner: str, max_attempts: int, max_consecutive_failures: int,
     return RunRequest(planner=planner, allow_fallback=False, max_attempts=int(max_attempts),
                       max_consecutive_failures=int(max_consecutive_failures),
                       time_limit=float(time_limit))
+
+
+def table_slab(support_height: float, centre_xy=(0.0, 0.0), size: float = 3.0
+               ) -> BasketModel:
+    """The table as the executive's obstacle: a BasketModel whose floor box is a 5 cm slab
+    with its top at ``support_height`` (m), ``size`` m wide, and whose walls are 2 mm low
+    and ``size / 2`` m away (they never meet the hand)."""
+    pose = make_transform(translation=(centre_xy[0], centre_xy[1], support_height))
+    return BasketModel(pose=pose, inner_length=size, inner_width=size, wall_height=0.002,
+                       wall_thickness=0.01, floor_thickness=0.05)
+
+
+class TableAwareFeasibility(PerceptionFeasibility):
+    """The executive's feasibility check with the table top as an obstacle when the
+    perception has no basket (table-top scenes); unchanged with a basket."""
+
+    def scene_for(self, perception) -> CollisionScene:
+        """The collision scene of ``perception`` with the table slab as its 'basket'."""
+        if perception.basket is not None:
+            return super().scene_for(perception)
+        if self._scene is None or perception is not self._perception:
+            points = np.asarray(perception.object_points, dtype=float).reshape(-1, 3)
+            centre = points[:, :2].mean(axis=0) if len(points) else (0.0, 0.0)
+            started = time.perf_counter()
+            self._scene = CollisionScene(self.checker.hand,
+                                         table_slab(float(perception.support_height), centre),
+                                         perception.object_points, self.octree_resolution,
+                                         self.hand_padding, self.cloud_contact_tolerance)
+            self._perception = perception
+            self.scene_build_time = time.perf_counter() - started
+        return self._scene
