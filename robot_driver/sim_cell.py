@@ -174,6 +174,8 @@ class GraspOutcome:
     lifted_height: float = 0.0      # m, rise of the held object(s)
     final_opening: float = 0.0      # m, pad distance after closing
     removed_objects: List[str] = field(default_factory=list)
+    touched_objects: List[str] = field(default_factory=list)  # what the fingers closed on,
+    #                               or what the hand/arm hit during the approach
 
 
 @dataclass
@@ -772,7 +774,7 @@ class SimCell:
             self._park_robot()
             return GraspOutcome('collision_on_approach', True, [],
                                 f'the hand/arm at the pre-grasp pose collides with '
-                                f'{", ".join(penetrated)}', 0.0)
+                                f'{", ".join(penetrated)}', 0.0, touched_objects=penetrated)
         heights = {b: self.object_pose(b)[2, 3] for b in self.objects if not self.removed[b]}
         # straight approach
         distance = float(np.linalg.norm(motion['grasp'][:3, 3] - motion['pre'][:3, 3]))
@@ -786,7 +788,7 @@ class SimCell:
                 return self._abort(steps, f'contact force {force:.1f} N with '
                                           f'{", ".join(touched)} during the approach, '
                                           f'{(1 - step / approach_steps) * distance * 1000:.0f}'
-                                          ' mm before the grasp pose')
+                                          ' mm before the grasp pose', touched)
         # settle into the grasp pose, then check the reached pose
         for _ in range(12):
             self._step()
@@ -801,7 +803,8 @@ class SimCell:
             reason = (f'the hand stopped {position_error * 1000:.1f} mm / '
                       f'{np.degrees(angle_error):.1f} deg from the grasp pose')
             if force > 0.5:
-                return self._abort(steps, reason + f', pressing on {", ".join(touched)}')
+                return self._abort(steps, reason + f', pressing on {", ".join(touched)}',
+                                   touched)
             self._park_robot()
             return GraspOutcome('unreachable', True, [], reason, 0.0, steps * dt)
         # close with the grip force
@@ -828,7 +831,8 @@ class SimCell:
                       f'only one finger touches {", ".join(self.objects[b] for b in touching)}')
             return GraspOutcome('empty_grasp', True, [], f'the hand closed to '
                                 f'{final_opening * 1000:.1f} mm: {detail}', 0.0,
-                                steps * dt, final_opening=final_opening)
+                                steps * dt, final_opening=final_opening,
+                                touched_objects=sorted(self.objects[b] for b in touching))
         # lift and hold
         lift_steps = max(1, int(np.ceil(s.lift_height / s.lift_speed / dt)))
         for step in range(1, lift_steps + 1):
@@ -862,11 +866,12 @@ class SimCell:
                                   f'{rise * 100:.1f} cm and holding {s.hold_time:.1f} s', 0.0)
         else:
             how = 'touches only one finger' if held else 'rose without touching the hand'
-            result = GraspOutcome('slipped', True, names, f'{names[0]} {how} after the lift: '
+            result = GraspOutcome('slipped', True, [], f'{names[0]} {how} after the lift: '
                                   'not held between the fingers', 0.0)
         result.simulated_time = steps * dt
         result.lifted_height = float(rise)
         result.final_opening = final_opening
+        result.touched_objects = sorted(self.objects[b] for b in between)
         # put the lifted objects down outside the basket
         if result.outcome in ('success', 'multiple_objects'):
             for body in lifted:
@@ -876,12 +881,12 @@ class SimCell:
         self._settle(480)
         return result
 
-    def _abort(self, steps: int, reason: str) -> GraspOutcome:
+    def _abort(self, steps: int, reason: str, touched: List[str]) -> GraspOutcome:
         """End a grasp with collision_on_approach: park the robot, let the pile settle."""
         self._park_robot()
         self._settle(240)
         return GraspOutcome('collision_on_approach', True, [], reason, 0.0,
-                            steps * self.settings.time_step)
+                            steps * self.settings.time_step, touched_objects=list(touched))
 
     def _remove_object(self, body: int) -> None:
         """Put an object down on the table outside the basket and mark it removed."""

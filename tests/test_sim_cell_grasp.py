@@ -75,7 +75,7 @@ def test_fingers_landing_on_the_cube_is_a_collision_on_approach(hand_cell):
     grasp[:3, 3] += 0.05 * grasp[:3, 1]          # along the closing axis: a finger on top
     outcome = hand_cell.execute_grasp(grasp, 0.068)
     assert outcome.outcome == 'collision_on_approach', outcome.message
-    assert 'cube_small' in outcome.message
+    assert 'cube_small' in outcome.message and outcome.touched_objects == ['cube_small']
 
 
 def test_hand_pushed_into_the_basket_floor_is_a_collision(arm_cell):
@@ -107,6 +107,7 @@ def test_a_box_too_heavy_for_the_grip_force_slips(hand_cell):
     hand_cell.settle(240)
     outcome = hand_cell.execute_grasp(top_down_grasp([0.6, 0.0, 0.03]), 0.06)
     assert outcome.outcome == 'slipped', outcome.message
+    assert outcome.held_objects == [] and outcome.touched_objects == ['anvil']
     assert hand_cell.scene_state().objects_removed == 0
 
 
