@@ -184,3 +184,15 @@ def test_benchmark_oracle_grasp_on_a_lone_cube_succeeds(hand_cell):
     assert outcome.outcome == 'success', outcome.message
     single = bench_single_object(hand_cell, trials=2, seed=3)
     assert single['outcomes'] == {'success': 2} and single['grasp_s']['count'] == 2
+
+
+def test_the_same_grasp_in_the_same_scene_ends_the_same(hand_cell):
+    finals = []
+    for _ in range(2):
+        hand_cell.reset(seed=21, object_count=5)
+        target = hand_cell.scene_state().objects[2]
+        outcome = hand_cell.execute_grasp(top_down_grasp(target.pose[:3, 3], yaw=0.7), 0.068)
+        finals.append((outcome.outcome, outcome.message,
+                       np.array([o.pose for o in hand_cell.scene_state().objects])))
+    assert finals[0][:2] == finals[1][:2]
+    np.testing.assert_array_equal(finals[0][2], finals[1][2])
