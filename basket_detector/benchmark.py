@@ -62,6 +62,9 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
                         help='table-top scenes (no basket): only the table plane is removed')
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                         help='override a detector parameter (YAML value), repeatable')
+    parser.add_argument('--timing-repeats', type=int, default=1, metavar='K',
+                        help='detect K times per scene and keep the fastest wall time (filters '
+                        'out other processes on a shared machine; accuracy uses the first)')
     parser.add_argument('--quiet', action='store_true', help='no line per scene')
 
 
@@ -325,7 +328,8 @@ def summarise(records: List[dict], table_top: bool = False) -> dict:
     return summary
 
 
-def run_scene(scenes, seed: int, base: BasketDetectorSettings, known: bool) -> dict:
+def run_scene(scenes, seed: int, base: BasketDetectorSettings, known: bool,
+              timing_repeats: int = 1) -> dict:
     """Make one scene, detect, score; returns a JSON-ready record."""
     scene = scenes.make(seed)
     truth = scene['truth']
@@ -346,6 +350,11 @@ def run_scene(scenes, seed: int, base: BasketDetectorSettings, known: bool) -> d
         return record
     record['time_s'] = time.perf_counter() - started
     record['cpu_time_s'] = time.process_time() - cpu_started
+    for _ in range(max(0, timing_repeats - 1)):
+        started, cpu_started = time.perf_counter(), time.process_time()
+        detect_basket(scene['points'], settings)
+        record['time_s'] = min(record['time_s'], time.perf_counter() - started)
+        record['cpu_time_s'] = min(record['cpu_time_s'], time.process_time() - cpu_started)
     record.update(success=True, message=detection.message)
     if scene.get('table_top'):
         record['support_height_error_m'] = abs(detection.support_height - scene['support_z'])
@@ -391,7 +400,8 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     try:
         for index in range(args.scenes):
-            record = run_scene(scenes, args.seed + index, base, args.known_dimensions)
+            record = run_scene(scenes, args.seed + index, base, args.known_dimensions,
+                               args.timing_repeats)
             records.append(record)
             if not args.quiet:
                 print(_line(record), flush=True)
@@ -401,7 +411,7 @@ def run(args: argparse.Namespace) -> int:
     result = {
         'benchmark': 'basket', 'source': 'synthetic' if args.synthetic else 'sim_cell',
         'seed': args.seed, 'known_dimensions': bool(args.known_dimensions),
-        'table_top': bool(args.table_top),
+        'table_top': bool(args.table_top), 'timing_repeats': args.timing_repeats,
         'max_tilt_deg': args.max_tilt_deg, 'max_objects': args.max_objects,
         'rim_objects': args.rim_objects, 'wall_time_s': time.perf_counter() - started,
         'machine': {'cpu_count': os.cpu_count(), 'machine': platform.machine(),
