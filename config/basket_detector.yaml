@@ -10,7 +10,7 @@ basket_detector:
     # used when known_dimensions is true (wall_thickness also seeds the estimate)
     inner_length: 0.40
     inner_width: 0.30
-    wall_height: 0.12
+    wall_height: 0.10               # the simulated cell's default basket: 0.40 x 0.30 x 0.10 m
     wall_thickness: 0.01
     floor_thickness: 0.01
     # plausibility of a basket
@@ -18,8 +18,8 @@ basket_detector:
     max_inner_size: 1.20
     min_wall_height: 0.03
     max_wall_thickness: 0.04
-    max_tilt: 0.2618            # 15 deg
-    max_support_tilt: 0.0873          # 5 deg
+    max_tilt: 0.2618                # 15 deg
+    max_support_tilt: 0.0873        # 5 deg (floor, table)
     min_rim_coverage: 0.25
     min_cavity_fraction: 0.10
     # fit
