@@ -40,9 +40,11 @@ def executive_args(log_directory: Path, *parameters: str) -> List[str]:
 
 
 def reset_scene(node, executor, objects: int, seed: int) -> list:
+    """A pile of ``objects`` cubes (quick to plan for: these tests are about faults)."""
     from bin_picking_interfaces.srv import ResetScene
     reply = call_service(node, executor, ResetScene, '/robot_driver/reset_scene',
-                         ResetScene.Request(seed=seed, object_count=objects), timeout=120.0)
+                         ResetScene.Request(seed=seed, object_count=objects,
+                                            object_set='cube'), timeout=120.0)
     assert reply.success, reply.message
     return list(reply.object_names)
 
