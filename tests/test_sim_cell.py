@@ -219,3 +219,27 @@ def test_kinect_shadow_band_lies_beside_an_occluding_edge(floating_cell):
     assert np.isnan(depth[rows, right + 2:right + 10]).mean() > 0.9
     assert np.isnan(depth[rows, left - 10:left - 2]).mean() < 0.1
     assert np.isnan(depth[rows, right + 16:right + 30]).mean() < 0.1
+
+
+def test_noise_model_statistics_on_a_flat_wall():
+    rng = np.random.default_rng(0)
+    flat = np.full((240, 320), 1.0, dtype=np.float32)
+    kinect, ensenso = cameras.camera_profile('kinect'), cameras.camera_profile('ensenso')
+    k = cameras.intrinsics(320, 240, kinect.fov_vertical)
+    noisy = cameras.apply_noise(flat, kinect, k[1, 1], rng)
+    valid = noisy[np.isfinite(noisy)]
+    # axial sigma 1.2 mm + 1.9 mm (1.0 - 0.4)^2 = 1.88 mm; the 1/8 px disparity step at 1 m
+    # (about 1.4 mm at f = 304 px) biases a flat wall by at most half a step
+    assert 0.0016 < np.std(valid) < 0.0022
+    assert abs(np.mean(valid) - 1.0) < 0.003
+    assert 0.002 < np.isnan(noisy).mean() < 0.01                 # dropout only
+    quiet = cameras.apply_noise(flat, ensenso, k[1, 1], rng)
+    assert np.nanstd(quiet) < 0.6 * np.std(valid)
+    step = flat.copy()
+    step[:, 160:] = 1.2                                            # a 20 cm depth edge
+    edged = cameras.apply_noise(step, kinect, k[1, 1], rng)
+    # holes on both sides of the jump, then the projector's shadow on the far side:
+    # f b (1/1.0 - 1/1.2) = 3.8 px at f = 304 px
+    assert np.isnan(edged[:, 159:163]).mean() > 0.9
+    assert np.isnan(edged[:, 100:158]).mean() < 0.02
+    assert np.isnan(edged[:, 166:220]).mean() < 0.02
