@@ -202,10 +202,11 @@ def plot_protocol(protocol: str, summaries: Sequence[Dict], path: Path) -> Path:
         axes[0].axhline(100 * target, color='tab:red', linestyle=':', linewidth=1.0,
                         label=f'target {100 * target:.0f} %')
     axes[0].set_xticks(x, planners)
-    axes[0].set_ylim(0, 110)
+    axes[0].set_ylim(0, 135)
+    axes[0].set_yticks(range(0, 101, 20))
     axes[0].set_ylabel('%')
     axes[0].set_title(f'{protocol}: rates')
-    axes[0].legend(fontsize=7, loc='lower right')
+    axes[0].legend(fontsize=7, loc='upper center', ncol=3)
     bottom = np.zeros(len(planners))
     for name in FAILURE_CLASS_ORDER:
         values = np.array([s['failure_causes'].get(name, 0) for s in summaries], dtype=float)
