@@ -245,7 +245,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         _print(f'[send_goal] {error}')
         code = 2
     finally:
-        executor.shutdown(timeout_sec=1.0)
+        executor.shutdown(timeout_sec=2.0)
+        spinner.join(timeout=2.0)
+        client.action.destroy()
         client.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -23,8 +23,12 @@ time_limit=0
 wait_s=180
 run_dir=''
 
-usage() { sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'; }
 while [ $# -gt 0 ]; do
+  case "$1" in
+    --gui|--no-fallback|-h|--help) ;;
+    --*) [ $# -ge 2 ] || { echo "empty_basket.sh: $1 needs a value (see --help)" >&2; exit 2; } ;;
+  esac
   case "$1" in
     --planner) planner="$2"; shift 2 ;;
     --objects) objects="$2"; shift 2 ;;
@@ -120,10 +124,11 @@ cleanup() {
   done
   for name in "${!group_of[@]}"; do
     if kill -0 -- "-${group_of[$name]}" 2>/dev/null; then
-      say "$name did not stop on SIGINT: killing its process group"
+      say "$name did not stop on SIGINT within 5 s: killing its process group"
       kill -KILL -- "-${group_of[$name]}" 2>/dev/null || true
     fi
   done
+  wait 2>/dev/null || true   # reap the killed children: nothing is left when this returns
   say "all processes stopped; logs in $run_dir"
   exit "$status"
 }
