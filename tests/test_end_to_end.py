@@ -133,3 +133,14 @@ def test_ctrl_c_stops_every_process(tmp_path):
     records = read_log(logs[0])
     assert len(records) == len(lines) and records[0]['type'] == 'run_start'
     assert any(r['type'] == 'attempt' and r['attempt'] == 1 for r in records)
+
+
+def test_a_graph_that_does_not_come_up_is_an_error_and_leaves_nothing(tmp_path):
+    run_dir = tmp_path / 'run'
+    process = subprocess.run(
+        ['bash', str(SCRIPT), '--planner', E2E_PLANNER, '--run-dir', str(run_dir),
+         '--wait', '1'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env=_env(), timeout=120, start_new_session=True)
+    assert process.returncode == 3, process.stdout[-3000:]
+    assert 'the graph is not complete after 1 s' in process.stdout
+    _assert_no_process_left(run_dir)
