@@ -22,7 +22,19 @@ from bin_picking.executive.records import read_log
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 SCRIPT = Path(sys.prefix) / 'share' / 'bin_picking' / 'scripts' / 'empty_basket.sh'
-E2E_PLANNER = 'locomo'   # the HAF planner needs a trained model; LoCoMo needs none
+
+
+def _haf_model_installed() -> bool:
+    try:
+        from bin_picking.haf_grasping.svm import default_model_path
+    except ImportError:
+        return False
+    return default_model_path().is_file()
+
+
+# the HAF planner needs a trained model; LoCoMo needs none: both planners (merged and
+# re-ranked) when the model is installed, else LoCoMo alone
+E2E_PLANNER = 'both' if _haf_model_installed() else 'locomo'
 # the cube set: graspable by any planner from the top view, so the test checks the graph,
 # not the planner's quality (the default set is measured by the benchmarks, see the docs)
 E2E_OBJECT_SET = 'cube'
@@ -95,7 +107,8 @@ def test_start_script_empties_a_three_object_basket(tmp_path):
     assert len(attempts) == summary['grasp_attempts'] >= 3
     for number, record in enumerate(attempts, start=1):
         assert record['attempt'] == number
-        assert record['planner'] == E2E_PLANNER
+        assert record['planner'] in (('haf', 'locomo') if E2E_PLANNER == 'both'
+                                     else (E2E_PLANNER,))
         assert set(record['timings']) >= {'perceive', 'plan', 'check', 'execute', 'verify'}
         assert record['outcome'] and 'pose' in record['grasp']
         assert 'objects_seen_left' in record
