@@ -99,16 +99,22 @@ def test_two_boxes_side_by_side_are_multiple_objects(hand_cell):
     assert hand_cell.scene_state().objects_removed == 2
 
 
-def test_a_box_too_heavy_for_the_grip_force_slips(hand_cell):
+@pytest.mark.parametrize('mass, expected', [
+    (3.5, 'success'), (4.5, 'slipped'), (8.0, 'slipped')])
+def test_the_grip_holds_up_to_the_coulomb_limit(hand_cell, mass, expected):
+    """2 fingers x 20 N x mu 1.0 = 40 N of friction hold 4.08 kg against gravity."""
     hand_cell.reset(seed=0, object_count=1, object_set='cube', table_top=True)
     hand_cell.set_object_pose('cube_small', make_transform(None, [0.3, 0.4, 0.0251]))
-    # 2 fingers x 20 N x mu 1.0 = 40 N of friction against 8 kg x 9.81 = 78 N
-    hand_cell.add_box('anvil', [0.04, 0.04, 0.05], [0.6, 0.0, 0.025], mass=8.0)
+    hand_cell.add_box('anvil', [0.04, 0.04, 0.05], [0.6, 0.0, 0.025], mass=mass)
     hand_cell.settle(240)
     outcome = hand_cell.execute_grasp(top_down_grasp([0.6, 0.0, 0.03]), 0.06)
-    assert outcome.outcome == 'slipped', outcome.message
-    assert outcome.held_objects == [] and outcome.touched_objects == ['anvil']
-    assert hand_cell.scene_state().objects_removed == 0
+    assert outcome.outcome == expected, outcome.message
+    assert outcome.touched_objects == ['anvil']
+    if expected == 'slipped':
+        assert outcome.held_objects == []
+        assert hand_cell.scene_state().objects_removed == 0
+    else:
+        assert outcome.held_objects == ['anvil'] and outcome.lifted_height > 0.18
 
 
 def test_unreachable_pose_and_check_only_move_nothing(arm_cell):
