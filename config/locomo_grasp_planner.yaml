@@ -9,7 +9,7 @@ locomo_grasp_planner:
     sigma_normal: 0.0015
     sigma_tangential: 0.003
     finger_distance: 0.004
-    contact_spacing: 0.006
+    contact_spacing: 0.008
     finger_angles: 8
     depth_offsets: [0.0]
     approach_step: 0.2618
@@ -25,6 +25,7 @@ locomo_grasp_planner:
     check_approach_sweep: true
     collision_voxel: 0.004
     palm_sample_spacing: 0.016
+    hypothesis_bin: 0.004
     num_hypotheses: 300
     max_grasps: 10
     nms_distance: 0.01

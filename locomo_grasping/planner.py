@@ -98,6 +98,8 @@ class LocomoSettings:
                                      'collision checks', 0.001, 0.05)
     palm_sample_spacing: float = setting('m, sample spacing of the palm volume (checked on '
                                          'a grid dilated by one cube)', 0.002, 0.05)
+    hypothesis_bin: float = setting('m, hypotheses with the TCP in the same cube and similar '
+                                    'axes are one (the best is kept; 0: keep all)', 0.0, 0.05)
     num_hypotheses: int = setting('collision-free hypotheses to rank before stopping',
                                   1, 100000)
     max_grasps: int = setting('grasps returned when the request does not say', 1, 1000)
@@ -233,7 +235,7 @@ class LocomoPlanner:
             request.search_region.contains(raw, margin=reach)
         solid = raw
         if s.complete_hidden_walls:
-            walls = hidden_walls(raw, s.voxel_size, s.wall_min_step)
+            walls = hidden_walls(raw, self._wall_cell(raw), s.wall_min_step)
             stats['wall_points'] = int(walls.shape[0])
             if walls.shape[0]:
                 solid = np.vstack([raw, walls])
@@ -310,6 +312,18 @@ class LocomoPlanner:
                           point_probability=point_probability)
 
     # ------------------------------------------------------------------------------------
+    def _wall_cell(self, points: np.ndarray) -> float:
+        """Height-map cell for the hidden walls: the voxel size, or 3.5 times the median
+        horizontal nearest-neighbour distance when the cloud is sparser (about twice the mean
+        spacing: empty cells would make walls)."""
+        rng = np.random.default_rng(0)
+        sample = points[rng.choice(len(points), size=min(len(points), 2000), replace=False)]
+        if len(sample) < 3:
+            return self.settings.voxel_size
+        tree = cKDTree(points[:, :2])
+        distance, _ = tree.query(sample[:, :2], k=2)
+        return float(max(self.settings.voxel_size, 3.5 * np.median(distance[:, 1])))
+
     @staticmethod
     def _validated(points: np.ndarray) -> np.ndarray:
         points = np.asarray(points, dtype=np.float64)
@@ -506,10 +520,27 @@ class LocomoPlanner:
         rotation = np.stack([x_axis, y_axis, z_axis], axis=2)
         midpoint = 0.5 * (points[i[pair_rep]] + points[j[pair_rep]])
         centre = midpoint - self.depth_offsets[depth_id][:, None] * z_axis
-        return _Hypotheses(first=used[i[pair_rep]], second=used[j[pair_rep]], centre=centre,
-                           rotation=rotation, width=width[pair_rep],
-                           probability=np.column_stack([c_i[order], c_j[order]]),
-                           ranking=ranking[order], score=score[order], tilt=tilt_rep[order])
+        # distinct hypotheses only: the best of each (TCP cube, approach, closing) bin
+        distinct = self._distinct(centre, z_axis, y_axis)
+        stats['distinct_hypotheses'] = int(distinct.size)
+        keep = order[distinct]
+        return _Hypotheses(first=used[i[pair_rep[distinct]]],
+                           second=used[j[pair_rep[distinct]]], centre=centre[distinct],
+                           rotation=rotation[distinct], width=width[pair_rep[distinct]],
+                           probability=np.column_stack([c_i[keep], c_j[keep]]),
+                           ranking=ranking[keep], score=score[keep], tilt=tilt_rep[keep])
+
+    def _distinct(self, centre: np.ndarray, approach: np.ndarray, closing: np.ndarray
+                  ) -> np.ndarray:
+        """Indices (ascending) of the first hypothesis of each bin: TCP in cubes of
+        ``hypothesis_bin`` m, approach and closing axis in cells of 0.2 per component."""
+        size = self.settings.hypothesis_bin
+        if size <= 0 or centre.shape[0] == 0:
+            return np.arange(centre.shape[0])
+        keys = np.hstack([np.floor(centre / size), np.floor(approach / 0.2),
+                          np.floor(closing / 0.2)]).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)
+        return np.sort(first)
 
     def _angle_index(self, approach: np.ndarray, first: np.ndarray, second: np.ndarray
                      ) -> np.ndarray:
@@ -565,6 +596,7 @@ class LocomoPlanner:
         # inscribed spheres: a point in one is certainly a collision (cheap early rejection)
         palm_inner, palm_inner_radius = inscribed_spheres(boxes[0][0], boxes[0][1])
         finger_inner, finger_inner_radius = inscribed_spheres((0.0, 0.0, 0.0), finger_half)
+        finger_probe = finger_inner[np.linspace(0, len(finger_inner) - 1, 6).astype(int)]
         opening = np.minimum(hyp.width + 2 * s.finger_clearance, stroke)
         basket_boxes = basket.boxes() if basket is not None else []
         free: List[np.ndarray] = []
@@ -583,7 +615,9 @@ class LocomoPlanner:
                 local = np.column_stack([np.zeros(ids.size), sign * offset_y,
                                          np.full(ids.size, finger_z)])
                 finger_origins.append(centre + np.einsum('hij,hj->hi', rot, local))
-            tests = [(finger_origins[0], finger_inner, finger_inner_radius),
+            tests = [(finger_origins[0], finger_probe, finger_inner_radius),
+                     (finger_origins[1], finger_probe, finger_inner_radius),
+                     (finger_origins[0], finger_inner, finger_inner_radius),
                      (finger_origins[1], finger_inner, finger_inner_radius),
                      (centre, palm_inner, palm_inner_radius),
                      (finger_origins[0], finger_centres, finger_radius),
