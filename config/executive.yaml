@@ -34,6 +34,7 @@ executive:
     octree_resolution: 0.004
     hand_padding: -0.002
     cloud_contact_tolerance: 2
+    table_obstacle: false          # true: table-top scenes keep the fingers above the table
     check_reachability: true
     perturbation_approach_angle: 0.17453292519943295   # 10 degrees (HAF paper)
     perturbation_roll_angle: 0.1308996938995747        # 7.5 degrees (HAF paper)

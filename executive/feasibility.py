@@ -7,7 +7,8 @@ sweeps: exact, one query per box) and tested against the basket's floor and wall
 (``BasketModel.boxes()``) and an ``fcl.OcTree`` built from the observed object cloud. A
 few occupied cells may be touched (sensor noise) before a box counts as colliding with the
 cloud. Reachability is asked of a callable (the driver's
-``execute_grasp`` with ``check_only``). When a hypothesis is infeasible its approach and
+``execute_grasp`` with ``check_only``). In table-top scenes (no basket) the table top below
+the objects is the obstacle instead. When a hypothesis is infeasible its approach and
 roll are varied (see :mod:`perturbation`) before it is dropped.
 
 World frame, metres, radians. No rclpy.
@@ -27,6 +28,7 @@ from bin_picking.executive.perturbation import perturbation_offsets, perturbed_p
 from bin_picking.grasp import GraspCandidate
 from bin_picking.hand_geometry import HandGeometry, OrientedBox
 
+TABLE_SLAB = 0.1          # m, thickness of the table obstacle in table-top scenes
 OPENING_ROUNDING = 0.001   # m: a width this far beyond the stroke is clamped, not refused
 
 # reachable(pose 4x4, opening m, pre-grasp distance m) -> (reachable, message)
@@ -63,7 +65,7 @@ class CollisionReport:
     """Result of sweeping the hand along one approach: where and with what it collided."""
 
     collides: bool
-    obstacle: str = ''          # 'basket:<box name>' or 'cloud'
+    obstacle: str = ''          # 'basket:<box name>', 'table' or 'cloud'
     hand_box: str = ''          # 'palm', 'finger_neg', 'finger_pos'
     path_distance: float = 0.0  # m back from the grasp (0 = at it, -1 = on the approach)
 
@@ -85,13 +87,24 @@ class CollisionScene:
 
     def __init__(self, hand: HandGeometry, basket: Optional[BasketModel],
                  object_points: Optional[np.ndarray], octree_resolution: float = 0.004,
-                 hand_padding: float = 0.0, cloud_contact_tolerance: int = 0) -> None:
+                 hand_padding: float = 0.0, cloud_contact_tolerance: int = 0,
+                 table_height: Optional[float] = None) -> None:
+        """``table_height`` (world z, m): without a basket, the table top is an obstacle
+        too (a 10 cm slab below it, 2 m wide, under the objects); None: no table."""
         self.hand = hand
         self.hand_padding = float(hand_padding)
         self.cloud_contact_tolerance = int(cloud_contact_tolerance)
         self.basket_objects: List[Tuple[str, fcl.CollisionObject]] = []
         if basket is not None:
-            self.basket_objects = [(box.name, _box_object(box)) for box in basket.boxes()]
+            self.basket_objects = [(f'basket:{box.name}', _box_object(box))
+                                   for box in basket.boxes()]
+        elif table_height is not None and np.isfinite(table_height):
+            centre = np.zeros(3)
+            if object_points is not None and len(object_points):
+                centre[:2] = np.nanmedian(np.asarray(object_points, dtype=float)[:, :2], axis=0)
+            centre[2] = float(table_height) - TABLE_SLAB / 2.0
+            table = OrientedBox('table', tuple(centre), (1.0, 1.0, TABLE_SLAB / 2.0))
+            self.basket_objects = [('table', _box_object(table))]
         tree = None
         if object_points is not None:
             tree = octree_from_points(object_points, octree_resolution)
@@ -128,10 +141,10 @@ class CollisionScene:
 
     def _first_collision(self, hand_objects) -> Optional[Tuple[str, str]]:
         for name, _, hand_object in hand_objects:
-            for basket_name, basket_object in self.basket_objects:
-                if fcl.collide(hand_object, basket_object, self._request,
+            for label, obstacle in self.basket_objects:
+                if fcl.collide(hand_object, obstacle, self._request,
                                fcl.CollisionResult()) > 0:
-                    return f'basket:{basket_name}', name
+                    return label, name
             if self._collides_with_cloud(hand_object):
                 return 'cloud', name
         return None
@@ -292,8 +305,10 @@ class PerceptionFeasibility:
     """
 
     def __init__(self, checker: FeasibilityChecker, octree_resolution: float,
-                 hand_padding: float, cloud_contact_tolerance: int) -> None:
+                 hand_padding: float, cloud_contact_tolerance: int,
+                 table_obstacle: bool = False) -> None:
         self.checker = checker
+        self.table_obstacle = bool(table_obstacle)
         self.octree_resolution = float(octree_resolution)
         self.hand_padding = float(hand_padding)
         self.cloud_contact_tolerance = int(cloud_contact_tolerance)
@@ -305,9 +320,12 @@ class PerceptionFeasibility:
         """The collision scene of ``perception`` (built on first use)."""
         if self._scene is None or perception is not self._perception:
             started = time.perf_counter()
+            table = getattr(perception, 'support_height', None) if self.table_obstacle \
+                else None
             self._scene = CollisionScene(self.checker.hand, perception.basket,
                                          perception.object_points, self.octree_resolution,
-                                         self.hand_padding, self.cloud_contact_tolerance)
+                                         self.hand_padding, self.cloud_contact_tolerance,
+                                         table_height=table)
             self._perception = perception
             self.scene_build_time = time.perf_counter() - started
         return self._scene
@@ -325,4 +343,4 @@ def feasibility_from_settings(settings, hand: HandGeometry,
         settings.perturbation_steps, settings.max_variations, settings.max_reachability_checks,
         reachable if settings.check_reachability else None)
     return PerceptionFeasibility(checker, settings.octree_resolution, settings.hand_padding,
-                                 settings.cloud_contact_tolerance)
+                                 settings.cloud_contact_tolerance, settings.table_obstacle)

@@ -73,6 +73,8 @@ class ExecutiveSettings:
     cloud_contact_tolerance: int = setting('occupied octree cells a hand box may touch '
                                            'before it counts as a collision with the cloud',
                                            0, 1000)
+    table_obstacle: bool = setting('table-top scenes (no basket): the table top (the '
+                                   'detector\'s support height) is an obstacle too')
     check_reachability: bool = setting('ask the driver (execute_grasp check_only) whether '
                                        'the arm reaches the grasp')
     perturbation_approach_angle: float = setting('largest change of the approach direction '

@@ -221,3 +221,27 @@ def test_first_tries_with_objects_sharing_a_name():
     summary = summarise_attempts(records, 'r', 'locomo', 3, True, 'emptied', '', 1.0)
     assert summary.first_try_successes == 2 and summary.objects_removed == 3
     assert summary.tries_per_object == {'cube': 4} and summary.failures_per_object == {'cube': 1}
+
+
+def test_table_top_scenes_keep_the_fingers_above_the_table():
+    rng = np.random.default_rng(4)
+    block = rng.uniform([0.48, -0.02, 0.70], [0.52, 0.02, 0.74], (2000, 3))   # on a table
+    on_table = CollisionScene(HAND, None, block, 0.004, table_height=0.70)
+    assert [label for label, _ in on_table.basket_objects] == ['table']
+    good = grasp_pose((0.5, 0.0, 0.73), (0, 0, -1), (0, 1, 0))      # fingertips at 0.71
+    deep = grasp_pose((0.5, 0.0, 0.705), (0, 0, -1), (0, 1, 0))     # fingertips at 0.685
+    assert not on_table.sweep(good, 0.06, 0.07).collides
+    report = on_table.sweep(deep, 0.06, 0.07)
+    assert report.collides and report.obstacle == 'table'
+    assert not CollisionScene(HAND, None, block, 0.004).sweep(deep, 0.06, 0.07).collides
+    # the same through the settings (off by default: the benchmarks add their own slab)
+    from bin_picking.executive.feasibility import feasibility_from_settings
+    from bin_picking.executive.loop import Perception
+    from bin_picking.executive.settings import load_executive_settings
+    perception = Perception(block, None, support_height=0.70)
+    low = candidate(deep, 0.06)
+    for table_obstacle, feasible in ((False, True), (True, False)):
+        settings = load_executive_settings(check_reachability=False, perturbation_steps=0,
+                                           table_obstacle=table_obstacle)
+        assert feasibility_from_settings(settings, HAND, None)(low, perception).feasible \
+            == feasible
