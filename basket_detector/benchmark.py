@@ -5,7 +5,8 @@ cm, wall 8-15 cm high and 6-20 mm thick), any yaw, tilted up to ``--max-tilt-deg
 ``--max-objects`` objects dropped and settled in the simulated cell
 (``bin_picking.robot_driver.sim_cell``), up to ``--rim-objects`` static boxes lying over the
 rim (they hide parts of it), a Kinect-like camera 1.0-1.2 m above the basket with a random
-offset and roll, noise and holes. Ground truth: ``SceneState.basket`` for the pose and
+offset and roll (or, with ``--oblique-deg``, up to that angle off the vertical), noise and
+holes. Ground truth: ``SceneState.basket`` for the pose and
 dimensions, ``CaptureResult.point_body_ids`` for the object points kept and the basket points
 removed. ``--synthetic`` uses the pure-numpy ray-cast scenes of
 ``bin_picking.basket_detector.synthetic`` instead (no pybullet; they also hold 0 objects).
@@ -58,6 +59,9 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--max-objects', type=int, default=10, help='most objects per scene')
     parser.add_argument('--rim-objects', type=int, default=2,
                         help='most static boxes lying over the rim per scene')
+    parser.add_argument('--oblique-deg', type=float, default=0.0,
+                        help='view the basket from up to this angle off the vertical, degrees '
+                        '(0: from above with a random offset)')
     parser.add_argument('--table-top', action='store_true',
                         help='table-top scenes (no basket): only the table plane is removed')
     parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
@@ -186,6 +190,14 @@ class _CellScenes:
         position = target + np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1),
                                       rng.uniform(1.0, 1.2)])
         camera = look_at_pose(position, target, rng.uniform(-np.pi, np.pi))
+        if getattr(self.args, 'oblique_deg', 0.0) > 0.0:
+            view = np.radians(rng.uniform(0.0, self.args.oblique_deg))
+            azimuth = rng.uniform(-np.pi, np.pi)
+            distance = np.linalg.norm(position - target)
+            position = target + distance * np.array([np.sin(view) * np.cos(azimuth),
+                                                     np.sin(view) * np.sin(azimuth),
+                                                     np.cos(view)])
+            camera = look_at_pose(position, target, rng.uniform(-np.pi, np.pi))
         count = int(rng.integers(1, max(1, self.args.max_objects) + 1))
         self.cell.reset(seed=seed, object_count=count, basket=basket, table_top=False,
                         camera_pose=camera)
@@ -412,6 +424,7 @@ def run(args: argparse.Namespace) -> int:
         'benchmark': 'basket', 'source': 'synthetic' if args.synthetic else 'sim_cell',
         'seed': args.seed, 'known_dimensions': bool(args.known_dimensions),
         'table_top': bool(args.table_top), 'timing_repeats': args.timing_repeats,
+        'oblique_deg': args.oblique_deg,
         'max_tilt_deg': args.max_tilt_deg, 'max_objects': args.max_objects,
         'rim_objects': args.rim_objects, 'wall_time_s': time.perf_counter() - started,
         'machine': {'cpu_count': os.cpu_count(), 'machine': platform.machine(),

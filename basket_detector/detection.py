@@ -25,8 +25,9 @@ final cut touches every point):
    length, width, wall height and wall thickness (the thickness through the outer rim
    edges).
 6. Cut: points inside the inner walls (less ``wall_margin``) and above the floor by more
-   than ``floor_margin`` or, when the floor is noisier, ``floor_noise_factor`` robust
-   standard deviations of its points (sensor noise grows with the square of the distance).
+   than ``floor_margin`` or, when the floor is noisier, ``noise_factor`` robust standard
+   deviations of its points (sensor noise grows with the square of the distance); the same
+   for each wall (a wall seen face-on by an oblique camera is noisier across its face).
 
 Table-top mode removes only the support plane. Bad input raises ValueError with a message
 saying what is wrong (empty cloud, no basket in view, two planes, ...).
@@ -89,11 +90,14 @@ class BasketDetectorSettings:
                                  0.0, 0.1)
     floor_margin: float = setting('object points lie at least this far above the basket '
                                   'floor, m', 0.0, 0.1)
-    floor_noise_factor: float = setting('object points lie this many robust standard '
-                                        'deviations of the floor points above the floor '
-                                        '(when more than floor_margin)', 0.0, 10.0)
+    noise_factor: float = setting('object points lie this many robust standard deviations '
+                                  'of the floor (wall) points away from the floor (wall) '
+                                  'when that is more than floor_margin (wall_margin)',
+                                  0.0, 10.0)
     max_floor_margin: float = setting('largest floor margin the noise may ask for, m',
                                       0.0, 0.1)
+    max_wall_margin: float = setting('largest wall margin the noise may ask for, m',
+                                     0.0, 0.1)
     table_margin: float = setting('table-top mode: object points lie this far above the '
                                   'table plane, m', 0.0, 0.1)
     min_points: int = setting('fewest finite points accepted in a cloud', 1, 10000000)
@@ -138,6 +142,7 @@ class BasketDetection:
     message: str
     timings: Dict[str, float] = field(default_factory=dict)
     floor_margin: float = 0.0   # m, the margin above the floor (or table) that was cut
+    wall_margins: Tuple[float, ...] = ()  # m, margins of the +x, -x, +y, -y inner walls
 
     @property
     def basket_found(self) -> bool:
@@ -589,16 +594,31 @@ def _fit_candidate(points: np.ndarray, support: Plane, component_uv: np.ndarray,
 
 def _estimate_floor_depth(local: np.ndarray, half_inner: np.ndarray, support: Plane,
                           candidate: _Candidate, settings: BasketDetectorSettings) -> float:
-    """Depth (m) of the inner floor below the rim plane: the lowest dense level inside."""
+    """Depth (m) of the inner floor below the rim plane (first guess for the refinement).
+
+    From the data: the lowest dense level inside the inner walls. From the support: the
+    depth at which the lowest corner of the basket's underside would touch the support
+    plane (the basket rests on it). Points far below that are the support itself, seen
+    under the raised side of a tilted basket by an oblique camera: then the support wins.
+    """
+    rotation, origin = candidate.rotation, candidate.origin
+    half = candidate.half_outer
+    corners = np.array([origin + rotation @ [sx * half[0], sy * half[1], 0.0]
+                        for sx in (-1, 1) for sy in (-1, 1)])
+    along_normal = float(rotation[:, 2] @ support.normal)
+    resting = float(support.height_of(corners).min()) / max(along_normal, 1e-3) \
+        - settings.floor_thickness
+    resting = max(settings.min_wall_height, resting)
     inside = ((np.abs(local[:, 0]) < half_inner[0] - 0.02)
               & (np.abs(local[:, 1]) < half_inner[1] - 0.02) & (local[:, 2] < -0.003))
     depths = -local[inside, 2]
-    if depths.size >= 30:
-        deepest = np.percentile(depths, 99.0)
-        level = depths[depths > deepest - 0.01]
-        return float(np.median(level))
-    rim_height = support.height_of(candidate.origin[None])[0]
-    return float(max(settings.min_wall_height, rim_height - settings.floor_thickness))
+    if depths.size < 30:
+        return resting
+    deepest = np.percentile(depths, 99.0)
+    measured = float(np.median(depths[depths > deepest - 0.01]))
+    if measured > resting + settings.floor_thickness + 0.01:
+        return resting
+    return measured
 
 
 def _refine(points_local: np.ndarray, dims: np.ndarray, half_outer: np.ndarray,
@@ -789,33 +809,61 @@ def _complete_basket(sample: np.ndarray, support: Plane, candidate: _Candidate,
 # ---------------------------------------------------------------------------------------------
 # the public entry points
 # ---------------------------------------------------------------------------------------------
-def object_mask_in_basket(points: np.ndarray, basket: BasketModel, wall_margin: float,
+def object_mask_in_basket(points: np.ndarray, basket: BasketModel, wall_margin,
                           floor_margin: float) -> np.ndarray:
     """Mask of (N, 3) world points (m) of objects in the basket.
 
-    Below the rim: inside the inner walls less ``wall_margin`` and above the inner floor by
-    more than ``floor_margin``. More than ``floor_margin`` above the rim there is no wall, so
-    the whole inner outline counts (objects sticking out of the basket keep their tops).
-    float32 arithmetic for speed.
+    Below the rim: inside the inner walls less ``wall_margin`` (one value, or four for the
+    +x, -x, +y, -y walls) and above the inner floor by more than ``floor_margin``. More than
+    ``floor_margin`` above the rim there is no wall, so the whole inner outline counts
+    (objects sticking out of the basket keep their tops). float32 arithmetic for speed.
     """
+    margins = np.broadcast_to(np.asarray(wall_margin, dtype=np.float32), (4,))
     local = to_frame(np.asarray(points, dtype=np.float32), basket.pose[:3, 3],
                      basket.pose[:3, :3])
-    np.abs(local[:, :2], out=local[:, :2])
-    height = local[:, 2]
+    x, y, height = local[:, 0], local[:, 1], local[:, 2]
+    half_l = np.float32(basket.inner_length / 2.0)
+    half_w = np.float32(basket.inner_width / 2.0)
     inside = height > floor_margin
-    inside &= local[:, 0] < basket.inner_length / 2.0
-    inside &= local[:, 1] < basket.inner_width / 2.0
+    inside &= np.abs(x) < half_l
+    inside &= np.abs(y) < half_w
     below_rim = height <= basket.wall_height + floor_margin
-    near_wall = (local[:, 0] >= basket.inner_length / 2.0 - wall_margin)
-    near_wall |= local[:, 1] >= basket.inner_width / 2.0 - wall_margin
+    near_wall = x >= half_l - margins[0]
+    near_wall |= x <= margins[1] - half_l
+    near_wall |= y >= half_w - margins[2]
+    near_wall |= y <= margins[3] - half_w
     inside &= ~(below_rim & near_wall)
     return inside
+
+
+def wall_margins_from_noise(sample: np.ndarray, basket: BasketModel, floor_margin: float,
+                            settings: BasketDetectorSettings) -> np.ndarray:
+    """Margins (m) of the +x, -x, +y, -y inner walls: ``wall_margin``, or the median plus
+    ``noise_factor`` robust standard deviations of the distances of the points within 1.5 cm
+    of that wall's inner face when that is larger (capped at ``max_wall_margin``)."""
+    local = to_frame(sample, basket.pose[:3, 3], basket.pose[:3, :3])
+    x, y, height = local[:, 0], local[:, 1], local[:, 2]
+    half_l, half_w = basket.inner_length / 2.0, basket.inner_width / 2.0
+    level = (height > floor_margin) & (height < basket.wall_height - 0.005)
+    margins = np.full(4, settings.wall_margin)
+    for side, (inward, along, half_along) in enumerate((
+            (half_l - x, y, half_w), (half_l + x, y, half_w),
+            (half_w - y, x, half_l), (half_w + y, x, half_l))):
+        near = level & (np.abs(inward) < 0.015) & (np.abs(along) < half_along - 0.01)
+        if near.sum() < 100:
+            continue
+        distances = inward[near]
+        median = float(np.median(distances))
+        sigma = 1.4826 * float(np.median(np.abs(distances - median)))
+        margins[side] = np.clip(median + settings.noise_factor * sigma, settings.wall_margin,
+                                max(settings.wall_margin, settings.max_wall_margin))
+    return margins
 
 
 def floor_margin_from_noise(sample: np.ndarray, basket: BasketModel,
                             settings: BasketDetectorSettings) -> float:
     """Margin (m) above the inner floor below which points count as floor: ``floor_margin``,
-    or the median plus ``floor_noise_factor`` robust standard deviations (1.4826 MAD) of the
+    or the median plus ``noise_factor`` robust standard deviations (1.4826 MAD) of the
     heights of the points within 1.5 cm of the floor when that is larger (capped at
     ``max_floor_margin``)."""
     local = to_frame(sample, basket.pose[:3, 3], basket.pose[:3, :3])
@@ -827,7 +875,7 @@ def floor_margin_from_noise(sample: np.ndarray, basket: BasketModel,
     heights = local[near_floor, 2]
     median = float(np.median(heights))
     sigma = 1.4826 * float(np.median(np.abs(heights - median)))
-    margin = median + settings.floor_noise_factor * sigma
+    margin = median + settings.noise_factor * sigma
     return float(np.clip(margin, settings.floor_margin,
                          max(settings.floor_margin, settings.max_floor_margin)))
 
@@ -875,17 +923,19 @@ def detect_basket(points: np.ndarray, settings: BasketDetectorSettings) -> Baske
                          + (f' (support plane: {_plane_summary(planes)})' if planes else ''))
     cut_started = time.perf_counter()
     floor_margin = floor_margin_from_noise(sample, basket, settings)
+    wall_margins = wall_margins_from_noise(sample, basket, floor_margin, settings)
     mask = np.zeros(np.asarray(points).shape[0], dtype=bool)
     mask[np.flatnonzero(finite)] = object_mask_in_basket(
-        finite_points, basket, settings.wall_margin, floor_margin)
+        finite_points, basket, wall_margins, floor_margin)
     timings['cut'] = time.perf_counter() - cut_started
     timings['total'] = time.perf_counter() - started
     message = (f'basket {basket.inner_length:.3f} x {basket.inner_width:.3f} x '
                f'{basket.wall_height:.3f} m (wall {basket.wall_thickness * 1000:.1f} mm) at '
                f'({basket.pose[0, 3]:.3f}, {basket.pose[1, 3]:.3f}, {basket.pose[2, 3]:.3f}) m; '
-               f'{int(mask.sum())} object points (floor margin {floor_margin * 1000:.1f} mm)')
+               f'{int(mask.sum())} object points (margins: floor {floor_margin * 1000:.1f} mm, '
+               f'walls {", ".join(f"{m * 1000:.1f}" for m in wall_margins)} mm)')
     return BasketDetection(basket, mask, chosen_support, float(basket.pose[2, 3]), message,
-                           timings, floor_margin)
+                           timings, floor_margin, tuple(float(m) for m in wall_margins))
 
 
 def _detect_table(points: np.ndarray, finite_points: np.ndarray, finite: np.ndarray,

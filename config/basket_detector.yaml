@@ -32,7 +32,8 @@ basket_detector:
     # cut
     wall_margin: 0.003
     floor_margin: 0.005
-    floor_noise_factor: 2.5
+    noise_factor: 2.5
     max_floor_margin: 0.012
+    max_wall_margin: 0.008
     table_margin: 0.008
     min_points: 500
