@@ -118,20 +118,26 @@ def _random_objects(rng: np.random.Generator, basket: BasketModel, object_count:
 def _ray_boxes(origin: np.ndarray, directions: np.ndarray, boxes: List[OrientedBox]
                ) -> tuple:
     """Nearest hit distance along unit ``directions`` from ``origin`` and the index of the
-    box hit (-1: none) for every ray (slab method, vectorised per box)."""
+    box hit (-1: none) for every ray (slab method, vectorised per box, no BLAS)."""
     count = directions.shape[0]
     nearest = np.full(count, np.inf)
     hit_index = np.full(count, -1, dtype=np.int32)
+    columns = [directions[:, k] for k in range(3)]
     with np.errstate(divide='ignore', invalid='ignore'):
         for index, box in enumerate(boxes):
             rotation = np.asarray(box.rotation)
             origin_local = (origin - np.asarray(box.centre)) @ rotation
-            directions_local = directions @ rotation
             half = np.asarray(box.half_extents)
-            t1 = (-half - origin_local) / directions_local
-            t2 = (half - origin_local) / directions_local
-            t_near = np.nanmax(np.minimum(t1, t2), axis=1)
-            t_far = np.nanmin(np.maximum(t1, t2), axis=1)
+            t_near = np.full(count, -np.inf)
+            t_far = np.full(count, np.inf)
+            for axis in range(3):
+                d = (columns[0] * rotation[0, axis] + columns[1] * rotation[1, axis]
+                     + columns[2] * rotation[2, axis])
+                inverse = 1.0 / d
+                t1 = (-half[axis] - origin_local[axis]) * inverse
+                t2 = (half[axis] - origin_local[axis]) * inverse
+                t_near = np.fmax(t_near, np.fmin(t1, t2))
+                t_far = np.fmin(t_far, np.fmax(t1, t2))
             hit = (t_far >= t_near) & (t_near > 0) & (t_near < nearest)
             nearest[hit] = t_near[hit]
             hit_index[hit] = index
@@ -161,7 +167,9 @@ def render_scene(rng: np.random.Generator, basket: BasketModel, objects: List[Or
                             np.ones_like(columns)], axis=-1).reshape(-1, 3)
     rays_camera /= np.linalg.norm(rays_camera, axis=1, keepdims=True)
     rotation = np.column_stack([right, down, forward])  # world_R_optical
-    directions = rays_camera @ rotation.T
+    directions = np.column_stack([rays_camera[:, 0] * rotation[k, 0]
+                                  + rays_camera[:, 1] * rotation[k, 1]
+                                  + rays_camera[:, 2] * rotation[k, 2] for k in range(3)])
     scene_boxes = list(basket.boxes()) + list(objects)
     distance, hit = _ray_boxes(position, directions, scene_boxes)
     labels = np.where(hit < 0, LABEL_NONE,
