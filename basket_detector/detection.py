@@ -836,12 +836,12 @@ def object_mask_in_basket(points: np.ndarray, basket: BasketModel, wall_margin,
     return inside
 
 
-def wall_margins_from_noise(sample: np.ndarray, basket: BasketModel, floor_margin: float,
+def wall_margins_from_noise(local: np.ndarray, basket: BasketModel, floor_margin: float,
                             settings: BasketDetectorSettings) -> np.ndarray:
     """Margins (m) of the +x, -x, +y, -y inner walls: ``wall_margin``, or the median plus
     ``noise_factor`` robust standard deviations of the distances of the points within 1.5 cm
-    of that wall's inner face when that is larger (capped at ``max_wall_margin``)."""
-    local = to_frame(sample, basket.pose[:3, 3], basket.pose[:3, :3])
+    of that wall's inner face when that is larger (capped at ``max_wall_margin``).
+    ``local``: points in the basket frame."""
     x, y, height = local[:, 0], local[:, 1], local[:, 2]
     half_l, half_w = basket.inner_length / 2.0, basket.inner_width / 2.0
     level = (height > floor_margin) & (height < basket.wall_height - 0.005)
@@ -860,13 +860,12 @@ def wall_margins_from_noise(sample: np.ndarray, basket: BasketModel, floor_margi
     return margins
 
 
-def floor_margin_from_noise(sample: np.ndarray, basket: BasketModel,
+def floor_margin_from_noise(local: np.ndarray, basket: BasketModel,
                             settings: BasketDetectorSettings) -> float:
     """Margin (m) above the inner floor below which points count as floor: ``floor_margin``,
     or the median plus ``noise_factor`` robust standard deviations (1.4826 MAD) of the
     heights of the points within 1.5 cm of the floor when that is larger (capped at
-    ``max_floor_margin``)."""
-    local = to_frame(sample, basket.pose[:3, 3], basket.pose[:3, :3])
+    ``max_floor_margin``). ``local``: points in the basket frame."""
     near_floor = ((np.abs(local[:, 0]) < basket.inner_length / 2.0 - 0.01)
                   & (np.abs(local[:, 1]) < basket.inner_width / 2.0 - 0.01)
                   & (np.abs(local[:, 2]) < 0.015))
@@ -922,8 +921,9 @@ def detect_basket(points: np.ndarray, settings: BasketDetectorSettings) -> Baske
         raise ValueError('no basket in view: ' + '; '.join(unique_reasons[:3])
                          + (f' (support plane: {_plane_summary(planes)})' if planes else ''))
     cut_started = time.perf_counter()
-    floor_margin = floor_margin_from_noise(sample, basket, settings)
-    wall_margins = wall_margins_from_noise(sample, basket, floor_margin, settings)
+    sample_local = to_frame(sample, basket.pose[:3, 3], basket.pose[:3, :3])
+    floor_margin = floor_margin_from_noise(sample_local, basket, settings)
+    wall_margins = wall_margins_from_noise(sample_local, basket, floor_margin, settings)
     mask = np.zeros(np.asarray(points).shape[0], dtype=bool)
     mask[np.flatnonzero(finite)] = object_mask_in_basket(
         finite_points, basket, wall_margins, floor_margin)
