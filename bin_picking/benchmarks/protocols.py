@@ -91,7 +91,7 @@ class SceneSpec:
     time_limit: float = 900.0
     planner_time_budget: float = 30.0
     overrides: Tuple[Tuple[str, str, object], ...] = ()   # (section, field, value)
-    table_obstacle: bool = False            # the table top as an obstacle of the checks
+    table_obstacle: bool = True             # table scenes: the table top is an obstacle
     check_reachability: bool = True
     log_directory: str = ''
 
@@ -572,9 +572,12 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--planner-time-budget', type=float, default=30.0,
                         help='search time budget of HAF and LoCoMo, s (generous by default '
                              'so results do not depend on the machine load)')
-    parser.add_argument('--table-obstacle', action='store_true',
+    parser.add_argument('--table-obstacle', action=argparse.BooleanOptionalAction,
+                        default=True,
                         help='on a table, add the table top to the executive\'s collision '
-                             'check (it knows only the object cloud and baskets)')
+                             'check, which otherwise knows only the object cloud and baskets '
+                             '(default: on; --no-table-obstacle checks as the executive '
+                             'node does)')
     parser.add_argument('--no-reachability', action='store_true',
                         help='skip the arm IK check before executing')
     parser.add_argument('--set', dest='overrides', action='append', default=[],

@@ -125,8 +125,14 @@ def run_rows(summary: Dict) -> List[List[str]]:
 
 
 def _scenes_text(settings: Dict) -> str:
+    support = 'basket'
+    if settings['table_top']:
+        support = ('table, table top an obstacle of the checks'
+                   if settings.get('table_obstacle', False) else 'table, not in the checks')
+    extra = ''.join(f', {section}.{name}={value}'
+                    for section, name, value in settings.get('overrides', []))
     return (f'{settings["runs"]} x {settings["objects"]} ({settings["object_set"]} objects, '
-            f'{"table" if settings["table_top"] else "basket"}, hand {settings["hand"]}, '
+            f'{support}{extra}, hand {settings["hand"]}, '
             f'camera {settings["camera"]}, seed {settings["seed"]})')
 
 
