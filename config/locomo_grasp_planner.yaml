@@ -10,8 +10,8 @@ locomo_grasp_planner:
     sigma_tangential: 0.003
     finger_distance: 0.004
     contact_spacing: 0.008
-    finger_angles: 8
-    depth_offsets: [0.0]
+    finger_angles: 12
+    depth_offsets: [0.0, 0.01, 0.017]
     approach_step: 0.2618
     friction_angle: 0.35
     min_finger_probability: 0.1

@@ -20,6 +20,7 @@ diagonal here: (sigma_normal**2, sigma_tangential**2).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -140,47 +141,71 @@ def finger_pose_probabilities(points: np.ndarray, shift_normal: np.ndarray,
                               finger: FingerModel, sigma_normal: float,
                               sigma_tangential: float, max_distance: float,
                               expected_points: np.ndarray, tree: cKDTree = None,
-                              depth_offset: float = 0.0) -> np.ndarray:
-    """C_i (eq. 7) of a pad on each contact, for each approach angle: (C, K).
+                              depth_offsets: Sequence[float] = (0.0,)) -> np.ndarray:
+    """C_i (eq. 7) of a pad on each contact, per approach angle and depth offset: (C, K, D).
 
-    For contact c and angle k the pad's outward normal is -normal_c, its approach axis
-    ``a = cos(a_k) t1_c + sin(a_k) t2_c`` and its centre ``contact - depth_offset * a`` (the
-    contact lies ``depth_offset`` m from the pad centre towards the fingertip). The object
-    points within ``max_distance`` m of the pad face are projected onto it and their LoCoMo
+    For contact c, angle k and offset d the pad's outward normal is -normal_c, its approach
+    axis ``a = cos(a_k) t1_c + sin(a_k) t2_c`` and its centre ``contact - offset_d * a`` (the
+    contact lies offset_d m from the pad centre towards the fingertip). The object points
+    within ``max_distance`` m of the pad face are projected onto it and their LoCoMo
     probabilities summed, then divided by ``expected_points`` (C,): how many points a plane
     filling the pad would give (Ns in eq. 7). The result is clipped to [0, 1]. All points
-    and vectors in one frame (m).
+    and vectors in one frame (m). One neighbour search serves every pose; for a pad whose
+    features are uniform (flat pads) the per-point probabilities are computed once.
     """
     tree = cKDTree(points) if tree is None else tree
-    n_contacts, n_angles = contact_points.shape[0], len(angles)
+    depth_offsets = np.atleast_1d(np.asarray(depth_offsets, dtype=np.float64))
+    n_contacts, n_angles, n_depths = contact_points.shape[0], len(angles), depth_offsets.size
+    sums = np.zeros((n_contacts, n_angles, n_depths))
     if n_contacts == 0:
-        return np.zeros((0, n_angles))
-    reach = float(np.hypot(finger.width / 2, finger.length / 2 + abs(depth_offset))) + 1e-6
+        return sums
+    reach = float(np.hypot(finger.width / 2, finger.length / 2
+                           + np.abs(depth_offsets).max())) + 1e-6
     contact_tree = cKDTree(contact_points)
     neighbours = contact_tree.sparse_distance_matrix(tree, reach, output_type='ndarray')
     contact_index = neighbours['i'].astype(np.intp)
     point_index = neighbours['j'].astype(np.intp)
     offset = points[point_index] - contact_points[contact_index]
     height = np.einsum('ij,ij->i', offset, contact_normals[contact_index])
+    # near the pad plane at all (cheap pre-filter before the pose loop)
+    near = np.abs(height) <= max_distance + max(finger.pad_radius, 0.0)
+    contact_index, point_index, offset = contact_index[near], point_index[near], offset[near]
+    height = height[near]
     u1 = np.einsum('ij,ij->i', offset, tangent_first[contact_index])
     u2 = np.einsum('ij,ij->i', offset, tangent_second[contact_index])
-    # near the pad plane at all (cheap pre-filter before the angle loop)
-    near = np.abs(height) <= max_distance + max(finger.pad_radius, 0.0)
-    contact_index, point_index = contact_index[near], point_index[near]
-    height, u1, u2 = height[near], u1[near], u2[near]
     object_normal = shift_normal[point_index]
     object_tangential = shift_tangential[point_index]
-    sums = np.zeros((n_contacts, n_angles))
     pad_y = -height   # pad +y points into the object, i.e. along -normal
+    # features that vary by less than 0.1 mm over the pad are uniform (sigmas are mm)
+    uniform = finger.pad_radius <= 0 and np.ptp(finger.shift_normal) < 1e-4 \
+        and np.ptp(finger.shift_tangential) < 1e-4
+    if uniform:
+        pad_normal = float(finger.shift_normal.mean())
+        pad_tangential = float(finger.shift_tangential.mean())
+        weight = locomo_probability(object_normal + pad_normal,
+                                    object_tangential - pad_tangential,
+                                    sigma_normal, sigma_tangential)
+        weight = np.where(np.abs(pad_y) <= max_distance, weight, 0.0)
+        keep = weight > 0
+        contact_index, weight, u1, u2 = contact_index[keep], weight[keep], u1[keep], u2[keep]
     for k, angle in enumerate(angles):
         cos_a, sin_a = np.cos(angle), np.sin(angle)
-        along = u1 * cos_a + u2 * sin_a + depth_offset   # pad z (approach)
+        along_centre = u1 * cos_a + u2 * sin_a   # pad z (approach) of a centred pad
         across = -u1 * sin_a + u2 * cos_a        # pad x (width)
-        probability = patch_probability(
-            finger, np.column_stack([across, pad_y, along]), object_normal,
-            object_tangential, sigma_normal, sigma_tangential, max_distance)
-        sums[:, k] = np.bincount(contact_index, weights=probability, minlength=n_contacts)
-    return np.clip(sums / np.maximum(expected_points, 1.0)[:, None], 0.0, 1.0)
+        inside_width = np.abs(across) <= finger.width / 2
+        for d, depth in enumerate(depth_offsets):
+            along = along_centre + depth
+            if uniform:
+                inside = inside_width & (np.abs(along) <= finger.length / 2)
+                sums[:, k, d] = np.bincount(contact_index[inside], weights=weight[inside],
+                                            minlength=n_contacts)
+                continue
+            probability = patch_probability(
+                finger, np.column_stack([across, pad_y, along]), object_normal,
+                object_tangential, sigma_normal, sigma_tangential, max_distance)
+            sums[:, k, d] = np.bincount(contact_index, weights=probability,
+                                        minlength=n_contacts)
+    return np.clip(sums / np.maximum(expected_points, 1.0)[:, None, None], 0.0, 1.0)
 
 
 def expected_points_on_pad(finger: FingerModel, neighbours: np.ndarray, shift: np.ndarray,

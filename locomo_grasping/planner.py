@@ -386,14 +386,11 @@ class LocomoPlanner:
         first, second = tangent_bases(normals)
         expected = np.full(n_contacts, expected_points_on_pad(
             self.finger, features.neighbours, features.shift, features.valid, s.rho))
-        tree = cKDTree(features.points)
-        for d, offset in enumerate(self.depth_offsets):
-            result[:, :, d] = finger_pose_probabilities(
-                features.points, features.shift_normal, features.shift_tangential,
-                features.points[contact_index], normals, first, second, self.angles,
-                self.finger, s.sigma_normal, s.sigma_tangential, s.finger_distance,
-                expected, tree, depth_offset=float(offset))
-        return result
+        return finger_pose_probabilities(
+            features.points, features.shift_normal, features.shift_tangential,
+            features.points[contact_index], normals, first, second, self.angles,
+            self.finger, s.sigma_normal, s.sigma_tangential, s.finger_distance, expected,
+            depth_offsets=self.depth_offsets)
 
     def _point_probability(self, features) -> np.ndarray:
         """Eq. 3 between each point and the pad's centre (Fig. 1 of the paper), 0 if invalid."""
@@ -735,7 +732,7 @@ class LocomoPlanner:
             centred = valid - valid.mean(axis=0)
             _, singular, _ = np.linalg.svd(centred, full_matrices=False)
             rms = singular[-1] / np.sqrt(valid.shape[0])
-            if rms < max(2 * self.settings.voxel_size, 0.005):
+            if rms < max(self.settings.voxel_size, 0.003):
                 return (f'no graspable surface: {reason}; all {valid.shape[0]} points lie on '
                         f'one plane (rms distance {rms * 1000:.1f} mm): a flat surface '
                         'offers no opposing contacts')

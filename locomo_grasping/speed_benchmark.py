@@ -46,6 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        metavar=('W', 'H'), help='capture size, px (dense enough for 300k)')
     group.add_argument('--locomo-export', metavar='FILE', default='',
                        help='write the fixed cloud with normals (x y z nx ny nz) to FILE')
+    group.add_argument('--locomo-single-depth', action='store_true',
+                       help='one finger depth (pad centre on the contact) and 8 finger '
+                            'angles, as in the paper, instead of the configured offsets')
     group.add_argument('--locomo-cloud', metavar='FILE', default='',
                        help='use this .npy (N, 3) cloud instead of rendering the scene')
 
@@ -113,11 +116,15 @@ def run(args: argparse.Namespace) -> dict:
         dense['object'] = np.ones(len(dense['points']), dtype=bool)
     else:
         dense = benchmark_cloud(args.seed, args.locomo_objects, args.locomo_render)
-    planner = LocomoPlanner(default_settings(num_hypotheses=args.locomo_hypotheses,
-                                             time_budget=600.0))
+    overrides = dict(num_hypotheses=args.locomo_hypotheses, time_budget=600.0)
+    if args.locomo_single_depth:
+        overrides.update(depth_offsets=(0.0,), finger_angles=8)
+    planner = LocomoPlanner(default_settings(**overrides))
     fixed = subsample(dense['points'], args.locomo_points, args.seed)
     load = os.getloadavg()
-    print(f'LoCoMo speed: {args.locomo_objects} objects, dense crop {len(dense["points"])} '
+    print(f'LoCoMo speed (depth offsets {list(planner.settings.depth_offsets)} m, '
+          f'{planner.settings.finger_angles} finger angles): '
+          f'{args.locomo_objects} objects, dense crop {len(dense["points"])} '
           f'points ({int(dense["object"].sum())} on objects), fixed cloud {len(fixed)} points, '
           f'{args.locomo_hypotheses} hypotheses, load average {load[0]:.2f} on '
           f'{os.cpu_count()} cores')
@@ -128,6 +135,8 @@ def run(args: argparse.Namespace) -> dict:
                         'object_points_dense': int(dense['object'].sum()),
                         'fixed_points': int(len(fixed))},
               'hypotheses': args.locomo_hypotheses, 'paper': PAPER,
+              'depth_offsets': list(planner.settings.depth_offsets),
+              'finger_angles': planner.settings.finger_angles,
               'load_average_1min': round(load[0], 2),
               'fixed': _time_plan(planner, fixed, args.repeats), 'scaling': []}
     _print_row('fixed', result['fixed'])

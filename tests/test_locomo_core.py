@@ -125,7 +125,7 @@ def _pad_on_surface(points: np.ndarray, contact: np.ndarray, normal: np.ndarray,
         points, features.shift_normal, features.shift_tangential, points[index:index + 1],
         normals, first, second, np.array([0.0]), finger, 0.0015, 0.003, 0.004,
         np.array([expected]))
-    return float(value[0, 0])
+    return float(value[0, 0, 0])
 
 
 def test_contact_probability_is_one_for_identical_patches_and_falls_with_curvature():
