@@ -99,6 +99,11 @@ run_dir="${run_dir:-${HOME}/.ros/bin_picking_runs/${stamp}_$$}"
 mkdir -p "$run_dir"
 run_dir="$(cd "$run_dir" && pwd)"
 export ROS_LOG_DIR="$run_dir/ros_log"
+# a short DDS lease: a node that crashes leaves the graph after 3 s, not 20 s
+if [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ]; then
+  "$python" -m bin_picking.executive.dds_profile "$run_dir/fastdds_profile.xml" >/dev/null
+  export FASTRTPS_DEFAULT_PROFILES_FILE="$run_dir/fastdds_profile.xml"
+fi
 say "run folder $run_dir, ROS_DOMAIN_ID $ROS_DOMAIN_ID, planner $planner"
 
 # --- process groups and their cleanup --------------------------------------------------------

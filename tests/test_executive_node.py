@@ -170,8 +170,11 @@ def test_driver_dying_mid_run_aborts_with_the_log_intact(start_node, client_node
                                                          ros_executor, tmp_path):
     from action_msgs.msg import GoalStatus
 
+    from bin_picking.executive.dds_profile import write_profile
     from bin_picking_interfaces.action import EmptyBasket
-    driver = start_node('robot_driver', node_args('robot_driver'))
+    # the start script's short DDS lease: the killed driver leaves the graph after 3 s
+    profile = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(write_profile(tmp_path / 'dds.xml'))}
+    driver = start_node('robot_driver', node_args('robot_driver'), env=profile)
     start_node('basket_detector', node_args('basket_detector'))
     start_node('locomo_grasp_planner', node_args('locomo_grasp_planner'))
     executive = start_node('executive', executive_args(tmp_path))
@@ -180,7 +183,7 @@ def test_driver_dying_mid_run_aborts_with_the_log_intact(start_node, client_node
 
     def kill_driver_after_first_attempt(feedback):
         if feedback.attempt >= 1 and not killed_after:
-            killed_after.append(feedback.attempt)
+            killed_after.append(time.monotonic())
             os.killpg(driver.process.pid, signal.SIGKILL)
 
     started = time.monotonic()
@@ -198,5 +201,7 @@ def test_driver_dying_mid_run_aborts_with_the_log_intact(start_node, client_node
     assert len(attempts) >= 1 and attempts[0]['attempt'] == 1
     assert records[-1]['stop_reason'] == 'error'
     assert any(r.get('event') == 'stage_error' for r in records)
-    assert time.monotonic() - started < 240
+    # noticed within the lease (3 s) + the vanish grace (1 s) + the stage under way
+    assert time.monotonic() - killed_after[0] < 15.0
+    assert time.monotonic() - started < 120
     assert executive.process.poll() is None, 'the executive must survive the driver'
