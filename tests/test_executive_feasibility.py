@@ -245,3 +245,21 @@ def test_table_top_scenes_keep_the_fingers_above_the_table():
                                            table_obstacle=table_obstacle)
         assert feasibility_from_settings(settings, HAND, None)(low, perception).feasible \
             == feasible
+
+
+def test_dds_profile_is_valid_xml_with_the_lease(tmp_path):
+    import xml.etree.ElementTree as ElementTree
+
+    from bin_picking.executive.dds_profile import write_profile
+    path = write_profile(tmp_path / 'sub' / 'profile.xml', lease=2.5)
+    namespace = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    root = ElementTree.parse(path).getroot()
+    lease = root.find('.//p:leaseDuration', namespace)
+    announce = root.find('.//p:leaseAnnouncement', namespace)
+    assert lease.find('p:sec', namespace).text == '2'
+    assert lease.find('p:nanosec', namespace).text == '500000000'
+    assert float(announce.find('p:sec', namespace).text) \
+        + float(announce.find('p:nanosec', namespace).text) * 1e-9 == pytest.approx(2.5 / 3)
+    assert root.find('p:participant', namespace).get('is_default_profile') == 'true'
+    with pytest.raises(ValueError):
+        write_profile(tmp_path / 'bad.xml', lease=0.1)
