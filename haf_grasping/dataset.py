@@ -385,3 +385,88 @@ def summarise(labels: np.ndarray, reasons: Optional[np.ndarray] = None) -> dict:
     if reasons is not None:
         summary['outcomes'] = {name: int((reasons == k).sum()) for k, name in enumerate(REASONS)}
     return summary
+
+
+# ---------------------------------------------------------------------------------------------
+# end-to-end check: the planner's top grasps on a scene, judged by the same geometry
+# ---------------------------------------------------------------------------------------------
+def rebuild_scene(cell, seed: int, rules: LabelRules, object_count_range=(1, 9),
+                  table_top_fraction: float = 0.2):
+    """The scene ``scene_examples(seed)`` labelled: (observed object points, basket or None,
+    region pose, region size, ground truth). Deterministic in ``seed``."""
+    from bin_picking.robot_driver.camera import look_at
+    rng = np.random.default_rng([seed, 1])
+    count = int(rng.integers(object_count_range[0], object_count_range[1] + 1))
+    target = np.array([cell.settings.basket_position[0], cell.settings.basket_position[1],
+                       cell.settings.table_height])
+    position = target + np.array([rng.uniform(-0.15, 0.15), rng.uniform(-0.15, 0.15),
+                                  rng.uniform(0.8, 1.1)])
+    table_top = bool(rng.random() < table_top_fraction)
+    cell.reset(seed, object_count=count, camera_pose=look_at(position, target),
+               table_top=table_top)
+    capture = cell.capture()
+    object_ids = np.array(sorted(cell.objects), dtype=np.int32)
+    observed = capture.points[np.isin(capture.point_body_ids, object_ids)].astype(np.float64)
+    truth = scene_truth(cell, rules, rng)
+    if cell.basket is not None:
+        region_pose = cell.basket.pose
+        region_size = (cell.basket.inner_length, cell.basket.inner_width, 0.0)
+    else:
+        region_pose = make_transform(None, [target[0], target[1], cell.settings.table_height])
+        region_size = (0.4, 0.4, 0.0)
+    return observed, cell.basket, region_pose, region_size, truth
+
+
+def label_grasps(geometry: HafGeometry, grasps, truth: SceneTruth, support_point: np.ndarray,
+                 rules: LabelRules) -> List[str]:
+    """Ground-truth outcome (a REASONS name) of top-down grasps (GraspCandidate list)."""
+    from bin_picking.haf_grasping.height_grid import HeightGrid
+    from bin_picking.haf_grasping.planner import G_R_GRASP
+    outcomes = []
+    for grasp in grasps:
+        if abs(grasp.tilt) > 1e-6:
+            outcomes.append('not_checked_tilted')
+            continue
+        pivot = np.array([grasp.position[0], grasp.position[1], support_point[2]])
+        grid = HeightGrid(np.zeros((1, 1), np.float32), np.ones((1, 1), bool),
+                          np.zeros((1, 1), np.float32), (0.0, 0.0), 1.0)
+        roll_grid = RollGrid(0.0, grasp.roll, grasp.pose[:3, :3] @ G_R_GRASP, pivot, grid,
+                             np.zeros((1, 1)), np.array([0]), np.array([0]), np.zeros(1),
+                             np.zeros(1))
+        outcome = label_vertices(geometry, roll_grid, truth, grasp.opening_width, rules)[0]
+        outcomes.append(REASONS[int(outcome)])
+    return outcomes
+
+
+def check_planner_on_scenes(planner, seeds: List[int], cell_overrides: dict,
+                            rules: LabelRules = LabelRules(), top: int = 5,
+                            progress=None) -> dict:
+    """Plan on each scene (tilt 0) and judge the top grasps with the exact geometry:
+    fraction of scenes whose best grasp is a ground-truth success, and of the top ``top``."""
+    from bin_picking.haf_grasping.planner import PlanRequest
+    from bin_picking.robot_driver.sim_cell import SimCell, load_cell_settings
+    best, top_k, no_grasp, outcomes = [], [], 0, {}
+    with SimCell(load_cell_settings(**cell_overrides)) as cell:
+        for seed in seeds:
+            observed, basket, region_pose, region_size, truth = rebuild_scene(cell, seed, rules)
+            request = PlanRequest(points=observed, region_pose=region_pose,
+                                  region_size=region_size, basket=basket, max_tilt=0.0,
+                                  max_grasps=top)
+            try:
+                result = planner.plan(request)
+            except ValueError:
+                result = None
+            if progress is not None:
+                progress(1)
+            if result is None or not result.grasps:
+                no_grasp += 1
+                continue
+            labels = label_grasps(planner, result.grasps, truth, region_pose[:3, 3], rules)
+            best.append(labels[0] == 'success')
+            top_k.extend(label == 'success' for label in labels)
+            for label in labels[:1]:
+                outcomes[label] = outcomes.get(label, 0) + 1
+    return {'scenes': len(seeds), 'scenes_without_grasp': no_grasp,
+            'best_grasp_success_rate': float(np.mean(best)) if best else 0.0,
+            f'top{top}_success_rate': float(np.mean(top_k)) if top_k else 0.0,
+            'best_grasp_outcomes': outcomes}

@@ -52,6 +52,9 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--all-candidates', action='store_true',
                         help='also train on windows the planner never classifies (where the '
                              'hand cannot go down: HafGeometry.feasible_windows)')
+    parser.add_argument('--check-scenes', type=int, default=30,
+                        help='held-out scenes rebuilt in the cell to judge the planner\'s top '
+                             'grasps with the ground-truth geometry (0 = skip)')
     parser.add_argument('--quiet', action='store_true', help='no progress bars')
 
 
@@ -97,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     use = ~is_test & (stable if args.train_on == 'stable' else True)
     train_w, train_y, train_g, _ = augment(windows[use], labels[use], scenes[use], rng,
                                            args.invert_fraction, args.mirrors)
+    augmented_counts = summarise(train_y)
     if args.max_train and len(train_y) > args.max_train:
         keep = np.sort(rng.choice(len(train_y), size=args.max_train, replace=False))
         train_w, train_y, train_g = train_w[keep], train_y[keep], train_g[keep]
@@ -107,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
                                            np.random.default_rng(args.seed + 1),
                                            args.invert_fraction, 3)
     print(f'haf-train: {len(unique_scenes)} scenes, {len(test_scenes)} held out; training '
-          f'examples {summarise(train_y)}, held-out {summarise(test_y)}', flush=True)
+          f'examples after augmentation {augmented_counts}, used {summarise(train_y)}, '
+          f'held-out {summarise(test_y)}', flush=True)
 
     timings = {}
     t0 = time.perf_counter()
@@ -169,7 +174,9 @@ def run(args: argparse.Namespace) -> int:
                     'scenes': int(len(unique_scenes)), 'hand': dataset_metadata.get('hand'),
                     'counts': dataset_metadata.get('counts')},
         'train': {'scenes': int(len(unique_scenes) - len(test_scenes)),
-                  'counts': summarise(train_y), 'balanced_accuracy': train_bacc},
+                  'counts_after_augmentation': augmented_counts,
+                  'counts_used_for_fitting': summarise(train_y),
+                  'balanced_accuracy': train_bacc},
         'held_out_test': {
             'scenes': int(len(test_scenes)), 'counts': summarise(test_y),
             'balanced_accuracy': test_bacc,
@@ -197,6 +204,23 @@ def run(args: argparse.Namespace) -> int:
         'timings_seconds': dict(timings, total=round(time.perf_counter() - started, 1)),
         'created': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
     }
+    if args.check_scenes > 0:
+        from bin_picking.haf_grasping.dataset import check_planner_on_scenes
+        from bin_picking.haf_grasping.planner import HafPlanner
+        t0 = time.perf_counter()
+        planner = HafPlanner(load_haf_settings(hand_profile=dataset_metadata.get(
+            'hand', 'sensorhand'), tilts_deg=[0.0], time_budget=600.0), model=model)
+        seeds = [int(s) for s in test_scenes[:args.check_scenes]]
+        with tqdm(total=len(seeds), unit='scene', desc='planner check',
+                  disable=args.quiet) as bar:
+            check = check_planner_on_scenes(
+                planner, seeds, {'hand_profile': dataset_metadata.get('hand', 'sensorhand'),
+                                 'object_set': dataset_metadata.get('object_set', 'default')},
+                progress=bar.update)
+        check['seconds'] = round(time.perf_counter() - t0, 1)
+        model.metadata['held_out_planner_check'] = check
+        print(f'haf-train: planner on {len(seeds)} held-out scenes: best grasp ground-truth '
+              f'success {check["best_grasp_success_rate"]:.1%}', flush=True)
     output = Path(args.output)
     output.parent.mkdir(parents=True, exist_ok=True)
     model.save(output)
