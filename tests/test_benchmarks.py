@@ -339,3 +339,15 @@ def test_table_obstacle_rejects_fingertips_below_the_table():
     result = aware(low, perception)
     assert not result.feasible and 'basket:floor' in result.reason
     assert aware(grasp_at(0.025), perception).feasible
+
+
+def test_collision_kinds_from_the_cell_messages():
+    kind = protocols.collision_kind
+    assert kind('contact force 11.1 N with random_urdfs/852 during the approach, 0 mm before '
+                'the grasp pose') == 'an object'
+    assert kind('contact force 264.4 N with random_urdfs/557, table during the approach') == \
+        'table'
+    assert kind('contact force 5.0 N with basket during the approach, 11 mm before') == \
+        'basket'
+    assert kind('the hand/arm at the pre-grasp pose collides with basket, table') == \
+        'robot in collision at the pre-grasp pose'

@@ -129,6 +129,19 @@ def failure_class(outcome: str) -> str:
     return FAILURE_CLASSES.get(outcome, 'bad or missing data')
 
 
+def collision_kind(reason: str) -> str:
+    """What a ``collision_on_approach`` hit, from the cell's message."""
+    if 'pre-grasp pose' in reason:
+        return 'robot in collision at the pre-grasp pose'
+    hit = reason.split(' with ', 1)[1].split(' during', 1)[0] if ' with ' in reason else ''
+    names = [name.strip() for name in hit.split(',') if name.strip()]
+    if 'table' in names:
+        return 'table'
+    if 'basket' in names:
+        return 'basket'
+    return 'an object' if names else 'unknown'
+
+
 def unfinished_cause(stop_reason: str, message: str) -> str:
     """Why a scene ended with objects left, from the loop's stop reason and message."""
     if stop_reason == 'no_grasps':
@@ -441,6 +454,7 @@ def summarise(protocol: str, planner: str, results: Sequence[SceneResult]) -> Di
                   grasp_failures=0, first_try_successes=0)
     no_grasp_runs = 0
     unfinished: Dict[str, int] = {}
+    collisions: Dict[str, int] = {}
     for result in results:
         s = result.summary
         placed = len(result.objects_placed)
@@ -468,6 +482,9 @@ def summarise(protocol: str, planner: str, results: Sequence[SceneResult]) -> Di
             outcomes[attempt['outcome']] = outcomes.get(attempt['outcome'], 0) + 1
             if attempt['failure_class']:
                 causes[attempt['failure_class']] = causes.get(attempt['failure_class'], 0) + 1
+            if attempt['outcome'] == 'collision_on_approach':
+                kind = collision_kind(attempt.get('reason', ''))
+                collisions[kind] = collisions.get(kind, 0) + 1
         plan_times.extend(call['seconds'] for call in result.plan_calls)
         per_run.append(dict(index=result.spec['index'], seed=result.spec['seed'],
                             object=result.spec.get('single_object', ''),
@@ -490,7 +507,8 @@ def summarise(protocol: str, planner: str, results: Sequence[SceneResult]) -> Di
                    mean_planning_s=float(np.mean(plan_times)) if plan_times else 0.0,
                    median_planning_s=float(np.median(plan_times)) if plan_times else 0.0,
                    planning_calls=len(plan_times),
-                   failure_causes=causes, outcomes=outcomes, stop_reasons=stop_reasons,
+                   failure_causes=causes, collisions_with=collisions, outcomes=outcomes,
+                   stop_reasons=stop_reasons,
                    runs_ended_without_grasp=no_grasp_runs,
                    scenes_left_unfinished=unfinished, per_object=per_object,
                    per_run=per_run)

@@ -88,6 +88,11 @@ def failure_rows(summaries: Sequence[Dict]) -> List[List[str]]:
             total = max(1, int(s['grasp_failures']))
             cells.append(f'{count} ({100.0 * count / total:.0f} %)' if count else '0')
         rows.append([name] + cells)
+    kinds = sorted({kind for s in summaries for kind in s.get('collisions_with', {})})
+    for kind in kinds:
+        rows.append([f'... collision with {kind}' if kind != 'robot in collision at the '
+                     'pre-grasp pose' else f'... {kind}']
+                    + [str(s.get('collisions_with', {}).get(kind, 0)) for s in summaries])
     rows.append(['sum'] + [str(s['grasp_failures']) for s in summaries])
     return rows
 
