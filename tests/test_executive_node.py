@@ -134,23 +134,24 @@ def test_planner_down_or_timing_out(start_node, client_node, ros_executor, tmp_p
     assert result.grasp_attempts == 0
     assert executive.process.poll() is None, 'the executive must keep serving'
 
-    # cancel: the run stops after the current motion
+    # cancel: the run stops after the current motion (canceled at the first feedback: an
+    # attempt, or a plan that found nothing, so the test does not depend on the planner)
     reset_scene(client_node, ros_executor, objects=3, seed=4)
     handles = []
 
-    def cancel_after_first_attempt(feedback):
-        if feedback.attempt >= 1 and not handles:
+    def cancel_at_first_feedback(feedback):
+        if not handles:
             handles.append(feedback.attempt)
             for goal_handle in list(client_node.goal_handles):
                 goal_handle.cancel_goal_async()
 
     status, result, feedback = run_goal(
         client_node, ros_executor, EmptyBasket.Goal(planner='locomo', allow_fallback=False),
-        timeout=240.0, on_feedback=cancel_after_first_attempt)
-    assert handles, f'no attempt before the run ended: {result.message}'
+        timeout=240.0, on_feedback=cancel_at_first_feedback)
+    assert handles, f'no feedback before the run ended: {result.message}'
     assert status == GoalStatus.STATUS_CANCELED, result.message
     assert result.stop_reason == 'canceled'
-    assert 1 <= result.grasp_attempts <= 2     # the motion under way when canceled finishes
+    assert result.grasp_attempts <= handles[0] + 1   # the motion under way finishes
     assert assert_log_complete(result.log_file)[-1]['stop_reason'] == 'canceled'
     executive.stop()
 
@@ -180,17 +181,21 @@ def test_driver_dying_mid_run_aborts_with_the_log_intact(start_node, client_node
     executive = start_node('executive', executive_args(tmp_path))
     reset_scene(client_node, ros_executor, objects=4, seed=5)
     killed_after = []
+    attempts_before_kill = []
 
-    def kill_driver_after_first_attempt(feedback):
-        if feedback.attempt >= 1 and not killed_after:
+    def kill_driver_at_first_feedback(feedback):
+        # after an attempt, or after a plan that found nothing (the loop then captures
+        # again): either way mid-run, whatever the planner makes of the scene
+        if not killed_after:
             killed_after.append(time.monotonic())
+            attempts_before_kill.append(feedback.attempt)
             os.killpg(driver.process.pid, signal.SIGKILL)
 
     started = time.monotonic()
     status, result, feedback = run_goal(
         client_node, ros_executor, EmptyBasket.Goal(planner='locomo', allow_fallback=True),
-        timeout=300.0, on_feedback=kill_driver_after_first_attempt)
-    assert killed_after, 'no attempt happened before the driver was to be killed'
+        timeout=300.0, on_feedback=kill_driver_at_first_feedback)
+    assert killed_after, f'the run ended before any feedback: {result.message}'
     assert status == GoalStatus.STATUS_ABORTED
     assert result.stop_reason == 'error'
     assert 'robot_driver' in result.message
@@ -198,7 +203,8 @@ def test_driver_dying_mid_run_aborts_with_the_log_intact(start_node, client_node
         or 'did not answer' in result.message
     records = assert_log_complete(result.log_file)
     attempts = [r for r in records if r['type'] == 'attempt']
-    assert len(attempts) >= 1 and attempts[0]['attempt'] == 1
+    assert [r['attempt'] for r in attempts] == list(range(1, attempts_before_kill[0] + 1)) \
+        or [r['attempt'] for r in attempts] == list(range(1, attempts_before_kill[0] + 2))
     assert records[-1]['stop_reason'] == 'error'
     assert any(r.get('event') == 'stage_error' for r in records)
     # noticed within the lease (3 s) + the vanish grace (1 s) + the stage under way
