@@ -26,6 +26,7 @@ locomo_grasp_planner:
     collision_voxel: 0.004
     palm_sample_spacing: 0.016
     hypothesis_bin: 0.004
+    threads: 2
     num_hypotheses: 300
     max_grasps: 10
     nms_distance: 0.01

@@ -25,6 +25,7 @@ Stages (each timed in ``PlanResult.stage_times``):
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
 
@@ -100,6 +101,7 @@ class LocomoSettings:
                                          'a grid dilated by one cube)', 0.002, 0.05)
     hypothesis_bin: float = setting('m, hypotheses with the TCP in the same cube and similar '
                                     'axes are one (the best is kept; 0: keep all)', 0.0, 0.05)
+    threads: int = setting('threads for the collision checks (2 on a 2-core machine)', 1, 64)
     num_hypotheses: int = setting('collision-free hypotheses to rank before stopping',
                                   1, 100000)
     max_grasps: int = setting('grasps returned when the request does not say', 1, 1000)
@@ -598,12 +600,9 @@ class LocomoPlanner:
         basket_boxes = basket.boxes() if basket is not None else []
         free: List[np.ndarray] = []
         found = checked = 0
-        chunk = 2048
-        for start in range(0, hyp.score.size, chunk):
-            if time.perf_counter() - started > budget and found > 0:
-                stats['budget_exhausted'] = 1
-                break
-            ids = np.arange(start, min(start + chunk, hyp.score.size))
+        chunk = 1024
+
+        def check(ids: np.ndarray) -> np.ndarray:
             rot, centre = hyp.rotation[ids], hyp.centre[ids]
             offset_y = opening[ids] / 2 + hand.finger_thickness / 2
             ok = np.ones(ids.size, dtype=bool)
@@ -630,12 +629,32 @@ class LocomoPlanner:
             if alive.size and basket_boxes:
                 ok[alive] = ~self._hits_basket(rot[alive], centre[alive], opening[ids][alive],
                                                sweep, basket_boxes)
-            checked += ids.size
-            good = ids[ok]
-            free.append(good)
-            found += good.size
-            if found >= s.num_hypotheses:
-                break
+            return ids[ok]
+
+        # chunks in waves of ``threads`` (numpy releases the GIL in the gathers and
+        # products); results are taken in rank order, so the outcome does not depend on it
+        starts = list(range(0, hyp.score.size, chunk))
+        workers = max(1, s.threads)
+        pool = ThreadPoolExecutor(workers) if workers > 1 else None
+        try:
+            for wave in range(0, len(starts), workers):
+                if time.perf_counter() - started > budget and found > 0:
+                    stats['budget_exhausted'] = 1
+                    break
+                batch = [np.arange(start, min(start + chunk, hyp.score.size))
+                         for start in starts[wave:wave + workers]]
+                results = list(pool.map(check, batch)) if pool else [check(batch[0])]
+                for ids, good in zip(batch, results):
+                    checked += ids.size
+                    free.append(good)
+                    found += good.size
+                    if found >= s.num_hypotheses:
+                        break
+                if found >= s.num_hypotheses:
+                    break
+        finally:
+            if pool is not None:
+                pool.shutdown()
         stats['collision_checked'] = int(checked)
         stats['collision_free'] = int(found)
         return np.concatenate(free) if free else np.zeros(0, dtype=np.intp)
