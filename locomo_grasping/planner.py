@@ -107,7 +107,8 @@ class LocomoSettings:
     max_grasps: int = setting('grasps returned when the request does not say', 1, 1000)
     nms_distance: float = setting('m, returned grasps closer than this (TCP) with a similar '
                                   'approach are suppressed (0: off)', 0.0, 0.2)
-    time_budget: float = setting('s, planning time when the request does not say', 0.01,
+    time_budget: float = setting('s, planning time when the request does not say: past it '
+                                 'the collision checks stop once a grasp is found', 0.01,
                                  600.0)
     viewpoint: Tuple[float, ...] = setting('m, camera position normals face (x, y, z)',
                                            -100.0, 100.0)
