@@ -127,15 +127,19 @@ class RunResult:
     log_file: str
 
 
-def merge_ranked(results: Sequence[PlanResult]) -> List[GraspCandidate]:
+def merge_ranked(results: Sequence[PlanResult],
+                 failures_by_planner: Optional[Dict[str, int]] = None) -> List[GraspCandidate]:
     """All planners' grasps in one list, re-ranked on a common scale.
 
     Scores of different planners are not comparable (HAF's are weighted vote counts,
     LoCoMo's products of probabilities), so each grasp gets a merged score in [0, 1]: half
     its score divided by its planner's best score (when that is positive), half its rank
     within its planner (1 for the best, towards 0 for the last). Sorted by merged score;
-    ties keep the planners' order. The merged score is stored in ``details['merged_score']``.
+    ties go to the planner with fewer failed executions in this run
+    (``failures_by_planner``), then keep the planners' order. The merged score is stored in
+    ``details['merged_score']``.
     """
+    failures_by_planner = failures_by_planner or {}
     scored: List[Tuple[float, int, int, GraspCandidate]] = []
     for planner_index, result in enumerate(results):
         grasps = list(result.grasps)
@@ -148,9 +152,10 @@ def merge_ranked(results: Sequence[PlanResult]) -> List[GraspCandidate]:
             relative = grasp.score / best if best > 0 and np.isfinite(grasp.score) else 0.0
             merged = 0.5 * float(np.clip(relative, 0.0, 1.0)) + 0.5 * (1.0 - rank / count)
             grasp.details = dict(grasp.details, merged_score=merged)
-            scored.append((merged, rank, planner_index, grasp))
-    scored.sort(key=lambda item: (-item[0], item[1], item[2]))
-    return [item[3] for item in scored]
+            scored.append((merged, failures_by_planner.get(result.planner, 0), rank,
+                           planner_index, grasp))
+    scored.sort(key=lambda item: (-item[0], item[1], item[2], item[3]))
+    return [item[4] for item in scored]
 
 
 class EmptyBasketLoop:
@@ -271,7 +276,12 @@ class EmptyBasketLoop:
         if not results:
             raise StageError('no planner answered: ' + '; '.join(f'{p}: {m}'
                                                                  for p, m in down.items()))
-        return merge_ranked(results), results, self._clock() - started
+        failures_by_planner: Dict[str, int] = {}
+        for record in self.attempt_records:
+            if record['outcome'] not in REMOVAL_OUTCOMES:
+                failures_by_planner[record['planner']] = \
+                    failures_by_planner.get(record['planner'], 0) + 1
+        return merge_ranked(results, failures_by_planner), results, self._clock() - started
 
     def _choose(self, candidates: List[GraspCandidate], perception: Perception
                 ) -> Tuple[Optional[GraspCandidate], Optional[FeasibilityResult], Dict]:

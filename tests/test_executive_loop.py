@@ -311,6 +311,13 @@ def test_both_planners_are_merged_and_re_ranked():
     values = [g.details['merged_score'] for g in merged]
     assert values == sorted(values, reverse=True) and 0 <= min(values) and max(values) <= 1
     assert merged[-1].planner == 'haf' and merged[-1].score == 5.0
+    # equal merged scores: the planner that failed less in this run goes first
+    tied = [PlanResult('haf', [world.grasp_for('obj0', 'haf', 40.0)]),
+            PlanResult('locomo', [world.grasp_for('obj1', 'locomo', 0.9)])]
+    assert [g.planner for g in merge_ranked(tied)] == ['haf', 'locomo']
+    assert [g.planner for g in merge_ranked(tied, {'haf': 2})] == ['locomo', 'haf']
+    both_failed = merge_ranked(tied, {'haf': 1, 'locomo': 1})
+    assert [g.planner for g in both_failed] == ['haf', 'locomo']
 
 
 def test_infeasible_hypothesis_is_varied_before_it_is_dropped(tmp_path):
