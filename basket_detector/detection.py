@@ -48,6 +48,7 @@ from bin_picking.transforms import make_transform, rotation_about_axis
 
 NODE_NAME = 'basket_detector'
 CORNER_GAP = 0.01  # m, the ends of each side left out when its rim edge is measured
+EDGE_BIN_QUANTILE = 85.0  # percentile of the per-bin outermost rim points taken as the edge
 
 
 @dataclass(frozen=True)
@@ -493,9 +494,10 @@ def _side_edges(local: np.ndarray, half_outer: np.ndarray, step: float = 0.01
 
     Per side: the outermost point of every ``step`` bin along it and the Theil-Sen slope of
     those; the yaw correction is the median over the sides (a side mostly hidden by objects
-    has a wrong slope of its own). The edge is then the 99th percentile of the outward
-    coordinates of all the side's rim points, corrected for that common turn (depth sensors
-    lose edge pixels, so the median of the per-bin maxima would sit inside the edge).
+    has a wrong slope of its own). The edge is then the ``EDGE_BIN_QUANTILE`` percentile of
+    the per-bin outermost points corrected for that common turn: above the median because
+    depth sensors lose edge pixels and sparse bins miss the edge, below the maximum because
+    objects lying over the rim or fallen next to the basket widen a few bins.
     Returns (edges (4,) outward distances for +x, -x, +y, -y (NaN when unseen), turn (rad,
     counter-clockwise), number of sides seen).
     """
@@ -528,12 +530,18 @@ def _side_edges(local: np.ndarray, half_outer: np.ndarray, step: float = 0.01
         selections[side] = chosen
     seen = int(np.isfinite(turns).sum())
     turn = float(np.nanmedian(turns)) if seen else 0.0
-    for side, (out, along, _, _) in enumerate(sides):
+    for side, (out, along, _, half_along) in enumerate(sides):
         if selections[side] is None:
             continue
         chosen = selections[side]
         corrected = out[chosen] - turn_sign[side] * np.tan(turn) * along[chosen]
-        edges[side] = float(np.percentile(corrected, 99.0))
+        usable = half_along - CORNER_GAP
+        bins = np.clip(((along[chosen] + usable) / step).astype(np.int64), 0,
+                       int(2 * usable / step))
+        outermost = np.full(int(2 * usable / step) + 1, -np.inf)
+        np.maximum.at(outermost, bins, corrected)
+        edges[side] = float(np.percentile(outermost[np.isfinite(outermost)],
+                                          EDGE_BIN_QUANTILE))
     return edges, turn, seen
 
 
