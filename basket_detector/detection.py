@@ -12,12 +12,13 @@ final cut touches every point):
 
 1. Support planes: peaks of the height histogram, refined by least squares (floor, table, or
    the basket's own floor when nothing else is in view).
-2. For a support plane (highest first): points above it, a top-view occupancy grid, its
+2. For a support plane (lowest first): points above it, a top-view occupancy grid, its
    connected components; the minimum-area rectangle of a component's convex hull is the
-   outer footprint of a basket candidate.
+   first footprint of a basket candidate.
 3. The rim: the highest point of every 1 cm bin along the footprint's border, a RANSAC plane
    through them (tolerates objects that hide part of the rim) gives the basket's tilt and
-   rim height; the footprint is re-measured looking along that axis (twice).
+   rim height; the outer rim edges of the four sides (see :func:`_side_edges`) give the yaw
+   and the footprint, re-measured looking along the rim normal (three rounds).
 4. Plausibility: sizes in range, rim visible along ``min_rim_coverage`` of the border, a
    cavity (a box top or a table is not a basket).
 5. Refinement: robust (Cauchy) least squares of the signed distance of the points near the
