@@ -49,6 +49,20 @@ PLANNER_NAME = 'locomo'
 MIN_TILT = np.radians(2.0)   # rad, smallest tilt allowance (a request for 0 gets this)
 
 
+def _row_keys(rows: np.ndarray) -> np.ndarray:
+    """One int64 per row of a 2-D integer array, equal exactly when the rows are equal
+    (mixed radix over each column's range; falls back to row ranks when that overflows)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    if rows.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    low = rows.min(axis=0)
+    span = rows.max(axis=0) - low + 1
+    if float(np.prod(span.astype(np.float64))) >= 2.0 ** 62:
+        return np.unique(rows, axis=0, return_inverse=True)[1].ravel().astype(np.int64)
+    strides = np.cumprod(np.r_[1, span[:0:-1]])[::-1]
+    return (rows - low) @ strides
+
+
 @dataclass(frozen=True)
 class LocomoSettings:
     """Tunables of the LoCoMo planner; defaults in config/locomo_grasp_planner.yaml."""
@@ -375,7 +389,7 @@ class LocomoPlanner:
             return candidates
         keys = np.floor((features.points[candidates] - features.points[candidates].min(axis=0))
                         / s.contact_spacing).astype(np.int64)
-        _, first = np.unique(keys, axis=0, return_index=True)
+        _, first = np.unique(_row_keys(keys), return_index=True)
         return candidates[np.sort(first)]
 
     def _finger_probabilities(self, features, contact_index: np.ndarray) -> np.ndarray:
@@ -539,7 +553,7 @@ class LocomoPlanner:
             return np.arange(centre.shape[0])
         keys = np.hstack([np.floor(centre / size), np.floor(approach / 0.2),
                           np.floor(closing / 0.2)]).astype(np.int64)
-        _, first = np.unique(keys, axis=0, return_index=True)
+        _, first = np.unique(_row_keys(keys), return_index=True)
         return np.sort(first)
 
     def _angle_index(self, approach: np.ndarray, first: np.ndarray, second: np.ndarray
