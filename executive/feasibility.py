@@ -9,7 +9,8 @@ few occupied cells may be touched (sensor noise) before a box counts as collidin
 cloud. Reachability is asked of a callable (the driver's
 ``execute_grasp`` with ``check_only``). In table-top scenes (no basket) the table top below
 the objects is the obstacle instead. When a hypothesis is infeasible its approach and
-roll are varied (see :mod:`perturbation`) before it is dropped.
+roll are varied (see :mod:`perturbation`) before it is dropped. A grasp whose closing volume
+(between the pads) holds a basket box would close on the basket: infeasible too.
 
 World frame, metres, radians. No rclpy.
 """
@@ -66,13 +67,15 @@ class CollisionReport:
 
     collides: bool
     obstacle: str = ''          # 'basket:<box name>', 'table' or 'cloud'
-    hand_box: str = ''          # 'palm', 'finger_neg', 'finger_pos'
+    hand_box: str = ''          # 'palm', 'finger_neg', 'finger_pos', 'closing_volume'
     path_distance: float = 0.0  # m back from the grasp (0 = at it, -1 = on the approach)
 
     def describe(self) -> str:
         """Short sentence for logs and feedback."""
         if not self.collides:
             return 'collision-free'
+        if self.hand_box == 'closing_volume':
+            return f'the fingers would close on {self.obstacle}'
         if self.path_distance < 0:
             where = 'on the approach'
         elif self.path_distance < 1e-9:
@@ -168,6 +171,9 @@ class CollisionScene:
         hit = self._first_collision(at_grasp)       # most collisions are at the grasp
         if hit is not None:
             return CollisionReport(True, hit[0], hit[1], 0.0)
+        closing_on = self._closes_on_obstacle(pose, opening)
+        if closing_on is not None:
+            return CollisionReport(True, closing_on, 'closing_volume', 0.0)
         if pre_grasp_distance <= 0:
             return CollisionReport(False)
         swept = self._swept_objects(opening, pre_grasp_distance)
@@ -176,6 +182,19 @@ class CollisionScene:
         if hit is None:
             return CollisionReport(False)
         return CollisionReport(True, hit[0], hit[1], -1.0)
+
+    def _closes_on_obstacle(self, pose: np.ndarray, opening: float) -> Optional[str]:
+        """The basket (or table) box lying between the pads at the grasp, if any: the hand
+        would close on the basket itself (a wall between the fingers), not on an object."""
+        if not self.basket_objects:
+            return None
+        volume = [('closing_volume', box, _box_object(box, self.hand_padding))
+                  for box in [self.hand.closing_volume(opening)]]
+        self._place(volume, pose)
+        for label, obstacle in self.basket_objects:
+            if fcl.collide(volume[0][2], obstacle, self._request, fcl.CollisionResult()) > 0:
+                return label
+        return None
 
     def _swept_objects(self, opening: float, distance: float):
         objects = []
@@ -198,6 +217,10 @@ class CollisionScene:
             hit = self._first_collision(hand_objects)
             if hit is not None:
                 return CollisionReport(True, hit[0], hit[1], float(distance))
+            if distance == 0.0:
+                closing_on = self._closes_on_obstacle(pose, opening)
+                if closing_on is not None:
+                    return CollisionReport(True, closing_on, 'closing_volume', 0.0)
         return CollisionReport(False)
 
 

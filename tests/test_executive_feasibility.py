@@ -263,3 +263,19 @@ def test_dds_profile_is_valid_xml_with_the_lease(tmp_path):
     assert root.find('p:participant', namespace).get('is_default_profile') == 'true'
     with pytest.raises(ValueError):
         write_profile(tmp_path / 'bad.xml', lease=0.1)
+
+
+def test_a_grasp_straddling_the_basket_wall_is_refused():
+    scene = CollisionScene(HAND, BASKET, None, hand_padding=-0.002)
+    # TCP just below the rim, right above the wall, closing across it: both fingers are
+    # free (one inside, one outside the basket) but the wall is between the pads
+    on_rim = top_down(basket_point(0.0, BASKET.inner_width / 2 + BASKET.wall_thickness / 2,
+                                   BASKET.wall_height - 0.01))
+    report = scene.sweep(on_rim, 0.04, 0.07)
+    assert report.collides and report.hand_box == 'closing_volume'
+    assert report.obstacle == 'basket:wall_y_pos'
+    assert report.describe() == 'the fingers would close on basket:wall_y_pos'
+    assert scene.sweep(on_rim, 0.04, 0.07, 0.01).hand_box == 'closing_volume'
+    # the same grasp in the middle of the basket is fine
+    assert not scene.sweep(top_down(basket_point(0.0, 0.0, BASKET.wall_height - 0.01)),
+                           0.04, 0.07).collides
