@@ -231,12 +231,12 @@ def label_vertices(geometry: HafGeometry, grid: RollGrid, truth: SceneTruth, ope
 # ---------------------------------------------------------------------------------------------
 # scenes -> examples
 # ---------------------------------------------------------------------------------------------
-def scene_examples(cell, geometry: HafGeometry, seed: int, rolls_per_scene: int,
-                   per_class_per_roll: int, rules: LabelRules, object_count_range=(1, 9),
-                   table_top_fraction: float = 0.2) -> Dict[str, np.ndarray]:
-    """Windows (n, 14, 14) float32 m, labels (n,) uint8, reasons, rolls for one scene."""
-    rng = np.random.default_rng([seed, 1])
+def _setup_scene(cell, seed: int, rules: LabelRules, object_count_range=(1, 9),
+                 table_top_fraction: float = 0.2, box_fraction: float = 0.0):
+    """Reset the cell for ``seed`` (pile, viewpoint, table or basket, optional static boxes),
+    capture it; returns (rng, observed object points, ground truth, camera target)."""
     from bin_picking.robot_driver.camera import look_at
+    rng = np.random.default_rng([seed, 1])
     count = int(rng.integers(object_count_range[0], object_count_range[1] + 1))
     # vary the viewpoint: camera 0.8-1.1 m above the basket, up to 0.15 m off its centre
     target = np.array([cell.settings.basket_position[0], cell.settings.basket_position[1],
@@ -244,12 +244,58 @@ def scene_examples(cell, geometry: HafGeometry, seed: int, rolls_per_scene: int,
     position = target + np.array([rng.uniform(-0.15, 0.15), rng.uniform(-0.15, 0.15),
                                   rng.uniform(0.8, 1.1)])
     table_top = bool(rng.random() < table_top_fraction)
+    box_rng = np.random.default_rng([seed, 2])   # separate stream: box_fraction 0 = as before
+    with_boxes = box_fraction > 0 and bool(box_rng.random() < box_fraction)
+    if with_boxes:
+        count = int(box_rng.integers(1, 4))
     cell.reset(seed, object_count=count, camera_pose=look_at(position, target),
                table_top=table_top)
+    if with_boxes:
+        _add_boxes(cell, box_rng, target)
     capture = cell.capture()
     object_ids = np.array(sorted(cell.objects), dtype=np.int32)
     observed = capture.points[np.isin(capture.point_body_ids, object_ids)].astype(np.float64)
     truth = scene_truth(cell, rules, rng)
+    return rng, observed, truth, target
+
+
+def _add_boxes(cell, rng: np.random.Generator, target: np.ndarray) -> None:
+    """1-3 static boxes (3-9 x 6-15 x 3-10 cm) standing on the basket floor or table, placed
+    where their footprint does not overlap the pile (axis-aligned bounds)."""
+    pb, client = cell.pb, cell.client
+    if cell.basket is not None:
+        floor = float(cell.basket.pose[2, 3])
+        half = (cell.basket.inner_length / 2, cell.basket.inner_width / 2)
+        centre = cell.basket.pose[:2, 3]
+    else:
+        floor, half, centre = float(target[2]), (0.18, 0.18), target[:2]
+    taken = []
+    for body in cell.objects:
+        low, high = pb.getAABB(body, physicsClientId=client)
+        taken.append((np.array(low[:2]), np.array(high[:2])))
+    for index in range(int(rng.integers(1, 4))):
+        size = np.array([rng.uniform(0.03, 0.09), rng.uniform(0.06, 0.15),
+                         rng.uniform(0.03, 0.10)])
+        yaw = rng.uniform(0, np.pi)
+        reach = 0.5 * float(np.hypot(size[0], size[1]))
+        for _ in range(30):
+            xy = centre + np.array([rng.uniform(-half[0] + reach, half[0] - reach),
+                                    rng.uniform(-half[1] + reach, half[1] - reach)])
+            if all(np.any(xy + reach < low) or np.any(xy - reach > high)
+                   for low, high in taken):
+                cell.add_box(f'box_{index}', size, [xy[0], xy[1], floor + size[2] / 2 + 1e-4],
+                             yaw=yaw)
+                taken.append((xy - reach, xy + reach))
+                break
+
+
+def scene_examples(cell, geometry: HafGeometry, seed: int, rolls_per_scene: int,
+                   per_class_per_roll: int, rules: LabelRules, object_count_range=(1, 9),
+                   table_top_fraction: float = 0.2, box_fraction: float = 0.0
+                   ) -> Dict[str, np.ndarray]:
+    """Windows (n, 14, 14) float32 m, labels (n,) uint8, reasons, rolls for one scene."""
+    rng, observed, truth, target = _setup_scene(cell, seed, rules, object_count_range,
+                                                table_top_fraction, box_fraction)
     opening = geometry.opening_for(0.0)
     cell_size = geometry.cell_size_for(opening)
     if cell.basket is not None:
@@ -356,7 +402,7 @@ def augment(windows: np.ndarray, labels: np.ndarray, groups: np.ndarray,
 
 def generate_scenes(seeds: List[int], settings: HafSettings, rolls_per_scene: int,
                     per_class_per_roll: int, rules: LabelRules, cell_overrides: dict,
-                    progress=None) -> Dict[str, np.ndarray]:
+                    progress=None, box_fraction: float = 0.0) -> Dict[str, np.ndarray]:
     """Examples of every scene seed (one SimCell for all); 'scenes' holds each example's seed."""
     from bin_picking.robot_driver.sim_cell import SimCell, load_cell_settings
     geometry = HafGeometry(settings)
@@ -367,7 +413,7 @@ def generate_scenes(seeds: List[int], settings: HafSettings, rolls_per_scene: in
         for seed in seeds:
             started = time.perf_counter()
             examples = scene_examples(cell, geometry, seed, rolls_per_scene,
-                                      per_class_per_roll, rules)
+                                      per_class_per_roll, rules, box_fraction=box_fraction)
             for key in ('windows', 'labels', 'reasons', 'rolls', 'stable'):
                 parts[key].append(examples[key])
             parts['scenes'].append(np.full(len(examples['labels']), seed, dtype=np.int32))
@@ -391,23 +437,11 @@ def summarise(labels: np.ndarray, reasons: Optional[np.ndarray] = None) -> dict:
 # end-to-end check: the planner's top grasps on a scene, judged by the same geometry
 # ---------------------------------------------------------------------------------------------
 def rebuild_scene(cell, seed: int, rules: LabelRules, object_count_range=(1, 9),
-                  table_top_fraction: float = 0.2):
+                  table_top_fraction: float = 0.2, box_fraction: float = 0.0):
     """The scene ``scene_examples(seed)`` labelled: (observed object points, basket or None,
     region pose, region size, ground truth). Deterministic in ``seed``."""
-    from bin_picking.robot_driver.camera import look_at
-    rng = np.random.default_rng([seed, 1])
-    count = int(rng.integers(object_count_range[0], object_count_range[1] + 1))
-    target = np.array([cell.settings.basket_position[0], cell.settings.basket_position[1],
-                       cell.settings.table_height])
-    position = target + np.array([rng.uniform(-0.15, 0.15), rng.uniform(-0.15, 0.15),
-                                  rng.uniform(0.8, 1.1)])
-    table_top = bool(rng.random() < table_top_fraction)
-    cell.reset(seed, object_count=count, camera_pose=look_at(position, target),
-               table_top=table_top)
-    capture = cell.capture()
-    object_ids = np.array(sorted(cell.objects), dtype=np.int32)
-    observed = capture.points[np.isin(capture.point_body_ids, object_ids)].astype(np.float64)
-    truth = scene_truth(cell, rules, rng)
+    _, observed, truth, target = _setup_scene(cell, seed, rules, object_count_range,
+                                              table_top_fraction, box_fraction)
     if cell.basket is not None:
         region_pose = cell.basket.pose
         region_size = (cell.basket.inner_length, cell.basket.inner_width, 0.0)
@@ -440,7 +474,8 @@ def label_grasps(geometry: HafGeometry, grasps, truth: SceneTruth, support_point
 
 def check_planner_on_scenes(planner, seeds: List[int], cell_overrides: dict,
                             rules: LabelRules = LabelRules(), top: int = 5,
-                            progress=None) -> dict:
+                            progress=None, box_fractions: Optional[Dict[int, float]] = None
+                            ) -> dict:
     """Plan on each scene (tilt 0) and judge the top grasps with the exact geometry:
     fraction of scenes whose best grasp is a ground-truth success, and of the top ``top``."""
     from bin_picking.haf_grasping.planner import PlanRequest
@@ -448,7 +483,8 @@ def check_planner_on_scenes(planner, seeds: List[int], cell_overrides: dict,
     best, top_k, no_grasp, outcomes = [], [], 0, {}
     with SimCell(load_cell_settings(**cell_overrides)) as cell:
         for seed in seeds:
-            observed, basket, region_pose, region_size, truth = rebuild_scene(cell, seed, rules)
+            observed, basket, region_pose, region_size, truth = rebuild_scene(
+                cell, seed, rules, box_fraction=(box_fractions or {}).get(seed, 0.0))
             request = PlanRequest(points=observed, region_pose=region_pose,
                                   region_size=region_size, basket=basket, max_tilt=0.0,
                                   max_grasps=top)

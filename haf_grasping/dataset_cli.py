@@ -30,11 +30,13 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--hand', default='sensorhand', choices=('sensorhand', 'pg70'),
                         help='hand whose geometry labels the grasps')
     parser.add_argument('--object-set', default='default', help='object set of the cell')
+    parser.add_argument('--box-fraction', type=float, default=0.0,
+                        help='fraction of scenes with 1-3 static boxes beside a small pile')
     parser.add_argument('--quiet', action='store_true', help='no progress bar')
 
 
 def _worker(job):
-    seeds, hand, object_set, rolls, per_class, queue = job
+    seeds, hand, object_set, rolls, per_class, box_fraction, queue = job
     os.environ.setdefault('OMP_NUM_THREADS', '1')
     from bin_picking.haf_grasping.dataset import LabelRules, generate_scenes
     from bin_picking.haf_grasping.planner import load_haf_settings
@@ -44,7 +46,8 @@ def _worker(job):
     def progress(seed, count):
         if queue is not None:
             queue.put(count)
-    return generate_scenes(seeds, settings, rolls, per_class, LabelRules(), overrides, progress)
+    return generate_scenes(seeds, settings, rolls, per_class, LabelRules(), overrides, progress,
+                           box_fraction)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,13 +67,14 @@ def run(args: argparse.Namespace) -> int:
                 bar.update(1)
                 bar.set_postfix(examples=count)
         parts = [_worker((seeds, args.hand, args.object_set, args.rolls_per_scene,
-                          args.per_class, _Queue()))]
+                          args.per_class, args.box_fraction, _Queue()))]
     else:
         manager = multiprocessing.Manager()
         queue = manager.Queue()
         with multiprocessing.get_context('spawn').Pool(args.workers) as pool:
             result = pool.map_async(_worker, [(chunk, args.hand, args.object_set,
-                                               args.rolls_per_scene, args.per_class, queue)
+                                               args.rolls_per_scene, args.per_class,
+                                               args.box_fraction, queue)
                                               for chunk in chunks])
             done = 0
             while done < args.scenes:
@@ -89,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
         'seed': args.seed, 'scenes': args.scenes, 'scene_seeds': [seeds[0], seeds[-1]],
         'hand': args.hand, 'object_set': args.object_set,
         'rolls_per_scene': args.rolls_per_scene, 'per_class': args.per_class,
+        'box_fraction': args.box_fraction,
         'label_rules': LabelRules().__dict__, 'reasons': list(REASONS),
         'counts': summarise(data['labels'], data['reasons']),
         'stable_fraction': float(np.mean(data['stable'])),

@@ -23,7 +23,8 @@ import numpy as np
 
 def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     """Options of ``bin-picking haf-train``."""
-    parser.add_argument('--dataset', required=True, help='.npz written by haf-dataset')
+    parser.add_argument('--dataset', required=True, nargs='+',
+                        help='.npz file(s) written by haf-dataset (scene seeds must differ)')
     parser.add_argument('--output', required=True, help='model .npz to write')
     parser.add_argument('--features-json', default='',
                         help='also write the selected feature definitions here '
@@ -67,13 +68,19 @@ def run(args: argparse.Namespace) -> int:
     from bin_picking.haf_grasping.svm import model_from_sklearn, scaling_to_unit_range
     started = time.perf_counter()
     rng = np.random.default_rng(args.seed)
-    with np.load(args.dataset, allow_pickle=False) as data:
-        windows = data['windows'].astype(np.float32)
-        labels = data['labels'].astype(np.int64)
-        scenes = data['scenes'].astype(np.int64)
-        reasons = data['reasons'].astype(np.int64)
-        stable = data['stable'].astype(bool) if 'stable' in data else np.ones(len(labels), bool)
-        dataset_metadata = json.loads(str(data['metadata']))
+    parts, metadata_list = [], []
+    for path in args.dataset:
+        with np.load(path, allow_pickle=False) as data:
+            count = len(data['labels'])
+            parts.append((data['windows'].astype(np.float32), data['labels'].astype(np.int64),
+                          data['scenes'].astype(np.int64), data['reasons'].astype(np.int64),
+                          data['stable'].astype(bool) if 'stable' in data
+                          else np.ones(count, bool)))
+            metadata_list.append(json.loads(str(data['metadata'])))
+    windows, labels, scenes, reasons, stable = (np.concatenate(column) for column in zip(*parts))
+    box_fractions = {int(seed): float(meta.get('box_fraction', 0.0))
+                     for part, meta in zip(parts, metadata_list) for seed in np.unique(part[2])}
+    dataset_metadata = metadata_list[0]
     from bin_picking.haf_grasping.planner import HafGeometry, load_haf_settings
     geometry = HafGeometry(load_haf_settings(hand_profile=dataset_metadata.get('hand',
                                                                                'sensorhand')))
@@ -120,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
                                              args.designed_features)
     with tqdm(total=len(candidates), unit='feature', desc='F-score', disable=args.quiet) as bar:
         chosen, scores = select_features(train_w, train_y, candidates, args.features,
-                                         progress=bar.update)
+                                         progress=bar.update, box_fractions=box_fractions)
     features = candidates.subset(chosen)
     timings['feature_selection'] = round(time.perf_counter() - t0, 1)
     kinds = {kind: int((features.kinds == kind).sum()) for kind in np.unique(features.kinds)}
@@ -169,10 +176,12 @@ def run(args: argparse.Namespace) -> int:
     model.metadata = {
         'command': 'bin-picking haf-train ' + ' '.join(sys.argv[2:]),
         'seed': args.seed, 'trained_on': args.train_on, 'geometric_prefilter': prefilter,
-        'dataset': {'path': str(args.dataset), 'command': dataset_metadata.get('command'),
-                    'seed': dataset_metadata.get('seed'),
-                    'scenes': int(len(unique_scenes)), 'hand': dataset_metadata.get('hand'),
-                    'counts': dataset_metadata.get('counts')},
+        'datasets': [{'path': str(path), 'command': meta.get('command'),
+                      'seed': meta.get('seed'), 'scenes': meta.get('scenes'),
+                      'hand': meta.get('hand'), 'box_fraction': meta.get('box_fraction', 0.0),
+                      'counts': meta.get('counts'), 'wall_seconds': meta.get('wall_seconds')}
+                     for path, meta in zip(args.dataset, metadata_list)],
+        'scenes': int(len(unique_scenes)),
         'train': {'scenes': int(len(unique_scenes) - len(test_scenes)),
                   'counts_after_augmentation': augmented_counts,
                   'counts_used_for_fitting': summarise(train_y),
@@ -216,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
             check = check_planner_on_scenes(
                 planner, seeds, {'hand_profile': dataset_metadata.get('hand', 'sensorhand'),
                                  'object_set': dataset_metadata.get('object_set', 'default')},
-                progress=bar.update)
+                progress=bar.update, box_fractions=box_fractions)
         check['seconds'] = round(time.perf_counter() - t0, 1)
         model.metadata['held_out_planner_check'] = check
         print(f'haf-train: planner on {len(seeds)} held-out scenes: best grasp ground-truth '
