@@ -351,3 +351,19 @@ def test_collision_kinds_from_the_cell_messages():
         'basket'
     assert kind('the hand/arm at the pre-grasp pose collides with basket, table') == \
         'robot in collision at the pre-grasp pose'
+
+
+def test_grasps_that_close_on_the_basket_are_recognised():
+    from bin_picking.hand_geometry import hand_profile
+    from bin_picking.robot_driver.sim_cell import basket_of, load_cell_settings
+    hand = hand_profile('pg70')
+    basket = basket_of(load_cell_settings())
+    rim = basket.rim_corners()
+    wall_top = (rim[0] + rim[1]) / 2.0                  # middle of one rim edge
+    inward = basket.pose[:3, 3] - wall_top
+    inward[2] = 0.0
+    inward /= np.linalg.norm(inward)
+    across_wall = grasp_pose(wall_top - [0, 0, 0.01], (0, 0, -1), inward)
+    assert protocols.closes_on_basket(across_wall, 0.06, hand, basket)
+    centre = grasp_pose(basket.pose[:3, 3] + [0, 0, 0.05], (0, 0, -1), inward)
+    assert not protocols.closes_on_basket(centre, 0.06, hand, basket)

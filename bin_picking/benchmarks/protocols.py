@@ -292,20 +292,58 @@ def run_scene(spec: SceneSpec) -> SceneResult:
             path.unlink()
         with AttemptLog(path) as log:
             run = stages.run(request, log, spec.table_obstacle)
+        true_basket, hand = cell.basket, cell.hand
     timings = dict(scene_s=time.perf_counter() - started, reset_s=reset_time,
                    run_s=float(run.summary.total_time))
-    return scene_result(spec, names, run, stages.attempt_records, stages.plan_calls, timings)
+    return scene_result(spec, names, run, stages.attempt_records, stages.plan_calls, timings,
+                        hand, true_basket)
 
 
 def scene_result(spec: SceneSpec, names: Sequence[str], run, attempt_records: Sequence[Dict],
-                 plan_calls: Sequence[Dict], timings: Optional[Dict] = None) -> SceneResult:
+                 plan_calls: Sequence[Dict], timings: Optional[Dict] = None,
+                 hand=None, basket=None) -> SceneResult:
     """A SceneResult from the loop's RunResult, its attempt records (the loop's
-    ``attempt_records``) and the timed planning calls."""
+    ``attempt_records``) and the timed planning calls. With the cell's ``hand`` and true
+    ``basket``, every attempt says whether the hand closed on the basket itself."""
+    attempts = [_compact_attempt(record) for record in attempt_records]
+    if hand is not None and basket is not None:
+        for attempt, record in zip(attempts, attempt_records):
+            grasp = record.get('grasp', {})
+            if 'pose' in grasp:
+                attempt['closes_on_basket'] = closes_on_basket(
+                    np.asarray(grasp['pose'], dtype=float),
+                    float(grasp.get('opening_width', 0.0)) or hand.max_opening, hand, basket)
     return SceneResult(spec=asdict(spec), objects_placed=list(names),
                        summary=run.summary.to_dict(), stop_reason=run.stop_reason,
-                       message=run.message,
-                       attempts=[_compact_attempt(record) for record in attempt_records],
-                       plan_calls=list(plan_calls), timings=dict(timings or {}))
+                       message=run.message, attempts=attempts, plan_calls=list(plan_calls),
+                       timings=dict(timings or {}))
+
+
+def closes_on_basket(pose: np.ndarray, opening: float, hand, basket,
+                     spacing: float = 0.003) -> bool:
+    """True when the volume between the open pads of a grasp (4x4 world pose, opening m)
+    holds part of the basket's floor or walls (ground truth, world frame): the planner
+    chose the basket itself."""
+    from bin_picking.transforms import invert_transform, transform_points
+    volume = hand.closing_volume(min(opening, hand.max_opening))
+    reach = float(np.linalg.norm(volume.half_extents)) + spacing
+    to_grasp = invert_transform(pose)
+    for box in basket.boxes():
+        half = np.asarray(box.half_extents, dtype=float)
+        centre = np.asarray(box.centre, dtype=float)
+        # only the part of the box near the grasp is sampled
+        local_tcp = (pose[:3, 3] - centre) @ np.asarray(box.rotation)
+        low = np.maximum(-half, local_tcp - reach)
+        high = np.minimum(half, local_tcp + reach)
+        if np.any(low > high):
+            continue
+        axes = [np.linspace(lo, hi, max(2, int(np.ceil((hi - lo) / spacing)) + 1))
+                for lo, hi in zip(low, high)]
+        grid = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
+        world = grid @ np.asarray(box.rotation).T + centre
+        if volume.contains(transform_points(to_grasp, world)).any():
+            return True
+    return False
 
 
 def _compact_attempt(record: Dict) -> Dict:
@@ -455,6 +493,7 @@ def summarise(protocol: str, planner: str, results: Sequence[SceneResult]) -> Di
     no_grasp_runs = 0
     unfinished: Dict[str, int] = {}
     collisions: Dict[str, int] = {}
+    on_basket: Dict[str, int] = {}
     for result in results:
         s = result.summary
         placed = len(result.objects_placed)
@@ -482,6 +521,8 @@ def summarise(protocol: str, planner: str, results: Sequence[SceneResult]) -> Di
             outcomes[attempt['outcome']] = outcomes.get(attempt['outcome'], 0) + 1
             if attempt['failure_class']:
                 causes[attempt['failure_class']] = causes.get(attempt['failure_class'], 0) + 1
+            if attempt.get('closes_on_basket') and attempt['failure_class']:
+                on_basket[attempt['outcome']] = on_basket.get(attempt['outcome'], 0) + 1
             if attempt['outcome'] == 'collision_on_approach':
                 kind = collision_kind(attempt.get('reason', ''))
                 collisions[kind] = collisions.get(kind, 0) + 1
@@ -507,7 +548,8 @@ def summarise(protocol: str, planner: str, results: Sequence[SceneResult]) -> Di
                    mean_planning_s=float(np.mean(plan_times)) if plan_times else 0.0,
                    median_planning_s=float(np.median(plan_times)) if plan_times else 0.0,
                    planning_calls=len(plan_times),
-                   failure_causes=causes, collisions_with=collisions, outcomes=outcomes,
+                   failure_causes=causes, collisions_with=collisions,
+                   failed_grasps_on_basket=on_basket, outcomes=outcomes,
                    stop_reasons=stop_reasons,
                    runs_ended_without_grasp=no_grasp_runs,
                    scenes_left_unfinished=unfinished, per_object=per_object,

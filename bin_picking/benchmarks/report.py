@@ -93,6 +93,11 @@ def failure_rows(summaries: Sequence[Dict]) -> List[List[str]]:
         rows.append([f'... collision with {kind}' if kind != 'robot in collision at the '
                      'pre-grasp pose' else f'... {kind}']
                     + [str(s.get('collisions_with', {}).get(kind, 0)) for s in summaries])
+    outcomes = sorted({o for s in summaries for o in s.get('failed_grasps_on_basket', {})})
+    for outcome in outcomes:
+        rows.append([f'... {outcome} with the basket between the pads']
+                    + [str(s.get('failed_grasps_on_basket', {}).get(outcome, 0))
+                       for s in summaries])
     rows.append(['sum'] + [str(s['grasp_failures']) for s in summaries])
     return rows
 
