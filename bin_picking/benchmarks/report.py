@@ -151,14 +151,14 @@ def markdown_report(protocol: str, summaries: Sequence[Dict], unavailable: Dict[
     """The whole Markdown report of one protocol run."""
     planners = [s['planner'] for s in summaries]
     paper = PAPER_FIGURES.get(protocol, {})
-    settings = summaries[0]['settings']
     machine = summaries[0].get('machine') or machine_description()
     lines = [f'## `{protocol}`: ' + ', '.join(planners), '',
              'Command: ' + ', '.join(sorted({f'`{s.get("command", "")}`'
                                              for s in summaries})) + '  ',
              f'Machine: {machine["cpu_count"]} cores ({machine["cpu"]}), Python '
-             f'{machine["python"]}; wall time {wall_time:.0f} s with '
-             f'{settings["workers"]} worker(s).  ',
+             f'{machine["python"]}; wall time {wall_time:.0f} s; worker processes: '
+             + ', '.join(f'{s["planner"]} {s["settings"]["workers"]}' for s in summaries)
+             + '.  ',
              'Scenes: ' + '; '.join(sorted({_scenes_text(s['settings'])
                                            for s in summaries})) + '.', '']
     lines += _table(['metric'] + planners + [f'paper ({paper.get("source", "-")})'],
