@@ -161,7 +161,8 @@ def unfinished_cause(stop_reason: str, message: str) -> str:
         if 'hits' in message or 'collision' in message:
             return 'no feasible grasp (collision check)'
         return 'no feasible grasp'
-    return {'max_consecutive_failures': 'failures in a row limit',
+    return {'emptied': 'seen as empty, yet objects left (ground truth; out of view?)',
+            'max_consecutive_failures': 'failures in a row limit',
             'max_attempts': 'attempt limit', 'time_limit': 'time limit',
             'error': 'perception or core error', 'canceled': 'canceled'}.get(stop_reason,
                                                                              stop_reason)
