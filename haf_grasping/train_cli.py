@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
                                              args.designed_features)
     with tqdm(total=len(candidates), unit='feature', desc='F-score', disable=args.quiet) as bar:
         chosen, scores = select_features(train_w, train_y, candidates, args.features,
-                                         progress=bar.update, box_fractions=box_fractions)
+                                         progress=bar.update)
     features = candidates.subset(chosen)
     timings['feature_selection'] = round(time.perf_counter() - t0, 1)
     kinds = {kind: int((features.kinds == kind).sum()) for kind in np.unique(features.kinds)}
