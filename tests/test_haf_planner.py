@@ -82,10 +82,19 @@ def test_box_on_a_floor_is_grasped_across_its_short_side_near_its_centre(planner
     assert scores == sorted(scores, reverse=True)
 
 
-def test_box_too_wide_for_the_hand_in_both_directions_gives_no_grasp(planner):
+def test_box_too_wide_for_the_hand_is_only_pinched_at_its_corners(planner):
+    # 14 x 16 cm: no side fits the 10 cm opening; only a corner fits between the fingers
     points = box_scene((0.14, 0.16, 0.06), (0.0, 0.0))
-    result = planner.plan(PlanRequest(points=points, **region_at((0.0, 0.0))))
-    assert result.grasps == [] and result.message.startswith('no grasp found')
+    result = planner.plan(PlanRequest(points=points, max_tilt=0.0, **region_at((0.0, 0.0))))
+    corners = np.array([[sx * 0.07, sy * 0.08] for sx in (-1, 1) for sy in (-1, 1)])
+    for grasp in result.grasps:
+        assert np.min(np.linalg.norm(corners - grasp.position[:2], axis=1)) < 0.04
+        # never across a side: the closing axis is diagonal
+        assert min(abs(grasp.closing_axis[0]), abs(grasp.closing_axis[1])) > math.sin(
+            math.radians(20))
+    wide = planner.plan(PlanRequest(points=box_scene((0.30, 0.30, 0.06), (0.0, 0.0)),
+                                    max_tilt=0.0, **region_at((0.0, 0.0), (0.1, 0.1, 0.0))))
+    assert wide.grasps == [] and wide.message.startswith('no grasp found')
 
 
 def test_pg70_scales_the_window_and_grasps_a_small_box(model):
