@@ -649,7 +649,7 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--workers', type=int, default=1,
                         help='scenes run in parallel processes (same results as 1)')
     parser.add_argument('--out', default='',
-                        help='output folder (default bench_results/<protocol>)')
+                        help='output folder (default results/bench/<protocol>)')
     parser.add_argument('--no-plots', action='store_true', help='do not write PNG plots')
     parser.add_argument('--from-results', nargs='+', metavar='DIR', default=None,
                         help='run nothing: merge the <protocol>_<planner>.json summaries '
@@ -668,7 +668,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the protocol for each planner; write JSON, Markdown and PNG; print the tables."""
     from bin_picking.benchmarks import report
     protocol = args.command_name
-    out = Path(args.out or os.path.join('bench_results', protocol))
+    out = Path(args.out or os.path.join('results', 'bench', protocol))
     out.mkdir(parents=True, exist_ok=True)
     if args.from_results:
         return _merge_results(protocol, args, out)
