@@ -25,7 +25,7 @@ haf_grasp_planner:
     # classification and selection
     svm_threshold: 0.0
     svm_precision: float32
-    blas_threads: 0                 # 0 = library default (all cores)
+    blas_threads: 1                 # 1 is fastest here (small products; a shared machine); 0 = library default
     grasp_depth: 0.025              # m, TCP below the top between the fingers
     clearance: 0.004                # m
     min_pad_overlap: 0.01           # m

@@ -27,6 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help='tilts (deg) of the second configuration')
     group.add_argument('--haf-hand', default='sensorhand', choices=('sensorhand', 'pg70'))
     group.add_argument('--haf-model', default='', help='model .npz (default: shipped)')
+    group.add_argument('--haf-blas-threads', type=int, default=-1,
+                       help='BLAS threads while planning (-1 = the config file\'s setting)')
+    group.add_argument('--haf-precision', choices=('float32', 'float64', ''), default='',
+                       help='SVM precision (default: the config file\'s)')
     group.add_argument('--haf-skip-sklearn', action='store_true',
                        help='do not time scikit-learn (it is slow)')
 
@@ -66,6 +70,7 @@ def run(args: argparse.Namespace) -> dict:
                          'resolution_m': args.haf_resolution, 'hand': args.haf_hand},
                'model': {'support_vectors': int(len(model.support_vectors)),
                          'features': len(model.features)},
+               'load_average_before': list(__import__('os').getloadavg()),
                'configurations': {}}
     configurations = {'12_rolls_1_tilt': [0.0], f'12_rolls_{len(args.haf_tilts)}_tilts':
                       list(args.haf_tilts)}
@@ -74,10 +79,16 @@ def run(args: argparse.Namespace) -> dict:
           f'{args.haf_resolution} m, model {len(model.support_vectors)} SVs x '
           f'{len(model.features)} features')
     for name, tilts in configurations.items():
+        overrides = {}
+        if args.haf_blas_threads >= 0:
+            overrides['blas_threads'] = args.haf_blas_threads
+        if args.haf_precision:
+            overrides['svm_precision'] = args.haf_precision
         settings = load_haf_settings(hand_profile=args.haf_hand, roll_count=12,
                                      roll_range_deg=180.0, tilts_deg=tilts,
                                      max_tilt_deg=max(abs(t) for t in tilts),
-                                     grid_resolution=args.haf_resolution, time_budget=600.0)
+                                     grid_resolution=args.haf_resolution, time_budget=600.0,
+                                     **overrides)
         planner = HafPlanner(settings, model=model)
         request = PlanRequest(points=scene['points'], region_pose=region_pose,
                               region_size=(args.haf_region[0], args.haf_region[1], 0.0),
@@ -89,6 +100,7 @@ def run(args: argparse.Namespace) -> dict:
             runs.append(result.timings)
         timings = _median_timings(runs)
         entry = {'tilts_deg': tilts, 'grids': len(result.grids),
+                 'blas_threads': settings.blas_threads, 'svm_precision': settings.svm_precision,
                  'classified_vertices': result.evaluated_vertices,
                  'positive_vertices': result.positive_vertices,
                  'grasps': len(result.grasps), 'stage_seconds': timings,
