@@ -368,12 +368,14 @@ class HafGeometry:
         return (max(hand.palm_width, hand.finger_width) / 2,
                 max(hand.palm_depth / 2, opening / 2 + hand.finger_thickness))
 
-    def check_and_close(self, pose: np.ndarray, points: np.ndarray,
-                        opening: float) -> Optional[Tuple[float, str]]:
+    def check_and_close(self, pose: np.ndarray, points: np.ndarray, opening: float,
+                        obstacle_only: Optional[np.ndarray] = None
+                        ) -> Optional[Tuple[float, str]]:
         """Closed width (m) of a grasp ``pose`` against the observed ``points``, or None.
 
         None when a point lies inside the open finger boxes (swept from above: the boxes
-        extend up to the palm) or the palm box, or nothing lies between the pads.
+        extend up to the palm) or the palm box, when nothing lies between the pads, or when
+        an ``obstacle_only`` point (the basket's walls) lies between the fingers.
         """
         hand = self.hand
         local = (points - pose[:3, 3]) @ pose[:3, :3]
@@ -381,6 +383,8 @@ class HafGeometry:
         near = (np.abs(local[:, 0]) <= half_x) & (np.abs(local[:, 1]) <= half_y) & \
             (local[:, 2] >= -0.5)
         local = local[near]
+        fixed = (np.zeros(len(local), dtype=bool) if obstacle_only is None
+                 else np.asarray(obstacle_only, dtype=bool)[near])
         fw = hand.finger_width / 2
         z_tip, z_palm = hand.fingertip_z, hand.palm_face_z
         across = np.abs(local[:, 0]) <= fw
@@ -397,6 +401,8 @@ class HafGeometry:
         between = across & (np.abs(local[:, 1]) <= half_open) & (local[:, 2] <= z_tip) & \
             (local[:, 2] >= z_palm)
         pads = between & (np.abs(local[:, 2]) <= hand.pad_length / 2)
+        if (between & fixed).any():
+            return None  # the basket wall between the fingers: that would grasp the basket
         if not pads.any():
             return None
         width = 2.0 * float(np.abs(local[between, 1]).max()) + self.settings.closing_margin
@@ -502,12 +508,14 @@ class HafPlanner(HafGeometry):
         region_points = points[keep]
         support_point, support_normal = self._support(points[in_region], request.basket)
         obstacle = region_points
+        obstacle_only = np.zeros(len(region_points), dtype=bool)
         if request.basket is not None:
             walls = basket_wall_points(request.basket, settings.basket_point_spacing)
             wall_local = (walls - centre) @ base_rotation
             near = ((np.abs(wall_local[:, 0]) <= region_size[0] / 2 + margin)
                     & (np.abs(wall_local[:, 1]) <= region_size[1] / 2 + margin))
             obstacle = np.concatenate([region_points, walls[near]])
+            obstacle_only = np.concatenate([obstacle_only, np.ones(int(near.sum()), bool)])
         timings['prepare'] = time.perf_counter() - started
 
         rolls = [math.radians(settings.roll_range_deg) * k / settings.roll_count
@@ -533,7 +541,7 @@ class HafPlanner(HafGeometry):
             if truncated:
                 break
         refine_started = time.perf_counter()
-        grasps = self._select(grids, obstacle, opening, cell, max_grasps)
+        grasps = self._select(grids, obstacle, obstacle_only, opening, cell, max_grasps)
         timings['refine'] = time.perf_counter() - refine_started
         timings['total'] = time.perf_counter() - started
         evaluated = int(sum(len(g.decision) for g in grids))
@@ -595,8 +603,8 @@ class HafPlanner(HafGeometry):
                         support_g=support_g, vertex_i=vi, vertex_j=vj, decision=decision,
                         weight=weight)
 
-    def _select(self, grids: List[RollGrid], points: np.ndarray, opening: float,
-                cell: float, max_grasps: int) -> List[GraspCandidate]:
+    def _select(self, grids: List[RollGrid], points: np.ndarray, obstacle_only: np.ndarray,
+                opening: float, cell: float, max_grasps: int) -> List[GraspCandidate]:
         settings = self.settings
         entries = []
         for index, grid in enumerate(grids):
@@ -626,10 +634,11 @@ class HafPlanner(HafGeometry):
                 # vertical approach: only points within the hand's footprint matter
                 if tree is None:
                     tree = cKDTree(points[:, :2])
-                nearby = points[tree.query_ball_point(pose[:2, 3], reach)]
+                close_by = tree.query_ball_point(pose[:2, 3], reach)
+                nearby, nearby_fixed = points[close_by], obstacle_only[close_by]
             else:
-                nearby = points
-            closed = self.check_and_close(pose, nearby, opening)
+                nearby, nearby_fixed = points, obstacle_only
+            closed = self.check_and_close(pose, nearby, opening, nearby_fixed)
             if closed is None:
                 continue
             width = closed[0]

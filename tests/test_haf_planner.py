@@ -7,8 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from bin_picking.basket_model import BasketModel
 from bin_picking.grasp import PlanningError
-from bin_picking.haf_grasping.planner import HafPlanner, PlanRequest, load_haf_settings
+from bin_picking.haf_grasping.planner import (HafPlanner, PlanRequest, basket_wall_points,
+                                              load_haf_settings)
 from bin_picking.haf_grasping.svm import HafModel, default_model_path
 from bin_picking.hand_geometry import hand_profile
 from bin_picking.transforms import make_transform, rot_z
@@ -179,3 +181,24 @@ def test_tilted_search_returns_tilted_approaches_and_respects_max_tilt(planner):
     assert len(limited.grids) == 12
     assert all(abs(g.tilt) < 1e-9 for g in limited.grasps)
     assert hand_profile('sensorhand').max_opening == pytest.approx(0.10)
+
+
+def test_basket_walls_are_obstacles_never_grasped(planner):
+    basket = BasketModel(pose=make_transform(None, [0.6, 0.0, 0.01]), inner_length=0.4,
+                         inner_width=0.3, wall_height=0.1, wall_thickness=0.01)
+    points = box_scene((0.06, 0.13, 0.08), (0.6, 0.0), floor_half=0.0)
+    points = points[points[:, 2] > 0.005] + np.array([0.0, 0.0, 0.01])
+    # a region reaching over the rim: vertices on the walls are candidates too
+    request = PlanRequest(points=points, region_pose=basket.pose, region_size=(0.5, 0.4, 0.0),
+                          basket=basket, max_grasps=20, max_tilt=0.0)
+    result = planner.plan(request)
+    assert result.grasps, result.message
+    walls = basket_wall_points(basket, 0.004)
+    hand = planner.hand
+    for grasp in result.grasps:
+        local = (walls - grasp.pose[:3, 3]) @ grasp.pose[:3, :3]
+        for box in hand.collision_boxes(grasp.opening_width) + [
+                hand.closing_volume(grasp.opening_width)]:
+            assert not box.contains(local).any(), box.name
+    best = result.grasps[0]
+    assert np.linalg.norm(best.position[:2] - [0.6, 0.0]) < 0.03
