@@ -47,6 +47,10 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
                         help='examples (whole scenes) used by the CV grid search')
     parser.add_argument('--max-train', type=int, default=0,
                         help='cap on training examples after augmentation (0 = all)')
+    parser.add_argument('--max-positive', type=int, default=0,
+                        help='cap on positive training examples after augmentation (0 = all)')
+    parser.add_argument('--max-negative', type=int, default=0,
+                        help='cap on negative training examples after augmentation (0 = all)')
     parser.add_argument('--train-on', choices=('all', 'stable'), default='all',
                         help='stable: train only on windows whose label does not flip when '
                              'the grasp moves by one cell (the held-out test reports both)')
@@ -110,6 +114,16 @@ def run(args: argparse.Namespace) -> int:
     augmented_counts = summarise(train_y)
     if args.max_train and len(train_y) > args.max_train:
         keep = np.sort(rng.choice(len(train_y), size=args.max_train, replace=False))
+        train_w, train_y, train_g = train_w[keep], train_y[keep], train_g[keep]
+    class_caps = {1: args.max_positive, 0: args.max_negative}
+    if any(class_caps.values()):
+        keep_parts = []
+        for label, cap in class_caps.items():
+            members = np.flatnonzero((train_y > 0) == bool(label))
+            if cap and len(members) > cap:
+                members = rng.choice(members, size=cap, replace=False)
+            keep_parts.append(members)
+        keep = np.sort(np.concatenate(keep_parts))
         train_w, train_y, train_g = train_w[keep], train_y[keep], train_g[keep]
     test_w, test_y = windows[is_test], labels[is_test]
     test_stable = stable[is_test]
