@@ -10,7 +10,7 @@ import traceback
 from typing import Callable, Optional, Type
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 
 
@@ -42,10 +42,17 @@ def guarded_service(node: Node, name: str) -> Callable:
     return decorate
 
 
-def spin_node(node_type: Type[Node], args: Optional[list] = None, executor=None) -> int:
-    """Create ``node_type()``, spin it until Ctrl-C or shutdown, clean up; return exit code."""
+def spin_node(node_type: Type[Node], args: Optional[list] = None,
+              executor_factory: Optional[Callable[[], Executor]] = None) -> int:
+    """Create ``node_type()``, spin it until Ctrl-C or shutdown, clean up; return exit code.
+
+    ``executor_factory`` builds the executor (e.g. a MultiThreadedExecutor for a node whose
+    callbacks wait on other services); without it the node spins on rclpy's default one.
+    Invalid parameters at start-up (a ValueError) print their message and return 1.
+    """
     rclpy.init(args=args)
     node = None
+    executor = executor_factory() if executor_factory is not None else None
     try:
         node = node_type()
         if executor is None:
@@ -59,6 +66,8 @@ def spin_node(node_type: Type[Node], args: Optional[list] = None, executor=None)
         print(f'[{node_type.__name__}] cannot start: {error}', flush=True)
         return 1
     finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -23,10 +23,9 @@ import time
 from typing import Dict, List, Optional
 
 import numpy as np
-import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
 from bin_picking.executive.feasibility import feasibility_from_settings
@@ -38,6 +37,7 @@ from bin_picking.executive.records import format_summary_text, write_summary
 from bin_picking.executive.settings import ExecutiveSettings, NODE_NAME
 from bin_picking.grasp import GraspCandidate
 from bin_picking.hand_geometry import hand_profile
+from bin_picking.node_support import spin_node
 from bin_picking.ros_conversions import basket_to_msg, cloud_to_xyz, make_header
 from bin_picking.ros_conversions import matrix_to_pose, matrix_to_pose_stamped
 from bin_picking.ros_conversions import msg_to_basket, msg_to_grasp, pose_to_matrix
@@ -336,24 +336,8 @@ class ExecutiveNode(Node):
 
 def main(args: Optional[list] = None) -> int:
     """Entry point ``executive``: spin the node on a multi-threaded executor."""
-    rclpy.init(args=args)
-    node = None
-    executor = MultiThreadedExecutor(num_threads=4)
-    try:
-        node = ExecutiveNode()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as error:   # invalid parameters at start-up
-        print(f'[executive] cannot start: {error}', flush=True)
-        return 1
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(ExecutiveNode, args,
+                     executor_factory=lambda: MultiThreadedExecutor(num_threads=4))
 
 
 if __name__ == '__main__':
