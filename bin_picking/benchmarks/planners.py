@@ -121,6 +121,17 @@ class BaselineAdapter(PlannerAdapter):
         return PlannerOutput(grasps, 0.0, f'{len(grasps)} baseline grasps')
 
 
+def _planner_overrides(hand: HandGeometry, time_budget: float,
+                       overrides: Optional[Dict[str, Any]]) -> Dict[str, Any]:
+    """A planner's setting overrides: the caller's, the time budget (s) and the hand profile."""
+    values = dict(overrides or {})
+    if time_budget > 0:
+        values['time_budget'] = float(time_budget)
+    if hand.name in ('pg70', 'sensorhand'):
+        values.setdefault('hand_profile', hand.name)
+    return values
+
+
 class HafAdapter(PlannerAdapter):
     """The HAF planner (height accumulated features + SVM), its settings from
     config/haf_grasp_planner.yaml and the given hand."""
@@ -132,12 +143,8 @@ class HafAdapter(PlannerAdapter):
         super().__init__(hand)
         try:
             from bin_picking.haf_grasping.planner import HafPlanner, load_haf_settings
-            values = dict(overrides or {})
-            if time_budget > 0:
-                values['time_budget'] = float(time_budget)
-            if hand.name in ('pg70', 'sensorhand'):
-                values.setdefault('hand_profile', hand.name)
-            self.settings = load_haf_settings(**values)
+            self.settings = load_haf_settings(**_planner_overrides(hand, time_budget,
+                                                                   overrides))
             self.planner = HafPlanner(self.settings, hand=hand)
         except (ImportError, OSError, KeyError, ValueError) as error:
             raise PlannerNotAvailable(f'HAF planner: {type(error).__name__}: {error}') \
@@ -180,12 +187,8 @@ class LocomoAdapter(PlannerAdapter):
         super().__init__(hand)
         try:
             from bin_picking.locomo_grasping.planner import LocomoPlanner, default_settings
-            values = dict(overrides or {})
-            if time_budget > 0:
-                values['time_budget'] = float(time_budget)
-            if hand.name in ('pg70', 'sensorhand'):
-                values.setdefault('hand_profile', hand.name)
-            self.settings = default_settings(**values)
+            self.settings = default_settings(**_planner_overrides(hand, time_budget,
+                                                                  overrides))
             self.planner = LocomoPlanner(self.settings, hand=hand)
         except (ImportError, OSError, KeyError, ValueError) as error:
             raise PlannerNotAvailable(f'LoCoMo planner: {type(error).__name__}: {error}') \
