@@ -4,8 +4,9 @@ With Fast DDS's default lease (20 s) a node killed with SIGKILL still looks aliv
 others for about 20 s: the executive's call to a dead driver would hang that long. The
 start script writes this profile into the run folder and points every node at it
 (``FASTRTPS_DEFAULT_PROFILES_FILE``); measured here: a killed node's services vanish after
-3.0 s instead of 20.0 s. Only discovery timing changes; transports stay as configured by
-``FASTDDS_BUILTIN_TRANSPORTS``.
+3.0 s instead of 20.0 s. A participant profile from XML replaces the builtin transports
+that ``FASTDDS_BUILTIN_TRANSPORTS`` would choose, so the profile names UDPv4 itself: no
+shared-memory segments, nothing left in /dev/shm when a node is killed.
 
 ``python -m bin_picking.executive.dds_profile PATH [--lease S]`` writes the file.
 """
@@ -32,8 +33,18 @@ def profile_xml(lease: float = DEFAULT_LEASE) -> str:
 
     return f'''<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>bin_picking_udp</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
   <participant profile_name="bin_picking_short_lease" is_default_profile="true">
     <rtps>
+      <userTransports>
+        <transport_id>bin_picking_udp</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
       <builtin>
         <discovery_config>
           <leaseDuration>{duration(lease)}</leaseDuration>

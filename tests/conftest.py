@@ -32,6 +32,42 @@ os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 
 
+_SHM = Path('/dev/shm')
+_SHM_AT_START = set(os.listdir(_SHM)) if _SHM.is_dir() else set()
+
+
+def _shm_segments_in_use() -> set:
+    """Paths under /dev/shm that some live process has open or mapped."""
+    in_use = set()
+    for proc in Path('/proc').iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            in_use.update(line.split(None, 5)[5].strip() for line in
+                          (proc / 'maps').read_text().splitlines()
+                          if '/dev/shm/' in line and len(line.split(None, 5)) == 6)
+            in_use.update(os.readlink(fd) for fd in (proc / 'fd').iterdir())
+        except (OSError, IndexError):
+            continue
+    return in_use
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Remove Fast DDS shared-memory segments this run left behind (a node killed with
+    SIGKILL in a fault test cannot clean up its own): only segments that appeared during
+    the run and that no live process has open."""
+    if not _SHM.is_dir():
+        return
+    in_use = _shm_segments_in_use()
+    for name in set(os.listdir(_SHM)) - _SHM_AT_START:
+        path = _SHM / name
+        if 'fastrtps_' in name and str(path) not in in_use:
+            try:
+                path.unlink()
+            except OSError:
+                pass
+
+
 def installed_executable(name: str) -> Path:
     """Path of a node launcher installed for ``ros2 run`` (``<prefix>/lib/bin_picking``)."""
     return Path(sys.prefix) / 'lib' / 'bin_picking' / name
