@@ -9,10 +9,12 @@ The comparison point for HAF and LoCoMo in the benchmarks. No learning, no conta
 4. rejected when the opening exceeds the hand's stroke or a finger box at the grasp pose
    contains observed points (the fingers would land on something).
 Score: the blob's top height above the support (m): highest first, as a person would pick.
-Pure numpy/scipy; the hand comes from bin_picking.hand_geometry.
+Pure numpy/scipy; the hand comes from bin_picking.hand_geometry. :class:`BaselinePlanner`
+is its :class:`bin_picking.planning.GraspPlanner`.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import List, Optional
 
@@ -21,6 +23,7 @@ from scipy import ndimage
 
 from bin_picking.grasp import GraspCandidate, PlanningError, finger_points_of, grasp_pose
 from bin_picking.hand_geometry import HandGeometry
+from bin_picking.planning import PlanRequest, PlanResult, timed, validate_request
 from bin_picking.transforms import transform_points
 
 
@@ -34,6 +37,48 @@ class BaselineSettings:
     opening_margin: float = 0.02   # m, added to the blob's short extent
     min_blob_cells: int = 6        # cells; smaller blobs are noise
     max_grasps: int = 10
+
+
+class BaselinePlanner:
+    """The baseline as a planner of the package contract (one hand).
+
+    Its opening margin (added to the blob's short extent) is scaled to the hand: 15 % of
+    the stroke, at most the baseline's default 2 cm (10 mm for the 68 mm PG70), so a 5 cm
+    cube still fits the PG70. Only the points inside the request's region are used; the
+    support is the request's support height, else the basket floor, else the cloud's lowest
+    point.
+    """
+
+    name = 'baseline'
+
+    def __init__(self, hand: HandGeometry, settings: Optional[BaselineSettings] = None):
+        self.hand = hand
+        default = BaselineSettings()
+        self.settings = settings or BaselineSettings(
+            opening_margin=min(default.opening_margin, 0.15 * hand.max_opening))
+
+    def plan(self, request: PlanRequest) -> PlanResult:
+        """Top-down grasps for ``request``; an empty result with the reason when none fits."""
+        started = time.perf_counter()
+        request = validate_request(request, self.hand)
+        points = request.points
+        if request.region is not None:
+            points = points[request.region.contains(points)]
+        if request.support_height is not None:
+            support = float(request.support_height)
+        elif request.basket is not None:
+            support = float(request.basket.pose[2, 3])
+        else:
+            support = float(np.min(points[:, 2])) if len(points) else 0.0
+        try:
+            grasps = plan_baseline_grasps(points, self.hand, support, self.settings)
+            message = f'{len(grasps)} baseline grasps'
+        except PlanningError as error:
+            grasps, message = [], f'no grasp found: {error}'
+        if request.max_grasps:
+            grasps = grasps[:request.max_grasps]
+        return timed(self.name, started, PlanResult(self.name, grasps, message,
+                                                    {'plan': time.perf_counter() - started}))
 
 
 def plan_baseline_grasps(points: np.ndarray, hand: HandGeometry, support_height: float,

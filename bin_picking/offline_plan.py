@@ -2,11 +2,12 @@
 
 Reads ``.pcd`` and ``.ply`` (open3d) or ``.npy`` ((N, 3) or (H, W, 3) float, metres, z up),
 optionally removes the basket (basket detector core: the basket becomes the obstacle and
-the search region) or the table plane first, runs the HAF, LoCoMo or baseline planner core
-and writes the ranked grasps as JSON and a picture: for HAF the height grid and the grasp
-classification grid (the paper's Figs. 3 and 7), for LoCoMo the cloud coloured by contact
-probability (its Fig. 1), for the baseline the cloud by height; the top grasps are drawn
-with their finger positions. The cloud's frame is the output frame.
+the search region) or the table plane first, runs one planner (``haf``, ``locomo``,
+``baseline`` or ``both``: HAF and LoCoMo merged) and writes the ranked grasps as JSON and a
+picture: for HAF the height grid and the grasp classification grid (the paper's Figs. 3
+and 7), for LoCoMo the cloud coloured by contact probability (its Fig. 1), otherwise the
+cloud by height; the top grasps are drawn with their finger positions. The cloud's frame
+is the output frame.
 
     bin-picking plan ../shared/data/haf_grasping_pcd/table1_mult_obj.pcd --planner locomo \
         --remove table --out-dir plan_out
@@ -23,6 +24,7 @@ from typing import Dict, Optional, Tuple
 import numpy as np
 
 from bin_picking.basket_model import BasketModel
+from bin_picking.planning import PLANNER_NAMES as PLANNER_CHOICES
 
 CLOUD_SUFFIXES = ('.pcd', '.ply', '.npy')
 REMOVE_MODES = ('none', 'table', 'basket')
@@ -87,14 +89,13 @@ def plan_file(path: Path, planner_name: str, remove: str = 'none', hand_name: st
               support_z: Optional[float] = None, max_grasps: int = 10,
               time_budget: float = 0.0) -> Dict:
     """Plan on the cloud file; returns a dict with the JSON-ready ``report`` and the
-    ``output`` (PlannerOutput), ``points`` and ``basket`` for the picture.
+    ``output`` (a bin_picking.planning.PlanResult), ``points`` and ``basket`` for the picture.
 
     Raises ValueError (PlanningError included) for unusable files and clouds, and
     PlannerNotAvailable when the planner cannot be built here.
     """
-    from bin_picking.benchmarks.planners import make_planner, ObjectCloud, PlannerOutput
-    from bin_picking.grasp import PlanningError
     from bin_picking.hand_geometry import hand_profile
+    from bin_picking.planning import make_planner, object_request
     started = time.perf_counter()
     raw = load_cloud(path)
     load_time = time.perf_counter() - started
@@ -103,11 +104,7 @@ def plan_file(path: Path, planner_name: str, remove: str = 'none', hand_name: st
     prepare_time = time.perf_counter() - tick
     hand = hand_profile(hand_name)
     planner = make_planner(planner_name, hand, time_budget)
-    tick = time.perf_counter()
-    try:
-        output = planner.plan(ObjectCloud(points, basket, support))
-    except PlanningError as error:   # nothing graspable: still a report (and a picture)
-        output = PlannerOutput([], time.perf_counter() - tick, f'no grasp: {error}')
+    output = planner.plan(object_request(points, hand, basket, support))
     grasps = output.grasps[:max_grasps]
     report = {
         'input': str(path), 'input_points': int(raw.shape[0]),
@@ -124,7 +121,9 @@ def plan_file(path: Path, planner_name: str, remove: str = 'none', hand_name: st
         'grasps': [dict(rank=rank + 1, **grasp.to_dict()) for rank, grasp in enumerate(grasps)],
     }
     return {'report': report, 'output': output, 'points': points, 'grasps': grasps,
-            'basket': basket}
+            'basket': basket,
+            'svm_threshold': float(getattr(getattr(planner, 'settings', None), 'svm_threshold',
+                                           0.0))}
 
 
 def write_picture(result: Dict, path: Path, title: str) -> Path:
@@ -132,13 +131,9 @@ def write_picture(result: Dict, path: Path, title: str) -> Path:
     from bin_picking import pictures
     output, grasps = result['output'], result['grasps']
     name = result['report']['planner']
-    if name == 'haf' and 'haf_result' in output.extras:
-        threshold = 0.0
-        planner_settings = getattr(output.extras['haf_result'], 'settings', None)
-        if planner_settings is not None:
-            threshold = float(getattr(planner_settings, 'svm_threshold', 0.0))
-        return pictures.plot_haf(output.extras['haf_result'], grasps, result['points'], path,
-                                 title, threshold)
+    if name == 'haf' and output.extras.get('grids'):
+        return pictures.plot_haf(output.extras['grids'], grasps, result['points'], path,
+                                 title, result['svm_threshold'])
     if name == 'locomo' and len(output.extras.get('points', ())):
         return pictures.plot_locomo(output.extras['points'], output.extras['point_probability'],
                                     grasps, path, title)
@@ -150,7 +145,7 @@ def configure(parser: argparse.ArgumentParser, command_name: str = 'plan') -> No
     parser.description = ('Plan grasps on a .pcd/.ply/.npy cloud (z up, metres) and write '
                           'the ranked grasps as JSON and a PNG.')
     parser.add_argument('cloud', help='.pcd, .ply or .npy file')
-    parser.add_argument('--planner', default='locomo', choices=('haf', 'locomo', 'baseline'),
+    parser.add_argument('--planner', default='locomo', choices=PLANNER_CHOICES,
                         help='planner core (default locomo)')
     parser.add_argument('--remove', default='none', choices=REMOVE_MODES,
                         help='remove the basket (detector core) or the table plane first')
@@ -172,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
     """Plan, write JSON and PNG, print a one-line summary per grasp. 0 on success, 1 when
     the planner found nothing or the input is unusable (with the reason), 2 when the
     planner is not available."""
-    from bin_picking.benchmarks.planners import PlannerNotAvailable
+    from bin_picking.planning import PlannerNotAvailable
     path = Path(args.cloud)
     out_dir = Path(args.out_dir)
     stem = f'{path.stem}_{args.planner}'

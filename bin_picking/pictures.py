@@ -106,16 +106,17 @@ def plot_locomo(points: np.ndarray, probability: np.ndarray,
                                                             if len(probability) else 1.0))
 
 
-def plot_haf(haf_result, grasps: Sequence[GraspCandidate], points: np.ndarray, path,
+def plot_haf(grids, grasps: Sequence[GraspCandidate], points: np.ndarray, path,
              title: str = '', threshold: float = 0.0) -> Path:
     """HAF's Figs. 3 and 7: the height grid of the roll/tilt of the best grasp, its grasp
     classification grid and a top view of the cloud with the top grasps.
 
-    ``haf_result``: the HAF core's PlanResult (grids with heights, evaluated vertices,
-    decisions and weights). Grasps of that grid are marked at their vertices.
+    ``grids``: the HAF core's roll/tilt grids (``PlanResult.extras['grids']``: heights,
+    evaluated vertices, decisions and weights). Grasps of that grid are marked at their
+    vertices.
     """
     plt = _pyplot()
-    grids = list(haf_result.grids)
+    grids = list(grids)
     figure, axes = plt.subplots(1, 3, figsize=(17, 5.5))
     if grids:
         index = int(grasps[0].details.get('grid_index', 0)) if grasps else 0

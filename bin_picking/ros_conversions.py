@@ -351,3 +351,44 @@ def msg_to_basket(msg):
     return BasketModel(pose=pose_to_matrix(msg.pose), inner_length=msg.inner_length,
                        inner_width=msg.inner_width, wall_height=msg.wall_height,
                        wall_thickness=msg.wall_thickness)
+
+
+# ---------------------------------------------------------------------------------------------
+# PlanGrasps request -> the planner contract
+# ---------------------------------------------------------------------------------------------
+def plan_request_from_msg(request):
+    """``bin_picking.planning.PlanRequest`` of a ``PlanGrasps`` request, for every planner.
+
+    Field rules (the .srv's): a zero region size is the whole cloud; a zero approach vector
+    is straight down; a negative ``max_tilt`` and zero ``gripper_opening``, ``max_grasps``
+    or ``time_budget`` are the planner's settings; ``has_basket`` false means no basket; a
+    basket whose header names no frame is in the cloud's frame. Raises PlanningError (a
+    ValueError) naming the field for a malformed cloud, pose or basket; the range checks
+    shared by all planners are ``bin_picking.planning.validate_request``.
+    """
+    from bin_picking.grasp import PlanningError
+    from bin_picking.planning import PlanRequest, region_from_pose_and_size
+    try:
+        points = cloud_to_xyz(request.cloud, skip_nans=True, dtype=np.float64)
+    except ValueError as error:
+        raise PlanningError(f'the cloud is malformed: {error}') from error
+    size = vector3_to_array(request.search_region_size)
+    region = None
+    if np.any(size != 0):
+        try:
+            pose = pose_to_matrix(request.search_region_pose)
+        except ValueError as error:
+            raise PlanningError(f'search region pose is invalid: {error}') from error
+        region = region_from_pose_and_size(pose, size)
+    basket, basket_frame = None, None
+    if request.has_basket:
+        try:
+            basket = msg_to_basket(request.basket)
+        except ValueError as error:
+            raise PlanningError(f'the basket is invalid: {error}') from error
+        basket_frame = request.basket.header.frame_id or request.cloud.header.frame_id
+    return PlanRequest(
+        points=points, frame_id=request.cloud.header.frame_id, region=region,
+        approach=vector3_to_array(request.approach_vector), max_tilt=float(request.max_tilt),
+        opening=float(request.gripper_opening), max_grasps=int(request.max_grasps),
+        time_budget=float(request.time_budget), basket=basket, basket_frame_id=basket_frame)

@@ -31,14 +31,15 @@ from rclpy.node import Node
 from bin_picking.executive.feasibility import feasibility_from_settings
 from bin_picking.executive.loop import DriverFailure, EmptyBasketLoop, ExecutionResult
 from bin_picking.executive.loop import Perception, PerceptionFailure, PlannerUnavailable
-from bin_picking.executive.loop import PlanResult, RunRequest, StageError
+from bin_picking.executive.loop import RunRequest, StageError
 from bin_picking.executive.records import AttemptLog, default_log_directory
 from bin_picking.executive.records import format_summary_text, write_summary
 from bin_picking.executive.settings import ExecutiveSettings, NODE_NAME
 from bin_picking.grasp import GraspCandidate
 from bin_picking.hand_geometry import hand_profile
 from bin_picking.node_support import spin_node
-from bin_picking.ros_conversions import basket_to_msg, cloud_to_xyz, make_header
+from bin_picking.planning import PlanResult, region_pose_and_size, search_region
+from bin_picking.ros_conversions import array_to_vector3, basket_to_msg, cloud_to_xyz, make_header
 from bin_picking.ros_conversions import matrix_to_pose, matrix_to_pose_stamped
 from bin_picking.ros_conversions import msg_to_basket, msg_to_grasp, pose_to_matrix
 from bin_picking.ros_parameters import declare_settings
@@ -243,12 +244,9 @@ class ExecutiveNode(Node):
         request = PlanGrasps.Request(cloud=detection.object_cloud)
         if perception.basket is not None:
             basket = perception.basket
-            centre = basket.pose.copy()
-            centre[:3, 3] = basket.pose[:3, 3] + basket.pose[:3, 2] * basket.wall_height
-            request.search_region_pose = matrix_to_pose(centre)
-            request.search_region_size.x = float(basket.inner_length)
-            request.search_region_size.y = float(basket.inner_width)
-            request.search_region_size.z = float(2.0 * basket.wall_height)
+            region_pose, region_size = region_pose_and_size(search_region(basket))
+            request.search_region_pose = matrix_to_pose(region_pose)
+            request.search_region_size = array_to_vector3(region_size)
             request.has_basket = True
             request.basket = basket_to_msg(basket, make_header(WORLD_FRAME))
         request.approach_vector.z = -1.0
@@ -258,7 +256,8 @@ class ExecutiveNode(Node):
         response = self.planners[planner].call(request, s.planner_timeout, s.service_wait,
                                                PlannerUnavailable)
         if not response.success:
-            return PlanResult(planner, [], float(response.planning_time), response.message)
+            return PlanResult(planner, [], response.message,
+                              planning_time=float(response.planning_time))
         grasps: List[GraspCandidate] = []
         refused = 0
         for message in response.grasps:
@@ -271,7 +270,7 @@ class ExecutiveNode(Node):
                 grasp.planner = planner
             grasps.append(grasp)
         note = response.message + (f' ({refused} malformed grasps ignored)' if refused else '')
-        return PlanResult(planner, grasps, float(response.planning_time), note)
+        return PlanResult(planner, grasps, note, planning_time=float(response.planning_time))
 
     def _grasp_request(self, pose: np.ndarray, opening: float, distance: float,
                        check_only: bool) -> ExecuteGrasp.Request:

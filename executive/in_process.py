@@ -10,6 +10,7 @@ and for debugging the loop on realistic scenes. Nothing here imports rclpy.
 from __future__ import annotations
 
 import argparse
+import logging
 import time
 from pathlib import Path
 from typing import Callable, Dict, Optional
@@ -18,74 +19,20 @@ import numpy as np
 
 from bin_picking.executive.feasibility import feasibility_from_settings
 from bin_picking.executive.loop import EmptyBasketLoop, ExecutionResult, Perception
-from bin_picking.executive.loop import PlanResult, RunRequest, RunResult
+from bin_picking.executive.loop import RunRequest, RunResult
 from bin_picking.executive.records import AttemptLog, format_summary_text, write_summary
 from bin_picking.executive.settings import ExecutiveSettings, load_executive_settings
 from bin_picking.grasp import GraspCandidate, PlanningError
-from bin_picking.hand_geometry import OrientedBox
+from bin_picking.planning import GraspPlanner, make_planner, object_request, PlanResult
+from bin_picking.planning import PlannerNotAvailable
 
-
-def _locomo_planner(hand) -> Callable:
-    from bin_picking.locomo_grasping.planner import default_settings, GraspRequest
-    from bin_picking.locomo_grasping.planner import LocomoPlanner
-    planner = LocomoPlanner(default_settings(), hand)
-
-    def plan(points: np.ndarray, region: Optional[OrientedBox], basket, max_grasps: int):
-        request = GraspRequest(search_region=region, basket=basket,
-                               max_grasps=max_grasps or None)
-        result = planner.plan(points, request)
-        return result.grasps, float(result.stage_times.get('total', 0.0))
-    return plan
-
-
-def _haf_planner(hand) -> Callable:
-    from bin_picking.haf_grasping import planner as haf
-    core = haf.HafPlanner(haf.load_haf_settings(), hand=hand)   # needs the trained model
-
-    def plan(points: np.ndarray, region: Optional[OrientedBox], basket, max_grasps: int):
-        request = haf.PlanRequest(points=points, approach_vector=(0.0, 0.0, -1.0),
-                                  max_grasps=max_grasps, basket=basket)
-        if region is not None:
-            pose = np.eye(4)
-            pose[:3, :3] = np.asarray(region.rotation)
-            pose[:3, 3] = region.centre
-            request.region_pose = pose
-            request.region_size = tuple(2.0 * np.asarray(region.half_extents))
-        result = core.plan(request)
-        return result.grasps, float(sum(result.timings.values()))
-    return plan
-
-
-def _baseline_planner(hand) -> Callable:
-    from bin_picking.baseline_grasping import plan_baseline_grasps
-
-    def plan(points: np.ndarray, region: Optional[OrientedBox], basket, max_grasps: int):
-        started = time.perf_counter()
-        support = float(basket.pose[2, 3]) if basket is not None else float(
-            np.min(points[:, 2]))
-        grasps = plan_baseline_grasps(points, hand, support)
-        return grasps, time.perf_counter() - started
-    return plan
-
-
-PLANNER_FACTORIES = {'locomo': _locomo_planner, 'haf': _haf_planner,
-                     'baseline': _baseline_planner}
-
-
-def basket_region(basket) -> Optional[OrientedBox]:
-    """The search region the executive asks for: the inner volume up to twice the walls."""
-    if basket is None:
-        return None
-    centre = basket.pose[:3, 3] + basket.pose[:3, 2] * basket.wall_height
-    return OrientedBox('search_region', tuple(centre),
-                       (basket.inner_length / 2, basket.inner_width / 2, basket.wall_height),
-                       tuple(map(tuple, basket.pose[:3, :3])))
+LOGGER = logging.getLogger(__name__)
 
 
 class InProcessStages:
     """perceive / plan / execute / reachable / identify / truth on a SimCell."""
 
-    def __init__(self, cell, settings: ExecutiveSettings, planners: Dict[str, Callable]):
+    def __init__(self, cell, settings: ExecutiveSettings, planners: Dict[str, GraspPlanner]):
         from bin_picking.basket_detector.detection import load_detector_settings
         self.cell = cell
         self.settings = settings
@@ -102,16 +49,13 @@ class InProcessStages:
                           duration=time.perf_counter() - started, message=detection.message)
 
     def plan(self, planner: str, perception: Perception) -> PlanResult:
-        started = time.perf_counter()
+        request = object_request(perception.object_points, self.cell.hand, perception.basket,
+                                 perception.support_height,
+                                 max_grasps=self.settings.max_grasps)
         try:
-            grasps, core_time = self.planners[planner](
-                perception.object_points, basket_region(perception.basket), perception.basket,
-                self.settings.max_grasps)
+            return self.planners[planner].plan(request)
         except PlanningError as error:
-            return PlanResult(planner, [], time.perf_counter() - started, str(error))
-        for grasp in grasps:
-            grasp.planner = grasp.planner or planner
-        return PlanResult(planner, list(grasps), core_time or time.perf_counter() - started)
+            return PlanResult(planner, [], str(error))
 
     def reachable(self, pose: np.ndarray, opening: float, distance: float):
         outcome = self.cell.execute_grasp(pose, opening, distance, check_only=True)
@@ -157,11 +101,12 @@ def run_in_process(cell, request: RunRequest, log_directory: Path,
     names = ['haf', 'locomo'] if request.planner == 'both' else [request.planner]
     if request.allow_fallback:
         names = ['haf', 'locomo']
-    planners = {}
+    planners: Dict[str, GraspPlanner] = {}
     for name in names:
         try:
-            planners[name] = PLANNER_FACTORIES[substitutes.get(name, name)](cell.hand)
-        except Exception as error:  # a planner core that cannot start is unavailable
+            planners[name] = make_planner(substitutes.get(name, name), cell.hand)
+        except PlannerNotAvailable as error:  # a core that cannot start is unavailable
+            LOGGER.warning('planner %s is not available in process: %s', name, error)
             if name == request.planner or request.planner == 'both' and \
                     not request.allow_fallback:
                 raise RuntimeError(f'planner {name} is not available: {error}') from error

@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -29,6 +29,7 @@ from bin_picking.executive.records import summarise_attempts
 from bin_picking.executive.scene_analysis import basket_is_empty, count_objects
 from bin_picking.executive.settings import ExecutiveSettings, PLANNERS
 from bin_picking.grasp import GraspCandidate
+from bin_picking.planning import merge_ranked, PlanResult
 
 STOP_REASONS = ('emptied', 'no_grasps', 'max_attempts', 'max_consecutive_failures',
                 'time_limit', 'canceled', 'error')
@@ -63,16 +64,6 @@ class Perception:
     message: str = ''
     source: Any = None                     # transport data (e.g. the ROS replies), opaque
     stage_times: Dict[str, float] = field(default_factory=dict)   # s, e.g. capture, detect
-
-
-@dataclass
-class PlanResult:
-    """Grasps of one planner (best first) and how long it took."""
-
-    planner: str
-    grasps: List[GraspCandidate]
-    planning_time: float = 0.0
-    message: str = ''
 
 
 @dataclass
@@ -125,37 +116,6 @@ class RunResult:
     stop_reason: str
     message: str
     log_file: str
-
-
-def merge_ranked(results: Sequence[PlanResult],
-                 failures_by_planner: Optional[Dict[str, int]] = None) -> List[GraspCandidate]:
-    """All planners' grasps in one list, re-ranked on a common scale.
-
-    Scores of different planners are not comparable (HAF's are weighted vote counts,
-    LoCoMo's products of probabilities), so each grasp gets a merged score in [0, 1]: half
-    its score divided by its planner's best score (when that is positive), half its rank
-    within its planner (1 for the best, towards 0 for the last). Sorted by merged score;
-    ties go to the planner with fewer failed executions in this run
-    (``failures_by_planner``), then keep the planners' order. The merged score is stored in
-    ``details['merged_score']``.
-    """
-    failures_by_planner = failures_by_planner or {}
-    scored: List[Tuple[float, int, int, GraspCandidate]] = []
-    for planner_index, result in enumerate(results):
-        grasps = list(result.grasps)
-        if not grasps:
-            continue
-        scores = np.array([g.score for g in grasps], dtype=float)
-        best = float(np.max(scores))
-        count = len(grasps)
-        for rank, grasp in enumerate(grasps):
-            relative = grasp.score / best if best > 0 and np.isfinite(grasp.score) else 0.0
-            merged = 0.5 * float(np.clip(relative, 0.0, 1.0)) + 0.5 * (1.0 - rank / count)
-            grasp.details = dict(grasp.details, merged_score=merged)
-            scored.append((merged, failures_by_planner.get(result.planner, 0), rank,
-                           planner_index, grasp))
-    scored.sort(key=lambda item: (-item[0], item[1], item[2], item[3]))
-    return [item[4] for item in scored]
 
 
 class EmptyBasketLoop:

@@ -33,9 +33,10 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from bin_picking.haf_grasping.features import extract_windows
-from bin_picking.haf_grasping.planner import HafGeometry, HafSettings, RollGrid
-from bin_picking.haf_grasping.planner import basket_wall_points, grid_frame_rotation
-from bin_picking.haf_grasping.planner import make_region_frame
+from bin_picking.haf_grasping.geometry import G_R_GRASP, HafGeometry, RollGrid
+from bin_picking.haf_grasping.geometry import basket_wall_points, grid_frame_rotation
+from bin_picking.haf_grasping.geometry import make_region_frame
+from bin_picking.haf_grasping.settings import HafSettings
 from bin_picking.transforms import make_transform, quaternion_to_matrix
 
 WALL_ID = -2
@@ -455,7 +456,6 @@ def label_grasps(geometry: HafGeometry, grasps, truth: SceneTruth, support_point
                  rules: LabelRules) -> List[str]:
     """Ground-truth outcome (a REASONS name) of top-down grasps (GraspCandidate list)."""
     from bin_picking.haf_grasping.height_grid import HeightGrid
-    from bin_picking.haf_grasping.planner import G_R_GRASP
     outcomes = []
     for grasp in grasps:
         if abs(grasp.tilt) > 1e-6:
@@ -478,15 +478,16 @@ def check_planner_on_scenes(planner, seeds: List[int], cell_overrides: dict,
                             ) -> dict:
     """Plan on each scene (tilt 0) and judge the top grasps with the exact geometry:
     fraction of scenes whose best grasp is a ground-truth success, and of the top ``top``."""
-    from bin_picking.haf_grasping.planner import PlanRequest
+    from bin_picking.planning import PlanRequest, UNBOUNDED_HEIGHT, region_from_pose_and_size
     from bin_picking.robot_driver.sim_cell import SimCell, load_cell_settings
     best, top_k, no_grasp, outcomes = [], [], 0, {}
     with SimCell(load_cell_settings(**cell_overrides)) as cell:
         for seed in seeds:
             observed, basket, region_pose, region_size, truth = rebuild_scene(
                 cell, seed, rules, box_fraction=(box_fractions or {}).get(seed, 0.0))
-            request = PlanRequest(points=observed, region_pose=region_pose,
-                                  region_size=region_size, basket=basket, max_tilt=0.0,
+            region = region_from_pose_and_size(
+                region_pose, (region_size[0], region_size[1], region_size[2] or UNBOUNDED_HEIGHT))
+            request = PlanRequest(points=observed, region=region, basket=basket, max_tilt=0.0,
                                   max_grasps=top)
             try:
                 result = planner.plan(request)

@@ -39,7 +39,7 @@ def _worker(job):
     seeds, hand, object_set, rolls, per_class, box_fraction, queue = job
     os.environ.setdefault('OMP_NUM_THREADS', '1')
     from bin_picking.haf_grasping.dataset import LabelRules, generate_scenes
-    from bin_picking.haf_grasping.planner import load_haf_settings
+    from bin_picking.haf_grasping.settings import load_haf_settings
     settings = load_haf_settings(hand_profile=hand)
     overrides = {'hand_profile': hand, 'object_set': object_set}
 

@@ -55,7 +55,9 @@ def _median_timings(runs: List[Dict[str, float]]) -> Dict[str, float]:
 
 def run(args: argparse.Namespace) -> dict:
     """Time the planner; print a table; return the JSON-ready result."""
-    from bin_picking.haf_grasping.planner import HafPlanner, PlanRequest, load_haf_settings
+    from bin_picking.haf_grasping.planner import HafPlanner
+    from bin_picking.haf_grasping.settings import load_haf_settings
+    from bin_picking.planning import PlanRequest, UNBOUNDED_HEIGHT, region_from_pose_and_size
     from bin_picking.haf_grasping.svm import HafModel, default_model_path, sklearn_classifier
     from bin_picking.transforms import rot_z
     scene = benchmark_scene(args.seed, args.haf_objects)
@@ -90,25 +92,25 @@ def run(args: argparse.Namespace) -> dict:
                                      grid_resolution=args.haf_resolution, time_budget=600.0,
                                      **overrides)
         planner = HafPlanner(settings, model=model)
-        request = PlanRequest(points=scene['points'], region_pose=region_pose,
-                              region_size=(args.haf_region[0], args.haf_region[1], 0.0),
-                              basket=scene['basket'])
+        region = region_from_pose_and_size(
+            region_pose, (args.haf_region[0], args.haf_region[1], UNBOUNDED_HEIGHT))
+        request = PlanRequest(points=scene['points'], region=region, basket=scene['basket'])
         planner.plan(request)  # warm-up (BLAS threads, caches)
         runs, result = [], None
         for _ in range(max(1, args.repeats)):
             result = planner.plan(request)
-            runs.append(result.timings)
+            runs.append(dict(result.stage_times, total=result.planning_time))
         timings = _median_timings(runs)
-        entry = {'tilts_deg': tilts, 'grids': len(result.grids),
+        entry = {'tilts_deg': tilts, 'grids': len(result.extras['grids']),
                  'blas_threads': settings.blas_threads, 'svm_precision': settings.svm_precision,
-                 'classified_vertices': result.evaluated_vertices,
-                 'positive_vertices': result.positive_vertices,
+                 'classified_vertices': result.extras['evaluated_vertices'],
+                 'positive_vertices': result.extras['positive_vertices'],
                  'grasps': len(result.grasps), 'stage_seconds': timings,
                  'best_score': result.grasps[0].score if result.grasps else None}
         if not args.haf_skip_sklearn:
             inputs = np.concatenate([
                 planner.evaluator.evaluate(_integral(g), g.vertex_i, g.vertex_j)
-                for g in result.grids])
+                for g in result.extras['grids']])
             classifier = sklearn_classifier(model)
             started = time.perf_counter()
             reference = classifier.decision_function(inputs.astype(np.float64))

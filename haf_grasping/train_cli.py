@@ -85,7 +85,8 @@ def run(args: argparse.Namespace) -> int:
     box_fractions = {int(seed): float(meta.get('box_fraction', 0.0))
                      for part, meta in zip(parts, metadata_list) for seed in np.unique(part[2])}
     dataset_metadata = metadata_list[0]
-    from bin_picking.haf_grasping.planner import HafGeometry, load_haf_settings
+    from bin_picking.haf_grasping.geometry import HafGeometry
+    from bin_picking.haf_grasping.settings import load_haf_settings
     geometry = HafGeometry(load_haf_settings(hand_profile=dataset_metadata.get('hand',
                                                                                'sensorhand')))
     opening = geometry.opening_for(0.0)

@@ -31,7 +31,7 @@ from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from bin_picking.benchmarks.planners import PLANNER_NAMES, PlannerNotAvailable
+from bin_picking.planning import PLANNER_NAMES, PlannerNotAvailable
 
 PROTOCOLS = ('empty-basket', 'single-object', 'pile')
 
@@ -209,9 +209,9 @@ def validate_overrides(overrides: Sequence[Tuple[str, str, object]]) -> None:
         elif section == 'detector':
             from bin_picking.basket_detector.detection import load_detector_settings as load
         elif section == 'haf':
-            from bin_picking.haf_grasping.planner import load_haf_settings as load
+            from bin_picking.haf_grasping.settings import load_haf_settings as load
         else:
-            from bin_picking.locomo_grasping.planner import default_settings as load
+            from bin_picking.locomo_grasping.settings import default_settings as load
         load(**values)
 
 
@@ -235,12 +235,13 @@ _PLANNER_CACHE: Dict[Tuple, object] = {}
 
 
 def _planner_for(spec: SceneSpec, hand):
-    from bin_picking.benchmarks.planners import make_planner
-    planner_overrides = _section(spec, spec.planner)
-    key = (spec.planner, hand, spec.planner_time_budget, tuple(sorted(planner_overrides.items())))
+    from bin_picking.planning import make_planner
+    overrides = {name: _section(spec, name) for name in ('haf', 'locomo')}
+    key = (spec.planner, hand, spec.planner_time_budget,
+           tuple((name, tuple(sorted(values.items()))) for name, values in overrides.items()))
     if key not in _PLANNER_CACHE:
         _PLANNER_CACHE[key] = make_planner(spec.planner, hand, spec.planner_time_budget,
-                                           planner_overrides)
+                                           overrides)
     return _PLANNER_CACHE[key]
 
 
@@ -598,7 +599,8 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     }[command_name]
     parser.add_argument('--planner', nargs='+', default=['all'],
                         choices=list(PLANNER_NAMES) + ['all'],
-                        help='planner(s) to compare (default: all three)')
+                        help='planner(s) to compare; both = HAF and LoCoMo merged and re-ranked '
+                             '(default all: ' + ', '.join(PLANNER_NAMES) + ')')
     runs_help = {'single-object': 'poses per object',
                  'pile': 'rounds'}.get(command_name, 'runs')
     parser.add_argument('--runs', type=int, default=defaults['runs'],

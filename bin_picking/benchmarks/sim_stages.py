@@ -15,16 +15,16 @@ from typing import Dict, List
 
 import numpy as np
 
-from bin_picking.benchmarks.planners import ObjectCloud, PlannerAdapter
 from bin_picking.basket_model import BasketModel
 from bin_picking.executive.feasibility import CollisionScene, feasibility_from_settings
 from bin_picking.executive.feasibility import PerceptionFeasibility
 from bin_picking.executive.in_process import InProcessStages
 from bin_picking.executive.loop import EmptyBasketLoop, Perception
-from bin_picking.executive.loop import PerceptionFailure, PlanResult, RunRequest, RunResult
+from bin_picking.executive.loop import PerceptionFailure, RunRequest, RunResult
 from bin_picking.executive.records import AttemptLog
 from bin_picking.executive.settings import ExecutiveSettings
 from bin_picking.grasp import PlanningError
+from bin_picking.planning import CombinedPlanner, GraspPlanner, object_request, PlanResult
 from bin_picking.transforms import make_transform
 
 
@@ -39,9 +39,10 @@ class SimStages(InProcessStages):
     number of grasps, message), including the calls after which the loop stopped.
     """
 
-    def __init__(self, cell, detector_settings, planner: PlannerAdapter,
+    def __init__(self, cell, detector_settings, planner: GraspPlanner,
                  settings: ExecutiveSettings) -> None:
-        super().__init__(cell, settings, {planner.name: planner.plan})
+        members = planner.members if isinstance(planner, CombinedPlanner) else [planner]
+        super().__init__(cell, settings, {member.name: member for member in members})
         self.detector_settings = detector_settings
         self.planner = planner
         self.plan_calls: List[Dict] = []
@@ -67,19 +68,19 @@ class SimStages(InProcessStages):
     def plan(self, planner: str, perception: Perception) -> PlanResult:
         """The planner's grasps on the perception's object cloud; a PlanningError becomes an
         empty result with its message (the loop then stops with ``no_grasps``)."""
-        cloud = ObjectCloud(perception.object_points, perception.basket,
-                            perception.support_height, perception.source)
+        request = object_request(perception.object_points, self.cell.hand, perception.basket,
+                                 perception.support_height, perception.source)
         started = time.perf_counter()
         try:
-            output = self.planner.plan(cloud)
-            grasps, message = output.grasps, output.message
+            result = self.planners[planner].plan(request)
         except PlanningError as error:
-            grasps, message = [], str(error)
+            result = PlanResult(planner, [], str(error))
         elapsed = time.perf_counter() - started
-        self.plan_calls.append(dict(planner=self.planner.name, seconds=elapsed,
-                                    grasps=len(grasps), message=message,
+        self.plan_calls.append(dict(planner=planner, seconds=elapsed,
+                                    grasps=len(result.grasps), message=result.message,
                                     points=int(len(perception.object_points))))
-        return PlanResult(self.planner.name, grasps, elapsed, message)
+        result.planning_time = elapsed
+        return result
 
     # --- one run ----------------------------------------------------------------------------
     def run(self, request: RunRequest, log: AttemptLog, table_obstacle: bool = False

@@ -1,0 +1,281 @@
+"""The model-free geometry of the HAF planner: grid frames, height grids per roll/tilt,
+grasp heights and the check of a grasp pose against the observed points (one hand).
+
+Frames: the cloud frame (z up, m); the base frame B of a request (z_B = -approach, x_B the
+search region's x axis); the grid frame G of one hand orientation (z_G = -approach of that
+roll/tilt, y_G = closing axis). Grasp poses follow the package convention (+z approach,
++y closing). Pure numpy, no ROS.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Dict, Optional, Tuple
+
+import numpy as np
+
+from bin_picking.basket_model import BasketModel
+from bin_picking.grasp import PlanningError
+from bin_picking.hand_geometry import HandGeometry, hand_profile
+from bin_picking.haf_grasping.features import HALF_WINDOW, WINDOW
+from bin_picking.haf_grasping.height_grid import HeightGrid, make_height_grid
+from bin_picking.haf_grasping.settings import HafSettings
+from bin_picking.transforms import frame_from_axes, rot_y, rot_z
+
+# grid frame G -> grasp frame: x_grasp = -x_G, y_grasp = y_G, z_grasp = -z_G (approach down)
+G_R_GRASP = np.diag([-1.0, 1.0, -1.0])
+
+
+@dataclass
+class RollGrid:
+    """Everything computed for one (tilt, roll): grid, classification and weights."""
+
+    tilt: float
+    roll: float
+    world_r_g: np.ndarray          # 3x3
+    pivot: np.ndarray              # (3,) cloud-frame origin of G
+    grid: HeightGrid
+    support_g: np.ndarray          # (nx, ny) z_G of the support per cell
+    vertex_i: np.ndarray           # evaluated vertices
+    vertex_j: np.ndarray
+    decision: np.ndarray           # SVM decision per evaluated vertex
+    weight: np.ndarray             # eq. 6 value per evaluated vertex (0 if not a grasp)
+
+
+def make_region_frame(region_pose: np.ndarray, approach: np.ndarray) -> np.ndarray:
+    """3x3 base rotation B: z_B = -approach, x_B = the region's x axis made orthogonal."""
+    up = -np.asarray(approach, dtype=float)
+    up /= np.linalg.norm(up)
+    x_axis = np.asarray(region_pose[:3, 0], dtype=float)
+    if abs(float(x_axis @ up)) > 0.95:
+        x_axis = np.asarray(region_pose[:3, 1], dtype=float)
+    # frame_from_axes(z, y): put up as z and the region's x rotated into y, then re-order
+    rotation = frame_from_axes(up, np.cross(up, x_axis))
+    return rotation
+
+
+def grid_frame_rotation(base_rotation: np.ndarray, roll: float, tilt: float) -> np.ndarray:
+    """world_R_G for a hand ``roll`` about the base approach and ``tilt`` about the closing
+    axis (rad)."""
+    return base_rotation @ rot_z(roll) @ rot_y(tilt)
+
+
+def basket_wall_points(basket: BasketModel, spacing: float) -> np.ndarray:
+    """(N, 3) points on the surfaces of the basket's four walls (obstacles), world frame."""
+    points = []
+    for box in basket.boxes():
+        if box.name == 'floor':
+            continue
+        half = np.asarray(box.half_extents)
+        counts = np.maximum(2, np.ceil(2 * half / spacing).astype(int) + 1)
+        axes = [np.linspace(-h, h, n) for h, n in zip(half, counts)]
+        for axis in range(3):
+            others = [a for a in range(3) if a != axis]
+            u, v = np.meshgrid(axes[others[0]], axes[others[1]], indexing='ij')
+            for sign in (-1.0, 1.0):
+                local = np.zeros((u.size, 3))
+                local[:, others[0]], local[:, others[1]] = u.ravel(), v.ravel()
+                local[:, axis] = sign * half[axis]
+                points.append(local @ np.asarray(box.rotation).T + np.asarray(box.centre))
+    return np.concatenate(points)
+
+
+class HafGeometry:
+    """The model-free part of the planner: grids, grasp heights, point checks (one hand)."""
+
+    def __init__(self, settings: HafSettings, hand: Optional[HandGeometry] = None):
+        self.settings = settings
+        self.hand = hand if hand is not None else hand_profile(settings.hand_profile)
+
+    # -- geometry helpers -----------------------------------------------------------------------
+    def opening_for(self, requested: float) -> float:
+        """The opening (m) to plan with: the request's, else the settings', else the stroke."""
+        opening = requested if requested > 0 else (self.settings.hand_opening
+                                                   or self.hand.max_opening)
+        if not np.isfinite(opening):
+            raise PlanningError(f'gripper opening is not finite: {opening}')
+        if opening > self.hand.max_opening + 1e-9:
+            raise PlanningError(
+                f'gripper opening {opening * 1000:.1f} mm is wider than the {self.hand.name} '
+                f'hand can open ({self.hand.max_opening * 1000:.1f} mm)')
+        if opening <= self.hand.min_opening:
+            raise PlanningError(f'gripper opening {opening * 1000:.1f} mm is not above the '
+                                f'hand\'s minimum {self.hand.min_opening * 1000:.1f} mm')
+        return float(opening)
+
+    def cell_size_for(self, opening: float) -> float:
+        """Grid cell (m) for a hand opening: the window spans 1.4 openings."""
+        return self.settings.grid_resolution * opening / self.settings.reference_opening
+
+    def build_grid(self, points: np.ndarray, pivot: np.ndarray, world_r_g: np.ndarray,
+                   region_size: np.ndarray, cell: float, support_point: np.ndarray,
+                   support_normal: np.ndarray, base_rotation: np.ndarray):
+        """Height grid of ``points`` in the grid frame G (origin ``pivot``, rotation
+        ``world_r_g``) covering the search region plus one window, and the candidate
+        vertices (inside the region, window inside the grid). None if the support is seen
+        edge-on. Returns (grid, support_g, vertex_i, vertex_j)."""
+        normal_g = world_r_g.T @ support_normal
+        if normal_g[2] < 0.2:
+            return None
+        half = np.asarray(region_size[:2], dtype=float) / 2.0
+        corners_b = np.array([[sx * half[0], sy * half[1], 0.0] for sx in (-1, 1)
+                              for sy in (-1, 1)])
+        corners_g = corners_b @ (base_rotation.T @ world_r_g)
+        pad = (HALF_WINDOW + 2) * cell
+        low = np.floor((corners_g[:, :2].min(axis=0) - pad) / cell) * cell
+        high = np.ceil((corners_g[:, :2].max(axis=0) + pad) / cell) * cell
+        shape = tuple(int(v) for v in np.round((high - low) / cell))
+        if shape[0] * shape[1] > self.settings.max_grid_cells:
+            raise PlanningError(
+                f'height grid of {shape[0]} x {shape[1]} cells exceeds max_grid_cells = '
+                f'{self.settings.max_grid_cells}: use a smaller region or coarser resolution')
+        points_g = (points - pivot) @ world_r_g
+        # support height per cell centre in G
+        support_g_point = world_r_g.T @ (support_point - pivot)
+        xs = low[0] + (np.arange(shape[0]) + 0.5) * cell
+        ys = low[1] + (np.arange(shape[1]) + 0.5) * cell
+        support_g = (support_g_point[2] + (normal_g[0] * (support_g_point[0] - xs[:, None])
+                                           + normal_g[1] * (support_g_point[1]
+                                                            - ys[None, :])) / normal_g[2])
+        grid = make_height_grid(points_g, (low[0], low[1]), cell, shape,
+                                support_g.astype(np.float32), self.settings.fill_radius)
+        # vertices inside the search region (base-frame test) with a full window
+        vi, vj = np.meshgrid(np.arange(HALF_WINDOW, shape[0] - HALF_WINDOW + 1),
+                             np.arange(HALF_WINDOW, shape[1] - HALF_WINDOW + 1), indexing='ij')
+        vi, vj = vi.ravel(), vj.ravel()
+        vertex_g = np.column_stack([low[0] + vi * cell, low[1] + vj * cell,
+                                    np.zeros(len(vi))])
+        vertex_b = vertex_g @ (world_r_g.T @ base_rotation)
+        inside = (np.abs(vertex_b[:, 0]) <= half[0]) & (np.abs(vertex_b[:, 1]) <= half[1])
+        return grid, support_g, vi[inside], vj[inside]
+
+    # -- from vertices to grasps --------------------------------------------------------------
+    def _footprint(self, grid: RollGrid, vi: int, vj: int, x_low: float, x_high: float,
+                   y_low: float, y_high: float) -> Tuple[slice, slice]:
+        """Cell slices covering [x_low, x_high] x [y_low, y_high] (m, relative to a vertex)."""
+        cell = grid.grid.cell_size
+        nx, ny = grid.grid.shape
+        i0 = max(0, vi + int(math.floor(x_low / cell + 1e-9)))
+        i1 = min(nx, vi + int(math.ceil(x_high / cell - 1e-9)))
+        j0 = max(0, vj + int(math.floor(y_low / cell + 1e-9)))
+        j1 = min(ny, vj + int(math.ceil(y_high / cell - 1e-9)))
+        return slice(i0, max(i1, i0 + 1)), slice(j0, max(j1, j0 + 1))
+
+    def window_footprints(self, opening: float, cell: float) -> Dict[str, Tuple[slice, slice]]:
+        """Cell slices, in HAF window coordinates (centre vertex at (7, 7)), of the column
+        between the fingers, the two finger footprints and the palm footprint."""
+        hand = self.hand
+        fw, half_open, thick = hand.finger_width / 2, opening / 2, hand.finger_thickness
+
+        def span(low: float, high: float) -> slice:
+            start = max(0, HALF_WINDOW + int(math.floor(low / cell + 1e-9)))
+            stop = min(WINDOW, HALF_WINDOW + int(math.ceil(high / cell - 1e-9)))
+            return slice(start, max(stop, start + 1))
+        across = span(-fw, fw)
+        return {'centre': (across, span(-half_open, half_open)),
+                'finger_pos': (across, span(half_open, half_open + thick)),
+                'finger_neg': (across, span(-half_open - thick, -half_open)),
+                'palm': (span(-hand.palm_width / 2, hand.palm_width / 2),
+                         span(-hand.palm_depth / 2, hand.palm_depth / 2))}
+
+    def feasible_windows(self, windows: np.ndarray, opening: float, cell: float) -> np.ndarray:
+        """Mask of height windows (n, 14, 14; m above a flat support) where the hand can go
+        down: something between the fingers, and the fingertips reach ``min_pad_overlap``
+        below its top while clearing both finger footprints and keeping the palm above
+        everything (the rule of :meth:`grasp_height`, read from the window alone)."""
+        settings, hand = self.settings, self.hand
+        regions = self.window_footprints(opening, cell)
+
+        def top(name: str) -> np.ndarray:
+            rows, cols = regions[name]
+            return windows[:, rows, cols].max(axis=(1, 2))
+        centre = top('centre')
+        fingers = np.maximum(top('finger_pos'), top('finger_neg'))
+        fingertip = np.maximum.reduce([
+            centre - settings.grasp_depth - hand.pad_length / 2,
+            fingers + settings.clearance, np.full(len(windows), settings.clearance),
+            top('palm') + settings.clearance - hand.finger_length])
+        return (centre >= settings.min_object_height) & \
+            (fingertip <= centre - settings.min_pad_overlap)
+
+    def grasp_height(self, grid: RollGrid, vi: int, vj: int,
+                     opening: float) -> Optional[Tuple[float, float]]:
+        """z_G of the TCP for a grasp at vertex (vi, vj), and the object top; None when the
+        fingers cannot reach ``min_pad_overlap`` below the top without touching anything."""
+        hand, settings = self.hand, self.settings
+        top_abs = grid.grid.heights + grid.support_g
+        fw, half_open, thick = hand.finger_width / 2, opening / 2, hand.finger_thickness
+        centre = self._footprint(grid, vi, vj, -fw, fw, -half_open, half_open)
+        top = float(top_abs[centre].max())
+        support_centre = float(grid.support_g[centre].max())
+        if top - support_centre < settings.min_object_height:
+            return None
+        fingers = [self._footprint(grid, vi, vj, -fw, fw, half_open, half_open + thick),
+                   self._footprint(grid, vi, vj, -fw, fw, -half_open - thick, -half_open)]
+        finger_top = max(float(top_abs[f].max()) for f in fingers)
+        finger_support = max(float(grid.support_g[f].max()) for f in fingers)
+        pad_half = hand.pad_length / 2
+        fingertip = top - settings.grasp_depth - pad_half
+        fingertip = max(fingertip, finger_top + settings.clearance,
+                        finger_support + settings.clearance)
+        palm = self._footprint(grid, vi, vj, -hand.palm_width / 2, hand.palm_width / 2,
+                               -hand.palm_depth / 2, hand.palm_depth / 2)
+        palm_top = float(top_abs[palm].max())
+        palm_above_tip = hand.finger_length  # the palm face is finger_length above the tip
+        fingertip = max(fingertip, palm_top + settings.clearance - palm_above_tip)
+        if fingertip > top - settings.min_pad_overlap:
+            return None
+        return fingertip + pad_half, top
+
+    def _pose_of(self, grid: RollGrid, vi: int, vj: int, tcp_z: float) -> np.ndarray:
+        xy = grid.grid.vertex_xy(np.array([vi]), np.array([vj]))[0]
+        pose = np.eye(4)
+        pose[:3, :3] = grid.world_r_g @ G_R_GRASP
+        pose[:3, 3] = grid.pivot + grid.world_r_g @ np.array([xy[0], xy[1], tcp_z])
+        return pose
+
+    def footprint_half_extents(self, opening: float) -> Tuple[float, float]:
+        """Half extents (m) along the grasp x and y of everything the hand covers."""
+        hand = self.hand
+        return (max(hand.palm_width, hand.finger_width) / 2,
+                max(hand.palm_depth / 2, opening / 2 + hand.finger_thickness))
+
+    def check_and_close(self, pose: np.ndarray, points: np.ndarray, opening: float,
+                        obstacle_only: Optional[np.ndarray] = None) -> Optional[float]:
+        """Closed width (m) of a grasp ``pose`` against the observed ``points``, or None.
+
+        None when a point lies inside the open finger boxes (swept from above: the boxes
+        extend up to the palm) or the palm box, when nothing lies between the pads, or when
+        an ``obstacle_only`` point (the basket's walls) lies between the fingers.
+        """
+        hand = self.hand
+        local = (points - pose[:3, 3]) @ pose[:3, :3]
+        half_x, half_y = self.footprint_half_extents(opening)
+        near = (np.abs(local[:, 0]) <= half_x) & (np.abs(local[:, 1]) <= half_y) & \
+            (local[:, 2] >= -0.5)
+        local = local[near]
+        fixed = (np.zeros(len(local), dtype=bool) if obstacle_only is None
+                 else np.asarray(obstacle_only, dtype=bool)[near])
+        fw = hand.finger_width / 2
+        z_tip, z_palm = hand.fingertip_z, hand.palm_face_z
+        across = np.abs(local[:, 0]) <= fw
+        # the descent sweeps the fingers through everything above their final position
+        column = across & (local[:, 2] <= z_tip)
+        half_open = opening / 2
+        in_fingers = column & (np.abs(local[:, 1]) > half_open) & \
+            (np.abs(local[:, 1]) <= half_open + hand.finger_thickness)
+        if in_fingers.any():
+            return None
+        palm = hand.palm_box()
+        if palm.contains(local).any():
+            return None
+        between = across & (np.abs(local[:, 1]) <= half_open) & (local[:, 2] <= z_tip) & \
+            (local[:, 2] >= z_palm)
+        pads = between & (np.abs(local[:, 2]) <= hand.pad_length / 2)
+        if (between & fixed).any():
+            return None  # the basket wall between the fingers: that would grasp the basket
+        if not pads.any():
+            return None
+        width = 2.0 * float(np.abs(local[between, 1]).max()) + self.settings.closing_margin
+        width = min(max(width, hand.min_opening), opening)
+        return width

@@ -1,0 +1,75 @@
+"""Settings of the HAF planner (defaults in config/haf_grasp_planner.yaml). No ROS."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import List
+
+from bin_picking.settings import load_settings, setting
+
+NODE_NAME = 'haf_grasp_planner'
+
+
+@dataclass(frozen=True)
+class HafSettings:
+    """Tunables of the HAF planner; defaults in config/haf_grasp_planner.yaml."""
+
+    hand_profile: str = setting('hand of bin_picking.hand_geometry', choices=('sensorhand',
+                                                                              'pg70'))
+    hand_opening: float = setting('m, opening before closing; 0 = the hand\'s stroke', 0.0, 0.5)
+    model_path: str = setting('HAF model .npz; empty = the model shipped in the package')
+    grid_resolution: float = setting('m, height grid cell for a hand of reference_opening '
+                                     '(scaled with the opening)', 0.002, 0.05)
+    reference_opening: float = setting('m, hand opening the 14-cell window was designed for '
+                                       '(window = 1.4 openings)', 0.02, 0.5)
+    fill_radius: int = setting('cells: unknown cells enclosed by data within this distance '
+                               'take the lower bounding height, others the support', 0, 10)
+    roll_count: int = setting('number of hand rolls searched', 1, 72)
+    roll_range_deg: float = setting('deg, rolls spread evenly over [0, range)', 1.0, 360.0)
+    tilts_deg: List[float] = setting('deg, tilts of the approach about the closing axis '
+                                     '(0 = along the request\'s approach vector)', -80.0, 80.0)
+    max_tilt_deg: float = setting('deg, tilts beyond this are skipped (request may lower it)',
+                                  0.0, 80.0)
+    default_region_size: List[float] = setting('m, x y z of the search region when the '
+                                               'request gives 0 (0 = the cloud\'s extent)',
+                                               0.0, 5.0)
+    max_region_extent: float = setting('m, largest allowed search region side', 0.05, 5.0)
+    support_z: float = setting('m, height of the table/floor in the cloud frame (used without '
+                               'a basket)', -10.0, 10.0)
+    support_from_lowest_point: bool = setting('true: the support is the lowest point of the '
+                                              'search region (clouds that include the floor)')
+    min_points: int = setting('fewest cloud points in the search region', 1, 100000)
+    min_object_height: float = setting('m, a grasp centre needs this much above the support',
+                                       0.0, 0.2)
+    prefilter_feasible: bool = setting('classify only vertices where the hand can go down '
+                                       '(HafGeometry.feasible_windows)')
+    svm_threshold: float = setting('SVM decision value above which a vertex is a grasp',
+                                   -10.0, 10.0)
+    svm_precision: str = setting('BLAS precision of the SVM decision function',
+                                 choices=('float32', 'float64'))
+    blas_threads: int = setting('BLAS threads while planning (0 = the library default); '
+                                '1 is fastest on a busy machine', 0, 64)
+    grasp_depth: float = setting('m, TCP below the top of what lies between the fingers',
+                                 0.0, 0.2)
+    clearance: float = setting('m, fingertip/palm clearance above obstacles', 0.0, 0.05)
+    min_pad_overlap: float = setting('m, the pads must reach this far below the object top',
+                                     0.0, 0.1)
+    closing_margin: float = setting('m, added to the measured object width when closing',
+                                    0.0, 0.02)
+    tilt_penalty: float = setting('score subtracted per rad of tilt', 0.0, 10.0)
+    width_bonus: float = setting('score added x (1 - closed width / opening): prefer grasps '
+                                 'closing across the narrow side', 0.0, 10.0)
+    nms_distance: float = setting('m, grasps closer than this to a better one are dropped',
+                                  0.0, 0.2)
+    nms_angle_deg: float = setting('deg, ... if their orientations differ by less', 0.0, 180.0)
+    max_grasps: int = setting('grasps returned at most', 1, 1000)
+    max_refined: int = setting('candidates turned into poses at most (best first)', 1, 100000)
+    time_budget: float = setting('s, stop starting new roll/tilt grids after this', 0.05, 600.0)
+    max_grid_cells: int = setting('largest height grid (cells) per roll', 100, 10000000)
+    basket_point_spacing: float = setting('m, spacing of obstacle points on basket walls',
+                                          0.002, 0.05)
+    marker_grasps: int = setting('top grasps drawn as arrows on the node\'s ~/markers', 0, 100)
+
+
+def load_haf_settings(**overrides) -> HafSettings:
+    """HafSettings from config/haf_grasp_planner.yaml with ``overrides`` applied."""
+    return load_settings(HafSettings, NODE_NAME, overrides)

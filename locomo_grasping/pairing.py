@@ -1,0 +1,245 @@
+"""LoCoMo stages 3 and 4: contact points, the parallel-jaw kinematic pairing of contacts
+(a k-d tree over contact position and normal, never all N^2 pairs), finger matching with
+the LoCoMo probability C_i and the eq. 6 ranking. A mixin of
+:class:`bin_picking.locomo_grasping.planner.LocomoPlanner` (uses its ``settings``,
+``hand``, ``finger``, ``angles`` and ``depth_offsets``). Cloud frame, m, rad; no ROS.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, Optional, Tuple
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from bin_picking.hand_geometry import OrientedBox
+
+from .contact import expected_points_on_pad, finger_pose_probabilities
+from .contact import locomo_probability
+from .features import tangent_bases
+
+
+def _row_keys(rows: np.ndarray) -> np.ndarray:
+    """One int64 per row of a 2-D integer array, equal exactly when the rows are equal
+    (mixed radix over each column's range; falls back to row ranks when that overflows)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    if rows.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    low = rows.min(axis=0)
+    span = rows.max(axis=0) - low + 1
+    if float(np.prod(span.astype(np.float64))) >= 2.0 ** 62:
+        return np.unique(rows, axis=0, return_inverse=True)[1].ravel().astype(np.int64)
+    strides = np.cumprod(np.r_[1, span[:0:-1]])[::-1]
+    return (rows - low) @ strides
+
+
+@dataclass
+class Hypotheses:
+    """Ranked grasp hypotheses (all arrays of length H)."""
+
+    first: np.ndarray        # contact index of the -y finger
+    second: np.ndarray       # contact index of the +y finger
+    centre: np.ndarray       # (H, 3) TCP
+    rotation: np.ndarray     # (H, 3, 3) columns x, y (closing), z (approach)
+    width: np.ndarray        # contact width, m
+    probability: np.ndarray  # (H, 2) C_i of both fingers
+    ranking: np.ndarray      # R of eq. 6 with k = 1
+    score: np.ndarray        # R * k
+    tilt: np.ndarray
+
+
+class ContactPairing:
+    """Contacts, pairing, finger matching and ranking (see the module docstring)."""
+
+    def _contacts(self, features, approach: np.ndarray, max_tilt: float,
+                  region: Optional[OrientedBox]) -> np.ndarray:
+        """Indices of the points finger poses are sampled around (valid, usable, spaced)."""
+        s = self.settings
+        usable = features.valid.copy()
+        if region is not None:
+            usable &= region.contains(features.points)
+        if max_tilt + s.friction_angle < np.pi / 2:
+            # the closing axis is perpendicular to the approach and the normal within the
+            # friction cone of it: normals too close to the approach can never pair
+            limit = np.sin(max_tilt + s.friction_angle)
+            usable &= np.abs(features.normals @ approach) <= limit + 1e-9
+        candidates = np.flatnonzero(usable)
+        if candidates.size == 0 or s.contact_spacing <= s.voxel_size:
+            return candidates
+        keys = np.floor((features.points[candidates] - features.points[candidates].min(axis=0))
+                        / s.contact_spacing).astype(np.int64)
+        _, first = np.unique(_row_keys(keys), return_index=True)
+        return candidates[np.sort(first)]
+
+    def _finger_probabilities(self, features, contact_index: np.ndarray) -> np.ndarray:
+        """C_i of every finger pose: (contacts, angles, depth offsets)."""
+        s = self.settings
+        n_contacts = contact_index.size
+        result = np.zeros((n_contacts, self.angles.size, self.depth_offsets.size))
+        if n_contacts == 0:
+            return result
+        normals = features.normals[contact_index]
+        first, second = tangent_bases(normals)
+        expected = np.full(n_contacts, expected_points_on_pad(
+            self.finger, features.neighbours, features.shift, features.valid, s.rho))
+        return finger_pose_probabilities(
+            features.points, features.shift_normal, features.shift_tangential,
+            features.points[contact_index], normals, first, second, self.angles,
+            self.finger, s.sigma_normal, s.sigma_tangential, s.finger_distance, expected,
+            depth_offsets=self.depth_offsets)
+
+    def _point_probability(self, features) -> np.ndarray:
+        """Eq. 3 between each point and the pad's centre (Fig. 1 of the paper), 0 if invalid."""
+        s = self.settings
+        centre_normal, centre_tangential = self.finger.features_at(np.zeros(1), np.zeros(1))
+        probability = locomo_probability(features.shift_normal + centre_normal[0],
+                                         features.shift_tangential - centre_tangential[0],
+                                         s.sigma_normal, s.sigma_tangential)
+        return np.where(features.valid, probability, 0.0)
+
+    def _candidate_pairs(self, features, contact_index: np.ndarray, approach: np.ndarray,
+                         max_tilt: float, stroke: float, stats: Dict[str, int]
+                         ) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Contact pairs the parallel jaw allows: (i, j, width, closing direction i -> j).
+
+        Opposing contacts have n_i close to -n_j. Searching (p, lam * n) against
+        (p, -lam * n) in one 6-D k-d tree with radius sqrt(2) * max width and
+        lam = max width / (2 sin(friction angle)) returns every pair closer than the width
+        whose normals oppose within twice the friction angle (|n_i + n_j| <= 2 sin(phi)),
+        and few others; the exact cone test follows, vectorised.
+        """
+        s = self.settings
+        if contact_index.size < 2:
+            return None
+        max_width = stroke - 2 * s.finger_clearance
+        if max_width <= s.min_grasp_width:
+            return None
+        points = features.points[contact_index]
+        normals = features.normals[contact_index]
+        scale = max_width / (2 * max(np.sin(s.friction_angle), 1e-3))
+        out = cKDTree(np.hstack([points, scale * normals]))
+        back = cKDTree(np.hstack([points, -scale * normals]))
+        found = out.sparse_distance_matrix(back, np.sqrt(2) * max_width, output_type='ndarray')
+        i = found['i'].astype(np.intp)
+        j = found['j'].astype(np.intp)
+        upper = i < j
+        i, j = i[upper], j[upper]
+        stats['pairs_searched'] = int(i.size)
+        gap = points[j] - points[i]
+        width = np.linalg.norm(gap, axis=1)
+        direction = gap / np.maximum(width, 1e-12)[:, None]
+        cos_cone = np.cos(s.friction_angle)
+        # n_i points away from j, n_j away from i (both outwards, within the cone)
+        ok = (width >= max(s.min_grasp_width, 1e-6)) & (width <= max_width) \
+            & (-np.einsum('ij,ij->i', normals[i], direction) >= cos_cone) \
+            & (np.einsum('ij,ij->i', normals[j], direction) >= cos_cone)
+        # the closing axis must allow an approach within max_tilt of the requested one
+        lateral = np.sqrt(np.clip(1 - (direction @ approach) ** 2, 0, 1))
+        ok &= lateral >= np.cos(max_tilt) - 1e-9
+        stats['feasible_pairs'] = int(ok.sum())
+        if not ok.any():
+            return None
+        return contact_index[i[ok]], contact_index[j[ok]], width[ok], direction[ok]
+
+    def _rank(self, features, pairs, approach: np.ndarray, max_tilt: float,
+              stats: Dict[str, int]) -> Optional[Hypotheses]:
+        """Finger matching on the paired contacts, approach sampling and eq. 6, best first."""
+        s = self.settings
+        first_point, second_point, width, direction = pairs
+        used, inverse = np.unique(np.concatenate([first_point, second_point]),
+                                  return_inverse=True)
+        stats['matched_contacts'] = int(used.size)
+        probability = self._finger_probabilities(features, used)
+        i = inverse[:first_point.size]
+        j = inverse[first_point.size:]
+        best = probability.max(axis=(1, 2))
+        usable = (best[i] >= s.min_finger_probability) & (best[j] >= s.min_finger_probability)
+        if not usable.any():
+            return None
+        i, j, width, direction = i[usable], j[usable], width[usable], direction[usable]
+        points = features.points[used]
+        normals = features.normals[used]
+        lateral = np.sqrt(np.clip(1 - (direction @ approach) ** 2, 0, 1))
+        # approach directions about the closing axis: theta = 0 is the closest to ``approach``
+        along = approach[None, :] - (direction @ approach)[:, None] * direction
+        along_norm = np.linalg.norm(along, axis=1)
+        fallback = np.cross(direction, np.where(np.abs(direction[:, :1]) < 0.9,
+                                                [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
+        e1 = np.where(along_norm[:, None] > 1e-6, along / np.maximum(along_norm, 1e-12)[:, None],
+                      fallback / np.linalg.norm(fallback, axis=1, keepdims=True))
+        e2 = np.cross(direction, e1)
+        steps = max(1, int(round(2 * np.pi / s.approach_step)))
+        thetas = (np.arange(steps) - steps // 2) * (2 * np.pi / steps)
+        cos_tilt = np.cos(thetas)[None, :] * lateral[:, None]            # (P, M)
+        allowed = cos_tilt >= np.cos(max_tilt) - 1e-9
+        pair_id, theta_id = np.nonzero(allowed)
+        if pair_id.size == 0:
+            return None
+        theta = thetas[theta_id]
+        approach_h = np.cos(theta)[:, None] * e1[pair_id] + np.sin(theta)[:, None] * e2[pair_id]
+        tilt = np.arccos(np.clip(cos_tilt[pair_id, theta_id], -1.0, 1.0))
+        # finger-pose lookups: the approach's angle in each contact's tangent basis
+        first_i, second_i = tangent_bases(normals[i[pair_id]])
+        first_j, second_j = tangent_bases(normals[j[pair_id]])
+        k_i = self._angle_index(approach_h, first_i, second_i)
+        k_j = self._angle_index(approach_h, first_j, second_j)
+        n_depth = self.depth_offsets.size
+        pair_rep = np.repeat(pair_id, n_depth)
+        depth_id = np.tile(np.arange(n_depth), pair_id.size)
+        c_i = probability[i[pair_rep], np.repeat(k_i, n_depth), depth_id]
+        c_j = probability[j[pair_rep], np.repeat(k_j, n_depth), depth_id]
+        w_i, w_j = s.finger_weights
+        ranking = np.power(c_i, w_i) * np.power(c_j, w_j)
+        tilt_rep = np.repeat(tilt, n_depth)
+        # k of eq. 6: a preference for the requested approach and for antipodal contacts
+        antipodal = -np.einsum('ij,ij->i', normals[i], direction) \
+            * np.einsum('ij,ij->i', normals[j], direction)
+        score = ranking * np.power(np.cos(tilt_rep), s.tilt_exponent) \
+            * np.power(np.clip(antipodal[pair_rep], 0.0, 1.0), s.antipodal_exponent)
+        # keep only what the collision stage can use: the best few times num_hypotheses
+        limit = min(score.size, max(50 * s.num_hypotheses, 20000))
+        order = np.argpartition(-score, limit - 1)[:limit] if limit < score.size \
+            else np.arange(score.size)
+        order = order[np.argsort(-score[order], kind='stable')]
+        order = order[score[order] > 0]
+        stats['hypotheses'] = int(score.size)
+        if order.size == 0:
+            return None
+        pair_rep, depth_id = pair_rep[order], depth_id[order]
+        hyp = np.repeat(np.arange(pair_id.size), n_depth)[order]
+        z_axis = approach_h[hyp]
+        y_axis = direction[pair_rep]
+        x_axis = np.cross(y_axis, z_axis)
+        rotation = np.stack([x_axis, y_axis, z_axis], axis=2)
+        midpoint = 0.5 * (points[i[pair_rep]] + points[j[pair_rep]])
+        centre = midpoint - self.depth_offsets[depth_id][:, None] * z_axis
+        # distinct hypotheses only: the best of each (TCP cube, approach, closing) bin
+        distinct = self._distinct(centre, z_axis, y_axis)
+        stats['distinct_hypotheses'] = int(distinct.size)
+        keep = order[distinct]
+        return Hypotheses(first=used[i[pair_rep[distinct]]],
+                          second=used[j[pair_rep[distinct]]], centre=centre[distinct],
+                          rotation=rotation[distinct], width=width[pair_rep[distinct]],
+                          probability=np.column_stack([c_i[keep], c_j[keep]]),
+                          ranking=ranking[keep], score=score[keep], tilt=tilt_rep[keep])
+
+    def _distinct(self, centre: np.ndarray, approach: np.ndarray, closing: np.ndarray
+                  ) -> np.ndarray:
+        """Indices (ascending) of the first hypothesis of each bin: TCP in cubes of
+        ``hypothesis_bin`` m, approach and closing axis in cells of 0.2 per component."""
+        size = self.settings.hypothesis_bin
+        if size <= 0 or centre.shape[0] == 0:
+            return np.arange(centre.shape[0])
+        keys = np.hstack([np.floor(centre / size), np.floor(approach / 0.2),
+                          np.floor(closing / 0.2)]).astype(np.int64)
+        _, first = np.unique(_row_keys(keys), return_index=True)
+        return np.sort(first)
+
+    def _angle_index(self, approach: np.ndarray, first: np.ndarray, second: np.ndarray
+                     ) -> np.ndarray:
+        angle = np.arctan2(np.einsum('ij,ij->i', approach, second),
+                           np.einsum('ij,ij->i', approach, first)) % self.angle_span
+        step = self.angle_span / self.angles.size
+        return np.rint(angle / step).astype(np.intp) % self.angles.size
+
+    # ------------------------------------------------------------------------------------

@@ -1,0 +1,99 @@
+"""Settings of the LoCoMo planner (defaults in config/locomo_grasp_planner.yaml). No ROS."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Tuple
+
+from bin_picking.settings import load_settings, setting
+
+NODE_NAME = 'locomo_grasp_planner'
+
+
+@dataclass(frozen=True)
+class LocomoSettings:
+    """Tunables of the LoCoMo planner; defaults in config/locomo_grasp_planner.yaml."""
+
+    hand_profile: str = setting('hand model from bin_picking.hand_geometry',
+                                choices=('pg70', 'sensorhand'))
+    voxel_size: float = setting('m, voxel grid the cloud is reduced to before features',
+                                0.001, 0.05)
+    normal_radius: float = setting('m, radius of the PCA neighbourhood for normals',
+                                   0.002, 0.1)
+    rho: float = setting('m, radius of the zero-moment shift ball (rho, eq. 1)', 0.002, 0.1)
+    sigma_normal: float = setting('m, Gaussian standard deviation of the shift error along '
+                                  'the normal (sqrt of Sigma[0,0], eq. 4)', 1e-5, 0.1)
+    sigma_tangential: float = setting('m, Gaussian standard deviation of the shift error in '
+                                      'the tangent plane (sqrt of Sigma[1,1], eq. 4)',
+                                      1e-5, 0.1)
+    finger_distance: float = setting('m, object points within this distance of the pad face '
+                                     'count for C_i (d in Algorithm 1)', 0.0005, 0.05)
+    contact_spacing: float = setting('m, spacing of the contact points finger poses are '
+                                     'sampled around (sampling density)', 0.001, 0.05)
+    finger_angles: int = setting('finger poses per contact point (approach angles about the '
+                                 'normal over 180 deg, 360 deg with depth offsets)', 1, 64)
+    depth_offsets: Tuple[float, ...] = setting(
+        'm, contact positions along the pad from its centre towards the fingertip that are '
+        'tried (0 = pad centre on the contact)', -0.05, 0.05)
+    approach_step: float = setting('rad, step of the approach directions sampled about the '
+                                   'closing axis', 0.01, 3.2)
+    friction_angle: float = setting('rad, half angle of the friction cone the contact '
+                                    'normals must lie in', 0.0, 1.5)
+    min_finger_probability: float = setting('C_i below which a finger pose is not paired',
+                                            0.0, 1.0)
+    finger_weights: Tuple[float, ...] = setting('w_i of eq. 6 (two values, summing to 1)',
+                                                0.0, 1.0)
+    tilt_exponent: float = setting('k = cos(tilt)^tilt_exponent in eq. 6 (0: the paper\'s '
+                                   'pure ranking)', 0.0, 20.0)
+    antipodal_exponent: float = setting('k also has (cos a_1 cos a_2)^antipodal_exponent, a_i '
+                                        'the angle between contact normal and closing axis',
+                                        0.0, 20.0)
+    max_tilt: float = setting('rad, largest angle between approach and the requested '
+                              'direction when the request does not say', 0.0, 3.1416)
+    finger_clearance: float = setting('m, added on each side of the contact width to get '
+                                      'the opening before closing', 0.0, 0.03)
+    min_grasp_width: float = setting('m, smallest contact width considered', 0.0, 0.1)
+    pre_grasp_distance: float = setting('m, pre-grasp pose back along the approach (the '
+                                        'swept volume checked for collisions)', 0.0, 0.3)
+    check_approach_sweep: bool = setting('check the hand swept from pre-grasp to grasp')
+    collision_voxel: float = setting('m, occupancy grid cube of the observed cloud for '
+                                     'collision checks', 0.001, 0.05)
+    palm_sample_spacing: float = setting('m, sample spacing of the palm volume (checked on '
+                                         'a grid dilated by one cube)', 0.002, 0.05)
+    hypothesis_bin: float = setting('m, hypotheses with the TCP in the same cube and similar '
+                                    'axes are one (the best is kept; 0: keep all)', 0.0, 0.05)
+    threads: int = setting('threads for the collision checks (2 on a 2-core machine)', 1, 64)
+    num_hypotheses: int = setting('collision-free hypotheses to rank before stopping',
+                                  1, 100000)
+    max_grasps: int = setting('grasps returned when the request does not say', 1, 1000)
+    nms_distance: float = setting('m, returned grasps closer than this (TCP) with a similar '
+                                  'approach are suppressed (0: off)', 0.0, 0.2)
+    time_budget: float = setting('s, planning time when the request does not say: past it '
+                                 'the collision checks stop once a grasp is found', 0.01,
+                                 600.0)
+    viewpoint: Tuple[float, ...] = setting('m, camera position normals face (x, y, z)',
+                                           -100.0, 100.0)
+    viewpoint_relative: bool = setting('viewpoint is an offset from the cloud centroid')
+    free_space_reach: float = setting('m, flip normals whose ray meets the object\'s far side '
+                                      'within this distance while the opposite ray is free '
+                                      '(complete/stitched clouds; 0: viewpoint only)',
+                                      0.0, 0.5)
+    min_neighbours: int = setting('points in the normal ball for a valid normal', 3, 1000)
+    complete_hidden_walls: bool = setting('add the side walls a height map implies below '
+                                          'observed tops (single views; needs z up)')
+    wall_min_step: float = setting('m, height step between neighbouring cells that makes a '
+                                   'hidden wall', 0.001, 0.5)
+
+    def __post_init__(self) -> None:
+        """Cross-field checks: ValueError naming the parameter."""
+        if len(self.finger_weights) != 2 or abs(sum(self.finger_weights) - 1) > 1e-6:
+            raise ValueError('finger_weights must be two values summing to 1, got '
+                             f'{list(self.finger_weights)}')
+        if len(self.viewpoint) != 3:
+            raise ValueError(f'viewpoint must have 3 values, got {list(self.viewpoint)}')
+        if not self.depth_offsets:
+            raise ValueError('depth_offsets needs at least one value (0.0: pad centre)')
+
+
+def default_settings(**overrides) -> LocomoSettings:
+    """Settings from config/locomo_grasp_planner.yaml with ``overrides`` applied."""
+    return load_settings(LocomoSettings, NODE_NAME, overrides)
