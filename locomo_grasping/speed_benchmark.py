@@ -25,6 +25,8 @@ from typing import Dict, List
 
 import numpy as np
 
+from bin_picking.planning import PlanRequest
+
 PAPER = {'points': 31183, 'hypotheses': 1500, 'seconds': 13.53,
          'cpu': 'Intel Core i7-4790K, 4 cores, 4.0 GHz',
          'stages_s': {'local contact moment': 1.26, 'finger pairs / kinematics': 6.29,
@@ -84,12 +86,12 @@ def _time_plan(planner, points: np.ndarray, repeats: int) -> Dict:
     runs, cpu, last = [], [], None
     for _ in range(max(1, repeats)):
         started_cpu = time.process_time()
-        last = planner.plan(points)
+        last = planner.plan(PlanRequest(points))
         cpu.append(time.process_time() - started_cpu)
-        runs.append(last.stage_times)
+        runs.append(dict(last.stage_times, total=last.planning_time))
     stages = {key: round(float(np.median([r[key] for r in runs])), 4) for key in runs[0]}
     return {'points': int(len(points)), 'stage_s': stages,
-            'cpu_s': round(float(np.median(cpu)), 4), 'stats': last.stats,
+            'cpu_s': round(float(np.median(cpu)), 4), 'stats': last.extras['stats'],
             'grasps': len(last.grasps), 'best_score': round(float(last.grasps[0].score), 4),
             'best': last.grasps[0].to_dict()}
 
@@ -110,7 +112,8 @@ def export_cloud(path: str, planner, points: np.ndarray) -> int:
 
 def run(args: argparse.Namespace) -> dict:
     """Time the planner on the fixed scene and the scaling sizes; print; return JSON."""
-    from bin_picking.locomo_grasping.planner import default_settings, LocomoPlanner
+    from bin_picking.locomo_grasping.planner import LocomoPlanner
+    from bin_picking.locomo_grasping.settings import default_settings
     if args.locomo_cloud:
         dense = {'points': np.load(args.locomo_cloud)}
         dense['object'] = np.ones(len(dense['points']), dtype=bool)
@@ -128,7 +131,7 @@ def run(args: argparse.Namespace) -> dict:
           f'points ({int(dense["object"].sum())} on objects), fixed cloud {len(fixed)} points, '
           f'{args.locomo_hypotheses} hypotheses, load average {load[0]:.2f} on '
           f'{os.cpu_count()} cores')
-    planner.plan(fixed)            # warm-up (imports, caches)
+    planner.plan(PlanRequest(fixed))   # warm-up (imports, caches)
     result = {'scene': {'seed': args.seed, 'objects': args.locomo_objects,
                         'render_px': list(args.locomo_render),
                         'dense_points': int(len(dense['points'])),

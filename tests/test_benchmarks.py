@@ -20,7 +20,7 @@ from bin_picking.benchmarks.protocols import scene_specs, summarise
 from bin_picking.benchmarks.sim_stages import make_request
 from bin_picking.executive.feasibility import FeasibilityResult
 from bin_picking.executive.loop import EmptyBasketLoop, ExecutionResult, Perception
-from bin_picking.executive.loop import PlanResult
+from bin_picking.planning import PlanResult
 from bin_picking.executive.records import AttemptLog, read_log
 from bin_picking.executive.settings import load_executive_settings
 from bin_picking.grasp import GraspCandidate, finger_points_of, grasp_pose
@@ -65,7 +65,7 @@ class ScriptedWorld:
                                              finger_points=finger_points_of(pose, 0.04)))
         self.plan_calls.append(dict(planner=planner, seconds=0.001, grasps=len(grasps),
                                     message='', points=len(perception.object_points)))
-        return PlanResult(planner, grasps, 0.001)
+        return PlanResult(planner, grasps, planning_time=0.001)
 
     @staticmethod
     def check(grasp: GraspCandidate, perception: Perception) -> FeasibilityResult:

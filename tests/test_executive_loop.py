@@ -15,8 +15,8 @@ import pytest
 from bin_picking.basket_model import BasketModel
 from bin_picking.executive.feasibility import feasibility_from_settings, FeasibilityResult
 from bin_picking.executive.loop import DriverFailure, EmptyBasketLoop, ExecutionResult
-from bin_picking.executive.loop import merge_ranked, Perception, PlannerUnavailable
-from bin_picking.executive.loop import PlanResult, RunRequest
+from bin_picking.executive.loop import Perception, PlannerUnavailable, RunRequest
+from bin_picking.planning import merge_ranked, PlanResult
 from bin_picking.executive.records import AttemptLog, read_log
 from bin_picking.executive.settings import load_executive_settings
 from bin_picking.grasp import finger_points_of, grasp_pose
@@ -75,7 +75,7 @@ class ToyWorld:
     def plan(self, planner: str, perception: Perception) -> PlanResult:
         grasps = [self.grasp_for(name, planner, 10.0 - i)
                   for i, name in enumerate(sorted(self.objects))]
-        return PlanResult(planner, grasps, 0.01, '' if grasps else 'no points')
+        return PlanResult(planner, grasps, '' if grasps else 'no points', planning_time=0.01)
 
     def target_of(self, grasp: GraspCandidate) -> str:
         best, name = 1e9, ''
@@ -153,7 +153,7 @@ def test_failing_grasp_is_not_repeated(tmp_path):
                                           roll=np.radians(3)))     # the same grasp, really
             grasps.append(world.grasp_for(name, planner, 8.0, shift=(0.01, 0.0),
                                           roll=np.radians(90)))    # a different one
-        return PlanResult(planner, grasps, 0.0)
+        return PlanResult(planner, grasps)
 
     loop, _ = make_loop(world, tmp_path, plan=plan)
     result = loop.run(request(planner='haf'))
@@ -186,7 +186,7 @@ def test_consecutive_failures_limit(tmp_path):
     def plan(planner, perception):   # a fresh, different grasp on the object every time
         k = next(counter)
         return PlanResult(planner, [world.grasp_for('obj0', planner, 1.0,
-                                                    roll=np.radians(30 * k))], 0.0)
+                                                    roll=np.radians(30 * k))])
 
     loop, _ = make_loop(world, tmp_path, plan=plan)
     result = loop.run(request(max_consecutive_failures=4))
@@ -218,7 +218,7 @@ def test_attempt_and_time_limits(tmp_path):
 def test_no_grasps_stops_the_run(tmp_path):
     world = ToyWorld(2, seed=6)
     loop, _ = make_loop(world, tmp_path,
-                        plan=lambda planner, p: PlanResult(planner, [], 0.0, 'no grasp found'))
+                        plan=lambda planner, p: PlanResult(planner, [], 'no grasp found'))
     result = loop.run(request())
     assert result.stop_reason == 'no_grasps' and 'no grasp found' in result.message
     assert result.summary.grasp_attempts == 0
@@ -233,7 +233,7 @@ def test_a_fresh_capture_is_tried_before_giving_up(tmp_path):
     def flaky_plan(planner, perception):   # nothing on the first capture (noise, occlusion)
         calls.append(world.perceptions)
         if len(calls) == 1:
-            return PlanResult(planner, [], 0.0, 'no grasp found')
+            return PlanResult(planner, [], 'no grasp found')
         return world.plan(planner, perception)
 
     loop, feedback = make_loop(world, tmp_path, plan=flaky_plan)

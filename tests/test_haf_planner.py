@@ -9,10 +9,12 @@ import pytest
 
 from bin_picking.basket_model import BasketModel
 from bin_picking.grasp import PlanningError
-from bin_picking.haf_grasping.planner import (HafPlanner, PlanRequest, basket_wall_points,
-                                              load_haf_settings)
+from bin_picking.haf_grasping.geometry import basket_wall_points
+from bin_picking.haf_grasping.planner import HafPlanner
+from bin_picking.haf_grasping.settings import load_haf_settings
 from bin_picking.haf_grasping.svm import HafModel, default_model_path
 from bin_picking.hand_geometry import hand_profile
+from bin_picking.planning import PlanRequest, region_from_pose_and_size, UNBOUNDED_HEIGHT
 from bin_picking.transforms import make_transform, rot_z
 
 
@@ -60,8 +62,10 @@ def box_scene(size, centre_xy=(0.0, 0.0), yaw=0.0, floor_half=0.2, spacing=0.003
 
 
 def region_at(centre_xy, size=(0.3, 0.3, 0.0)):
-    return dict(region_pose=make_transform(None, [centre_xy[0], centre_xy[1], 0.0]),
-                region_size=size)
+    """A search region around ``centre_xy``; a zero height does not crop in z."""
+    return dict(region=region_from_pose_and_size(
+        make_transform(None, [centre_xy[0], centre_xy[1], 0.0]),
+        (size[0], size[1], size[2] or UNBOUNDED_HEIGHT)))
 
 
 @pytest.mark.parametrize('yaw_deg', [0.0, 30.0, 75.0])
@@ -141,24 +145,28 @@ def test_real_haf_clouds_best_grasp_on_an_object_with_free_fingers(planner, haf_
         assert closed_finger_points_inside(grasp, points, hand) == 0
 
 
-def test_bad_input_raises_planning_error_with_a_message(planner):
+def test_bad_input_raises_planning_error_no_grasp_is_an_empty_result(planner):
     points = box_scene((0.06, 0.13, 0.08))
-    with pytest.raises(PlanningError, match='valid points'):
-        planner.plan(PlanRequest(points=np.zeros((0, 3))))
-    with pytest.raises(PlanningError, match='valid points'):
-        planner.plan(PlanRequest(points=points[:5]))
-    with pytest.raises(PlanningError, match='holds 0 cloud points'):
-        planner.plan(PlanRequest(points=points, **region_at((3.0, 3.0))))
+    # valid requests without a grasp: an empty result with the reason
+    for request, reason in ((PlanRequest(points=np.zeros((0, 3))), 'valid points'),
+                            (PlanRequest(points=points[:5]), 'valid points'),
+                            (PlanRequest(points=points, **region_at((3.0, 3.0))),
+                             'holds 0 cloud points')):
+        result = planner.plan(request)
+        assert result.grasps == [] and reason in result.message
+        assert result.message.startswith('no grasp found')
+    # unusable requests: PlanningError naming the problem
     nan_pose = make_transform(None, [np.nan, 0.0, 0.0])
     with pytest.raises(PlanningError, match='NaN'):
-        planner.plan(PlanRequest(points=points, region_pose=nan_pose,
-                                 region_size=(0.3, 0.3, 0.0)))
+        region_from_pose_and_size(nan_pose, (0.3, 0.3, 0.1))
     with pytest.raises(PlanningError, match='finite'):
-        planner.plan(PlanRequest(points=points, region_size=(np.nan, 0.3, 0.0)))
+        region_from_pose_and_size(np.eye(4), (np.nan, 0.3, 0.1))
     with pytest.raises(PlanningError, match='wider than the sensorhand'):
-        planner.plan(PlanRequest(points=points, gripper_opening=0.2))
+        planner.plan(PlanRequest(points=points, opening=0.2))
     with pytest.raises(PlanningError, match='max_region_extent'):
-        planner.plan(PlanRequest(points=points, region_size=(3.0, 0.3, 0.0)))
+        planner.plan(PlanRequest(points=points, **region_at((0.0, 0.0), (3.0, 0.3, 0.0))))
+    with pytest.raises(PlanningError, match="'camera_optical'"):
+        planner.plan(PlanRequest(points=points, frame_id='camera_optical'))
     # NaN points are dropped, not fatal
     with_nan = np.concatenate([points, np.full((10, 3), np.nan)])
     assert planner.plan(PlanRequest(points=with_nan, **region_at((0.0, 0.0)))).grasps
@@ -170,7 +178,7 @@ def test_tilted_search_returns_tilted_approaches_and_respects_max_tilt(planner):
     result = planner.plan(request)
     tilts = {round(math.degrees(g.tilt)) for g in result.grasps}
     assert {g.roll for g in result.grasps}
-    assert len(result.grids) == 36
+    assert len(result.extras['grids']) == 36
     for grasp in result.grasps:
         # approach = tilt from straight down, recorded in the candidate
         angle = math.degrees(math.acos(-grasp.approach[2]))
@@ -178,7 +186,7 @@ def test_tilted_search_returns_tilted_approaches_and_respects_max_tilt(planner):
     assert tilts <= {0, 20, 40}
     limited = planner.plan(PlanRequest(points=points, max_tilt=math.radians(5),
                                        **region_at((0.0, 0.0))))
-    assert len(limited.grids) == 12
+    assert len(limited.extras['grids']) == 12
     assert all(abs(g.tilt) < 1e-9 for g in limited.grasps)
     assert hand_profile('sensorhand').max_opening == pytest.approx(0.10)
 
@@ -189,7 +197,9 @@ def test_basket_walls_are_obstacles_never_grasped(planner):
     points = box_scene((0.06, 0.13, 0.08), (0.6, 0.0), floor_half=0.0)
     points = points[points[:, 2] > 0.005] + np.array([0.0, 0.0, 0.01])
     # a region reaching over the rim: vertices on the walls are candidates too
-    request = PlanRequest(points=points, region_pose=basket.pose, region_size=(0.5, 0.4, 0.0),
+    request = PlanRequest(points=points,
+                          region=region_from_pose_and_size(basket.pose,
+                                                           (0.5, 0.4, UNBOUNDED_HEIGHT)),
                           basket=basket, max_grasps=20, max_tilt=0.0)
     result = planner.plan(request)
     assert result.grasps, result.message

@@ -18,8 +18,9 @@ from bin_picking.locomo_grasping.contact import (expected_points_on_pad, finger_
 from bin_picking.locomo_grasping.features import (compute_features, tangent_bases,
                                                   voxel_downsample, zero_moment_shift)
 from bin_picking.locomo_grasping.geometry import boxes_overlap, DistanceGrid, sphere_cover
-from bin_picking.locomo_grasping.planner import (default_settings, GraspRequest,
-                                                 LocomoPlanner)
+from bin_picking.locomo_grasping.planner import LocomoPlanner
+from bin_picking.locomo_grasping.settings import default_settings
+from bin_picking.planning import PlanRequest
 from bin_picking.transforms import make_transform, rot_x, rot_z
 
 RHO = 0.012
@@ -46,7 +47,7 @@ def table_scene():
 
 @pytest.fixture(scope='module')
 def table_plan(planner, table_scene):
-    return planner.plan(table_scene['points'])
+    return planner.plan(PlanRequest(table_scene['points']))
 
 
 # --- features ----------------------------------------------------------------------------
@@ -252,14 +253,15 @@ def test_box_and_cylinder_get_grasps_across_them_with_fingers_on_opposite_faces(
 
 def test_flat_support_surface_is_not_graspable(planner):
     plane = synthetic.with_noise(synthetic.plane(0.3, 0.3, 0.003), 0.0005, 1)
-    with pytest.raises(PlanningError, match='one plane'):
-        planner.plan(plane)
+    result = planner.plan(PlanRequest(plane))
+    assert result.grasps == [] and 'one plane' in result.message
 
 
 def test_table_points_get_high_probability_but_no_grasp(table_plan, table_scene):
     # the flat pad matches the flat table (eq. 3 high) - it is the pairing that rules it out
-    table_like = table_plan.points[:, 2] < 0.002
-    assert np.median(table_plan.point_probability[table_like]) > 0.5
+    points = table_plan.extras['points']
+    table_like = points[:, 2] < 0.002
+    assert np.median(table_plan.extras['point_probability'][table_like]) > 0.5
     for grasp in table_plan.grasps:
         assert np.asarray(grasp.details['contacts'])[:, 2].min() > 0.005
 
@@ -267,20 +269,20 @@ def test_table_points_get_high_probability_but_no_grasp(table_plan, table_scene)
 def test_requests_are_respected(planner, table_scene):
     points = table_scene['points']
     region = OrientedBox('region', tuple(table_scene['cylinder_centre']), (0.05, 0.05, 0.1))
-    result = planner.plan(points, GraspRequest(search_region=region, max_grasps=3,
-                                               max_tilt=math.radians(10)))
+    result = planner.plan(PlanRequest(points, region=region, max_grasps=3,
+                                      max_tilt=math.radians(10)))
     assert 0 < len(result.grasps) <= 3
     for grasp in result.grasps:
         assert _object_of(grasp, table_scene) == 'cylinder'
         assert grasp.tilt <= math.radians(10) + 1e-6
         assert region.contains(np.asarray(grasp.details['contacts'])).all()
     # a narrower hand opening rules out the 5 cm box side and the cylinder
-    with pytest.raises(PlanningError):
-        planner.plan(points, GraspRequest(gripper_opening=0.045, search_region=region))
+    narrow = planner.plan(PlanRequest(points, opening=0.045, region=region))
+    assert narrow.grasps == [] and narrow.message
 
 
 def test_plan_is_deterministic(planner, table_scene, table_plan):
-    again = planner.plan(table_scene['points'])
+    again = planner.plan(PlanRequest(table_scene['points']))
     assert len(again.grasps) == len(table_plan.grasps)
     for a, b in zip(again.grasps, table_plan.grasps):
         np.testing.assert_allclose(a.pose, b.pose)
@@ -295,7 +297,7 @@ def test_basket_walls_are_kept_clear(planner):
     box = synthetic.box((0.04, 0.04, 0.05), spacing, centre=(0.13 - 0.005, 0.0, 0.025))
     floor = synthetic.plane(0.3, 0.2, spacing)
     floor = floor[~np.all(np.abs(floor[:, :2] - [0.125, 0.0]) <= 0.02 + spacing, axis=1)]
-    result = planner.plan(np.vstack([floor, box]), GraspRequest(basket=basket))
+    result = planner.plan(PlanRequest(np.vstack([floor, box]), basket=basket))
     hand = planner.hand
     assert result.grasps
     for grasp in result.grasps:
@@ -309,32 +311,39 @@ def test_basket_walls_are_kept_clear(planner):
     assert all(abs(g.closing_axis[0]) < 0.5 for g in result.grasps)
 
 
-# --- bad input ---------------------------------------------------------------------------
+# --- bad input and no grasp --------------------------------------------------------------
 @pytest.mark.parametrize('points, message', [
-    (np.zeros((0, 3)), 'empty'),
-    (np.full((10, 3), np.nan), 'finite'),
     (np.zeros((10, 2)), 'shape'),
-    (synthetic.plane(0.02, 0.02, 0.004), 'too few points'),
+    (np.full((10, 3), 1e6) * np.arange(10)[:, None], 'millimetres'),
 ])
 def test_bad_clouds_raise_planning_errors(planner, points, message):
     with pytest.raises(PlanningError, match=message):
-        planner.plan(points)
+        planner.plan(PlanRequest(points))
+
+
+@pytest.mark.parametrize('points, message', [
+    (np.zeros((0, 3)), 'no finite points'),
+    (np.full((10, 3), np.nan), 'no finite points'),
+    (synthetic.plane(0.02, 0.02, 0.004), 'too few points'),
+])
+def test_clouds_without_a_grasp_give_an_empty_result_with_the_reason(planner, points,
+                                                                     message):
+    result = planner.plan(PlanRequest(points))
+    assert result.grasps == [] and message in result.message
 
 
 def test_no_normals_computable(planner):
     rng = np.random.default_rng(8)
     sparse = rng.uniform(0, 1.0, size=(400, 3))          # no point has neighbours
-    with pytest.raises(PlanningError, match='no normals computable'):
-        planner.plan(sparse)
+    assert 'no normals computable' in planner.plan(PlanRequest(sparse)).message
     line = np.column_stack([np.linspace(0, 0.6, 400), np.zeros(400), np.zeros(400)])
-    with pytest.raises(PlanningError, match='no normals computable'):
-        planner.plan(line)
+    assert 'no normals computable' in planner.plan(PlanRequest(line)).message
 
 
 def test_region_without_points(planner, table_scene):
     region = OrientedBox('far', (5.0, 5.0, 5.0), (0.1, 0.1, 0.1))
-    with pytest.raises(PlanningError, match='search region'):
-        planner.plan(table_scene['points'], GraspRequest(search_region=region))
+    result = planner.plan(PlanRequest(table_scene['points'], region=region))
+    assert result.grasps == [] and 'search region' in result.message
 
 
 # --- the real Kinect scene of haf_grasping -----------------------------------------------
@@ -343,7 +352,7 @@ def test_real_cluttered_table_best_grasp_on_an_object_fingers_free(planner, haf_
     cloud = o3d.io.read_point_cloud(str(haf_pcd_dir / 'table1_mult_obj.pcd'))
     points = np.asarray(cloud.points)
     assert len(points) > 100000
-    result = planner.plan(points, GraspRequest(time_budget=30.0))
+    result = planner.plan(PlanRequest(points, time_budget=30.0))
     best = result.grasps[0]
     # the table is at z = 0: the best grasp's contacts are on an object, well above it
     contacts = np.asarray(best.details['contacts'])

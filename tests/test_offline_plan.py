@@ -129,7 +129,7 @@ def test_plan_command_on_the_real_kinect_table_scene(haf_pcd_dir, tmp_path):
 
 @pytest.mark.parametrize('planner', ['haf', 'locomo'])
 def test_papers_planners_on_the_real_kinect_table_scene(haf_pcd_dir, tmp_path, planner):
-    from bin_picking.benchmarks.planners import available_planners
+    from bin_picking.planning import available_planners
     from bin_picking.hand_geometry import hand_profile
     why = available_planners([planner], hand_profile('pg70'))[planner]
     if why:
