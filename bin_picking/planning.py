@@ -371,12 +371,14 @@ class CombinedPlanner:
 
 
 def _make_haf(hand: HandGeometry, overrides: Dict[str, Any]) -> GraspPlanner:
-    from bin_picking.haf_grasping.planner import HafPlanner, load_haf_settings
+    from bin_picking.haf_grasping.planner import HafPlanner
+    from bin_picking.haf_grasping.settings import load_haf_settings
     return HafPlanner(load_haf_settings(**overrides), hand=hand)
 
 
 def _make_locomo(hand: HandGeometry, overrides: Dict[str, Any]) -> GraspPlanner:
-    from bin_picking.locomo_grasping.planner import LocomoPlanner, default_settings
+    from bin_picking.locomo_grasping.planner import LocomoPlanner
+    from bin_picking.locomo_grasping.settings import default_settings
     return LocomoPlanner(default_settings(**overrides), hand=hand)
 
 
