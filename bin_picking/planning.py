@@ -139,17 +139,22 @@ def region_pose_and_size(region: OrientedBox) -> Tuple[np.ndarray, np.ndarray]:
 
 
 def region_from_pose_and_size(pose: np.ndarray, size) -> Optional[OrientedBox]:
-    """The search region box of a pose (4x4) and full extents (m); all-zero extents mean
-    "the whole cloud" (None). PlanningError unless all extents are zero or all positive."""
+    """The search region box of a pose (4x4) and full extents (m). All-zero extents mean
+    "the whole cloud" (None); a zero height alone means "no height limit" (UNBOUNDED_HEIGHT).
+    PlanningError for a negative or non-finite size, a zero length or width, or a pose that
+    is not a finite transform."""
     size = np.asarray(size, dtype=float).reshape(-1)
     if size.shape != (3,) or not np.all(np.isfinite(size)):
         raise PlanningError(f'search region size must be 3 finite numbers, got '
                             f'{size.tolist()}')
     if np.all(size == 0):
         return None
-    if np.any(size <= 0):
-        raise PlanningError(f'search region size must be all zero (the whole cloud) or all '
-                            f'positive, got {size.tolist()} m')
+    if np.any(size < 0) or np.any(size[:2] == 0):
+        raise PlanningError(f'search region size must be all zero (the whole cloud) or have a '
+                            f'positive length and width (a zero height: no height limit), got '
+                            f'{size.tolist()} m')
+    if size[2] == 0:
+        size = np.array([size[0], size[1], UNBOUNDED_HEIGHT])
     pose = np.asarray(pose, dtype=float)
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         raise PlanningError('search region pose is not a finite 4x4 transform (NaN?)')

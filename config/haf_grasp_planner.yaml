@@ -1,10 +1,11 @@
 # Parameters of the haf_grasp_planner node and of
-# bin_picking.haf_grasping.planner.load_haf_settings(). SI units: m, s; angles in degrees
+# bin_picking.haf_grasping.settings.load_haf_settings(). SI units: m, s; angles in degrees
 # where the name says _deg. Clouds arrive with z up (world frame, basket points removed).
 haf_grasp_planner:
   ros__parameters:
     # hand: the HAF window (14 x 14 cells) spans 1.4 hand openings
     hand_profile: sensorhand        # sensorhand (HAF paper) or pg70
+    world_frame: world              # clouds in another frame are refused
     hand_opening: 0.0               # m, 0 = the hand's stroke
     model_path: ''                  # '' = haf_grasping/data/haf_model.npz (shipped)
     grid_resolution: 0.01           # m per cell for a hand of reference_opening (1 cm: original)

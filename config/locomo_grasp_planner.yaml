@@ -1,8 +1,9 @@
-# LoCoMo grasp planner (locomo_grasping/planner.py: LocomoSettings documents every field).
+# LoCoMo grasp planner (locomo_grasping/settings.py: LocomoSettings documents every field).
 # Lengths in metres, angles in radians, times in seconds.
 locomo_grasp_planner:
   ros__parameters:
     hand_profile: pg70
+    world_frame: world              # clouds in another frame are refused
     voxel_size: 0.004
     normal_radius: 0.012
     rho: 0.012

@@ -110,7 +110,7 @@ class HafPlanner(HafGeometry):
         """Ranked grasps for ``request`` (see :mod:`bin_picking.planning`): an empty result
         with a reason when nothing is found, PlanningError for an unusable request."""
         started = time.perf_counter()
-        request = validate_request(request, self.hand)
+        request = validate_request(request, self.hand, self.settings.world_frame)
         if self.settings.blas_threads > 0:
             from threadpoolctl import threadpool_limits
             with threadpool_limits(limits=self.settings.blas_threads, user_api='blas'):

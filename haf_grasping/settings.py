@@ -16,6 +16,8 @@ class HafSettings:
     hand_profile: str = setting('hand of bin_picking.hand_geometry', choices=('sensorhand',
                                                                               'pg70'))
     hand_opening: float = setting('m, opening before closing; 0 = the hand\'s stroke', 0.0, 0.5)
+    world_frame: str = setting('frame the planner plans in (z up); a cloud or basket in '
+                               'another frame is refused (there is no tf here)')
     model_path: str = setting('HAF model .npz; empty = the model shipped in the package')
     grid_resolution: float = setting('m, height grid cell for a hand of reference_opening '
                                      '(scaled with the opening)', 0.002, 0.05)

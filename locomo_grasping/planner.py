@@ -75,7 +75,7 @@ class LocomoPlanner(ContactPairing, HandCollision):
         """Ranked grasps for ``request`` (see :mod:`bin_picking.planning`): an empty result
         with the reason when no grasp is found, PlanningError for an unusable request."""
         started = time.perf_counter()
-        request = validate_request(request, self.hand)
+        request = validate_request(request, self.hand, self.settings.world_frame)
         times: Dict[str, float] = {}
         stats: Dict[str, int] = {}
         extras = {'points': np.zeros((0, 3)), 'point_probability': np.zeros(0),
@@ -109,7 +109,7 @@ class LocomoPlanner(ContactPairing, HandCollision):
         tick = time.perf_counter()
         raw = request.points
         if raw.shape[0] == 0:
-            raise NoGrasp('the cloud has no finite points')
+            raise NoGrasp('no grasp found: the cloud is empty (no finite points)')
         in_region = np.ones(raw.shape[0], dtype=bool)
         if region is not None:
             in_region = region.contains(raw)

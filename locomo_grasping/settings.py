@@ -15,6 +15,8 @@ class LocomoSettings:
 
     hand_profile: str = setting('hand model from bin_picking.hand_geometry',
                                 choices=('pg70', 'sensorhand'))
+    world_frame: str = setting('frame the planner plans in (z up); a cloud or basket in '
+                               'another frame is refused (there is no tf here)')
     voxel_size: float = setting('m, voxel grid the cloud is reduced to before features',
                                 0.001, 0.05)
     normal_radius: float = setting('m, radius of the PCA neighbourhood for normals',

@@ -14,7 +14,7 @@ from bin_picking.hand_geometry import hand_profile
 from bin_picking.locomo_grasping import synthetic
 from bin_picking.planning import (CombinedPlanner, make_planner, MAX_POINTS, object_request,
                                   PlanRequest, region_from_pose_and_size, search_region,
-                                  validate_request)
+                                  UNBOUNDED_HEIGHT, validate_request)
 from bin_picking.transforms import make_transform
 
 PG70 = hand_profile('pg70')
@@ -76,6 +76,10 @@ def test_search_region_is_the_basket_volume_up_to_twice_the_walls():
     assert region_from_pose_and_size(np.eye(4), (0.0, 0.0, 0.0)) is None
     with pytest.raises(PlanningError, match='all zero'):
         region_from_pose_and_size(np.eye(4), (0.3, 0.0, 0.1))
+    with pytest.raises(PlanningError, match='all zero'):
+        region_from_pose_and_size(np.eye(4), (0.3, -0.2, 0.1))
+    no_height_limit = region_from_pose_and_size(np.eye(4), (0.3, 0.2, 0.0))
+    assert no_height_limit.half_extents[2] == pytest.approx(UNBOUNDED_HEIGHT / 2)
 
 
 @pytest.mark.parametrize('name', ['haf', 'locomo', 'baseline', 'both'])
@@ -117,10 +121,10 @@ def test_plan_grasps_message_conversion_refuses_bad_fields():
     converted = plan_request_from_msg(request)
     assert converted.frame_id == 'world' and converted.region is None
     assert converted.basket is None and len(converted.points) == len(points)
-    request.search_region_size.x = 0.3
+    request.search_region_size.z = 0.3
     with pytest.raises(PlanningError, match='all zero'):
         plan_request_from_msg(request)
-    request.search_region_size.y = request.search_region_size.z = 0.3
+    request.search_region_size.x = request.search_region_size.y = 0.3
     request.search_region_pose.orientation.w = 1.0
     assert plan_request_from_msg(request).region is not None
     request.has_basket = True

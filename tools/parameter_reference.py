@@ -13,8 +13,8 @@ from bin_picking.settings import default_values, field_specs
 NODES = [
     ('robot_driver', 'bin_picking.robot_driver.sim_cell', 'CellSettings'),
     ('basket_detector', 'bin_picking.basket_detector.detection', 'BasketDetectorSettings'),
-    ('haf_grasp_planner', 'bin_picking.haf_grasping.planner', 'HafSettings'),
-    ('locomo_grasp_planner', 'bin_picking.locomo_grasping.planner', 'LocomoSettings'),
+    ('haf_grasp_planner', 'bin_picking.haf_grasping.settings', 'HafSettings'),
+    ('locomo_grasp_planner', 'bin_picking.locomo_grasping.settings', 'LocomoSettings'),
     ('executive', 'bin_picking.executive.settings', 'ExecutiveSettings'),
 ]
 
