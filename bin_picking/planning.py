@@ -383,8 +383,8 @@ def _make_haf(hand: HandGeometry, overrides: Dict[str, Any]) -> GraspPlanner:
 
 def _make_locomo(hand: HandGeometry, overrides: Dict[str, Any]) -> GraspPlanner:
     from bin_picking.locomo_grasping.planner import LocomoPlanner
-    from bin_picking.locomo_grasping.settings import default_settings
-    return LocomoPlanner(default_settings(**overrides), hand=hand)
+    from bin_picking.locomo_grasping.settings import load_locomo_settings
+    return LocomoPlanner(load_locomo_settings(**overrides), hand=hand)
 
 
 def _make_baseline(hand: HandGeometry, overrides: Dict[str, Any]) -> GraspPlanner:

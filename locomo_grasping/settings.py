@@ -96,6 +96,6 @@ class LocomoSettings:
             raise ValueError('depth_offsets needs at least one value (0.0: pad centre)')
 
 
-def default_settings(**overrides) -> LocomoSettings:
+def load_locomo_settings(**overrides) -> LocomoSettings:
     """Settings from config/locomo_grasp_planner.yaml with ``overrides`` applied."""
     return load_settings(LocomoSettings, NODE_NAME, overrides)

@@ -113,7 +113,7 @@ def export_cloud(path: str, planner, points: np.ndarray) -> int:
 def run(args: argparse.Namespace) -> dict:
     """Time the planner on the fixed scene and the scaling sizes; print; return JSON."""
     from bin_picking.locomo_grasping.planner import LocomoPlanner
-    from bin_picking.locomo_grasping.settings import default_settings
+    from bin_picking.locomo_grasping.settings import load_locomo_settings
     if args.locomo_cloud:
         dense = {'points': np.load(args.locomo_cloud)}
         dense['object'] = np.ones(len(dense['points']), dtype=bool)
@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> dict:
     overrides = dict(num_hypotheses=args.locomo_hypotheses, time_budget=600.0)
     if args.locomo_single_depth:
         overrides.update(depth_offsets=(0.0,), finger_angles=8)
-    planner = LocomoPlanner(default_settings(**overrides))
+    planner = LocomoPlanner(load_locomo_settings(**overrides))
     fixed = subsample(dense['points'], args.locomo_points, args.seed)
     load = os.getloadavg()
     print(f'LoCoMo speed (depth offsets {list(planner.settings.depth_offsets)} m, '

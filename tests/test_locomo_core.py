@@ -19,7 +19,7 @@ from bin_picking.locomo_grasping.features import (compute_features, tangent_base
                                                   voxel_downsample, zero_moment_shift)
 from bin_picking.locomo_grasping.geometry import boxes_overlap, DistanceGrid, sphere_cover
 from bin_picking.locomo_grasping.planner import LocomoPlanner
-from bin_picking.locomo_grasping.settings import default_settings
+from bin_picking.locomo_grasping.settings import load_locomo_settings
 from bin_picking.planning import PlanRequest
 from bin_picking.transforms import make_transform, rot_x, rot_z
 
@@ -37,7 +37,7 @@ def fibonacci_sphere(radius: float, count: int) -> np.ndarray:
 
 @pytest.fixture(scope='module')
 def planner() -> LocomoPlanner:
-    return LocomoPlanner(default_settings())
+    return LocomoPlanner(load_locomo_settings())
 
 
 @pytest.fixture(scope='module')

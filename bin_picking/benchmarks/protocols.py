@@ -211,7 +211,7 @@ def validate_overrides(overrides: Sequence[Tuple[str, str, object]]) -> None:
         elif section == 'haf':
             from bin_picking.haf_grasping.settings import load_haf_settings as load
         else:
-            from bin_picking.locomo_grasping.settings import default_settings as load
+            from bin_picking.locomo_grasping.settings import load_locomo_settings as load
         load(**values)
 
 
