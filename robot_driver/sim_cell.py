@@ -383,7 +383,9 @@ class SimCell:
     def _load_object(self, source: ObjectSource, position, orientation) -> int:
         pb, c = self.pb, self.client
         if source.kind == 'urdf':
-            return pb.loadURDF(source.path, position, orientation, physicsClientId=c)
+            flags = pb.URDF_USE_INERTIA_FROM_FILE if source.inertia_from_file else 0
+            return pb.loadURDF(source.path, position, orientation, flags=flags,
+                               physicsClientId=c)
         scale = [self.settings.object_mesh_scale] * 3
         collision = pb.createCollisionShape(pb.GEOM_MESH, fileName=source.path, meshScale=scale,
                                             physicsClientId=c)

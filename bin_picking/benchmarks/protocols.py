@@ -567,6 +567,8 @@ def summarise(protocol: str, planner: str, results: Sequence[SceneResult]) -> Di
         summary['per_object_success'] = objects
     if protocol == 'pile':
         summary['declutter_rate'] = summary['removal_rate']
+    from bin_picking.benchmarks.families import per_family
+    summary['per_family'] = per_family(protocol, results)
     return summary
 
 
@@ -608,7 +610,8 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--objects', type=int, default=defaults['objects'],
                         help=f'{objects_help} (default {defaults["objects"]})')
     parser.add_argument('--object-set', default='default',
-                        help='default, random_urdfs, primitives, cube or a folder of URDF/OBJ')
+                        help='default, random_urdfs, primitives, cube, household-train, '
+                             'household-eval (docs/objects.md) or a folder of URDF/OBJ')
     parser.add_argument('--seed', type=int, default=0, help='first scene seed (default 0)')
     support = parser.add_mutually_exclusive_group()
     support.add_argument('--table', dest='table_top', action='store_true',

@@ -175,6 +175,12 @@ def markdown_report(protocol: str, summaries: Sequence[Dict], unavailable: Dict[
         f'{s["planner"]}: ' + ', '.join(f'{k} {v}' for k, v in sorted(s['stop_reasons'].items()))
         for s in summaries), '']
     single = protocol == 'single-object'
+    if any(s.get('per_family') for s in summaries):
+        from bin_picking.benchmarks.families import family_rows
+        lines += [('Per family, first-grasp success (successes / trials):' if single else
+                   'Per family, objects removed, grasp success (failures / attempts aimed at '
+                   'the family):'), '']
+        lines += _table(['family'] + planners, family_rows(summaries, single)) + ['']
     lines += [('Per object, successes / trials (LoCoMo Table I):' if single else
                'Per object, failures / tries (HAF Table III):'), '']
     lines += _table(['object'] + planners, per_object_rows(summaries, single))
