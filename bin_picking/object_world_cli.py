@@ -51,8 +51,9 @@ def _set_folder(name: str) -> Path:
         return object_world.named_set_folder(name)
     folder = Path(name).expanduser()
     if not (folder / 'manifest.json').is_file():
-        raise ValueError(f'{name!r} is neither a named set ({list(object_world.NAMED_OBJECT_SETS)})'
-                         ' nor a folder written by bin-picking objects generate')
+        named = list(object_world.NAMED_OBJECT_SETS)
+        raise ValueError(f'{name!r} is neither a named set ({named}) nor a folder written by '
+                         'bin-picking objects generate')
     return folder
 
 
