@@ -46,6 +46,8 @@ def declare_settings(node: Node, settings_type: Type[T],
             description=spec['description'], read_only=True)
         if spec['choices']:
             descriptor.additional_constraints = 'one of: ' + ', '.join(spec['choices'])
+        if spec['size'] is not None:
+            descriptor.additional_constraints = f'exactly {spec["size"]} values'
         if spec['type'] is float and (spec['low'] is not None or spec['high'] is not None):
             descriptor.floating_point_range = [FloatingPointRange(
                 from_value=float(spec['low'] if spec['low'] is not None else -1e300),

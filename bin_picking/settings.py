@@ -5,6 +5,11 @@ Each node's tunables are one frozen dataclass in its pure core. Fields are decla
 file (``<node_name>: ros__parameters: ...``), the same file ``--params-file`` takes, so there
 is one source of defaults for ROS nodes, command-line tools, benchmarks and tests.
 
+Checks belong to the declaration: a field's range, choices and (for lists) its length are
+given to :func:`setting`; a check across fields is the settings class's ``check(self)``
+method (raise :class:`SettingsError`), which :func:`settings_from_mapping` calls after the
+field checks. Constructors of the cores then take the settings as valid.
+
 Pure Python: no rclpy. ``bin_picking.ros_parameters`` declares the same fields as ROS
 parameters.
 """
@@ -30,18 +35,20 @@ class SettingsError(ValueError):
 
 
 def setting(description: str, low: Optional[float] = None, high: Optional[float] = None,
-            choices: Optional[Sequence[str]] = None) -> Any:
+            choices: Optional[Sequence[str]] = None, size: Optional[int] = None) -> Any:
     """Declare a settings field: a description with units, an inclusive range or choices.
 
-    For sequence fields the range applies to every element.
+    For sequence fields the range applies to every element, and ``size`` (if given) is the
+    number of elements the list must have.
     """
     return dataclasses.field(metadata={'description': description, 'low': low, 'high': high,
-                                       'choices': tuple(choices) if choices else None})
+                                       'choices': tuple(choices) if choices else None,
+                                       'size': size})
 
 
 def field_specs(settings_type: type) -> Dict[str, dict]:
     """name -> {'type': scalar type, 'sequence': bool, 'description', 'low', 'high',
-    'choices'} for every field of a settings dataclass."""
+    'choices', 'size'} for every field of a settings dataclass."""
     hints = typing.get_type_hints(settings_type)
     specs = {}
     for spec_field in dataclasses.fields(settings_type):
@@ -55,6 +62,7 @@ def field_specs(settings_type: type) -> Dict[str, dict]:
         if element not in SCALAR_TYPES:
             raise TypeError(f'{settings_type.__name__}.{spec_field.name}: unsupported type {hint}')
         specs[spec_field.name] = dict(spec_field.metadata, type=element, sequence=sequence)
+        specs[spec_field.name].setdefault('size', None)
     return specs
 
 
@@ -91,7 +99,8 @@ def _coerce(name: str, value: Any, spec: dict) -> Any:
 def settings_from_mapping(settings_type: Type[T], values: Mapping[str, Any]) -> T:
     """Validate ``values`` (every field, nothing else) into a frozen ``settings_type``.
 
-    Raises SettingsError naming the first missing, unknown, mistyped or out-of-range value.
+    Raises SettingsError naming the first missing, unknown, mistyped or out-of-range value,
+    a list of the wrong length, or the failed cross-field check (``check()`` of the class).
     """
     specs = field_specs(settings_type)
     unknown = sorted(set(values) - set(specs))
@@ -106,11 +115,18 @@ def settings_from_mapping(settings_type: Type[T], values: Mapping[str, Any]) -> 
         if spec['sequence']:
             if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
                 raise SettingsError(f'parameter {name!r} must be a list, got {value!r}')
+            if spec['size'] is not None and len(value) != spec['size']:
+                raise SettingsError(f'parameter {name!r} must have {spec["size"]} values, got '
+                                    f'{len(value)}: {list(value)} ({spec["description"]})')
             kwargs[name] = tuple(_coerce(f'{name}[{i}]', item, spec)
                                  for i, item in enumerate(value))
         else:
             kwargs[name] = _coerce(name, value, spec)
-    return settings_type(**kwargs)
+    settings = settings_type(**kwargs)
+    check = getattr(settings, 'check', None)
+    if callable(check):
+        check()
+    return settings
 
 
 def config_directory() -> Path:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 from typing import Dict, List, Optional
 
 import numpy as np
@@ -27,6 +28,7 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
 
 from bin_picking.executive.feasibility import feasibility_from_settings
 from bin_picking.executive.loop import DriverFailure, EmptyBasketLoop, ExecutionResult
@@ -38,6 +40,7 @@ from bin_picking.executive.settings import ExecutiveSettings, NODE_NAME
 from bin_picking.grasp import GraspCandidate
 from bin_picking.hand_geometry import hand_profile
 from bin_picking.node_support import spin_node
+from bin_picking.outcomes import GraspOutcome, GraspPhase
 from bin_picking.ros_conversions import basket_to_msg, cloud_to_xyz, make_header
 from bin_picking.ros_conversions import matrix_to_pose, matrix_to_pose_stamped
 from bin_picking.ros_conversions import msg_to_basket, msg_to_grasp, pose_to_matrix
@@ -50,6 +53,13 @@ WORLD_FRAME = 'world'
 VANISH_POLL = 0.25     # s between checks that a called service is still in the graph
 VANISH_GRACE = 1.0     # s a service may be missing from the graph before a call is given up
 KNOWN_DOWN_WAIT = 0.3  # s to wait for a service that was absent at its last call
+
+
+@dataclass
+class RosPerception(Perception):
+    """A Perception that keeps the detector's object cloud message for the planners."""
+
+    object_cloud: Optional[PointCloud2] = None
 
 
 class ServiceCaller:
@@ -226,21 +236,19 @@ class ExecutiveNode(Node):
         except ValueError as error:
             raise PerceptionFailure(f'basket detector reply is unusable: {error}') from error
         finished = time.perf_counter()
-        perception = Perception(object_points=points, basket=basket,
-                                support_height=float(detection.support_height),
-                                duration=finished - started, message=detection.message,
-                                stage_times=dict(capture=captured - started,
-                                                 detect=detected - captured,
-                                                 convert=finished - detected,
-                                                 cloud_points=float(capture.cloud.width
-                                                                    * capture.cloud.height)))
-        perception.source = detection   # the messages are reused for planning
-        return perception
+        return RosPerception(object_points=points, basket=basket,
+                             support_height=float(detection.support_height),
+                             duration=finished - started, message=detection.message,
+                             stage_times=dict(capture=captured - started,
+                                              detect=detected - captured,
+                                              convert=finished - detected,
+                                              cloud_points=float(capture.cloud.width
+                                                                 * capture.cloud.height)),
+                             object_cloud=detection.object_cloud)
 
-    def _plan(self, planner: str, perception: Perception) -> PlanResult:
+    def _plan(self, planner: str, perception: RosPerception) -> PlanResult:
         s = self.settings
-        detection = perception.source
-        request = PlanGrasps.Request(cloud=detection.object_cloud)
+        request = PlanGrasps.Request(cloud=perception.object_cloud)
         if perception.basket is not None:
             basket = perception.basket
             centre = basket.pose.copy()
@@ -297,11 +305,18 @@ class ExecutiveNode(Node):
             self._grasp_request(grasp.pose, opening, grasp.pre_grasp_distance, False),
             s.execute_timeout, s.service_wait, DriverFailure)
         duration = float(response.execution_time) or time.perf_counter() - started
+        try:
+            outcome = GraspOutcome(response.outcome or GraspOutcome.INVALID_REQUEST)
+            phase = GraspPhase(response.phase) if response.phase else None
+        except ValueError as error:
+            raise DriverFailure(f'the driver replied with an unknown outcome or phase: '
+                                f'{error}') from error
         if not response.success:
-            return ExecutionResult(response.outcome or 'invalid_request', [],
-                                   response.message, duration, bool(response.reachable))
-        return ExecutionResult(response.outcome, list(response.held_objects), response.message,
-                               duration, bool(response.reachable))
+            return ExecutionResult(outcome, [], response.message, duration,
+                                   bool(response.reachable), phase=phase)
+        return ExecutionResult(outcome, list(response.held_objects), response.message,
+                               duration, bool(response.reachable),
+                               list(response.touched_objects), phase)
 
     def _scene(self):
         s = self.settings

@@ -28,6 +28,7 @@ from bin_picking.basket_model import BasketModel
 from bin_picking.executive.perturbation import perturbation_offsets, perturbed_poses
 from bin_picking.grasp import GraspCandidate
 from bin_picking.hand_geometry import HandGeometry, OrientedBox
+from bin_picking.outcomes import FeasibilityRejection
 
 TABLE_SLAB = 0.1          # m, thickness of the table obstacle in table-top scenes
 OPENING_ROUNDING = 0.001   # m: a width this far beyond the stroke is clamped, not refused
@@ -69,6 +70,19 @@ class CollisionReport:
     obstacle: str = ''          # 'basket:<box name>', 'table' or 'cloud'
     hand_box: str = ''          # 'palm', 'finger_neg', 'finger_pos', 'closing_volume'
     path_distance: float = 0.0  # m back from the grasp (0 = at it, -1 = on the approach)
+
+    @property
+    def rejection(self) -> Optional[FeasibilityRejection]:
+        """The kind of this collision (None when collision-free)."""
+        if not self.collides:
+            return None
+        if self.hand_box == 'closing_volume':
+            return FeasibilityRejection.CLOSES_ON_BASKET
+        if self.obstacle == 'cloud':
+            return FeasibilityRejection.COLLISION_CLOUD
+        if self.obstacle == 'table':
+            return FeasibilityRejection.COLLISION_TABLE
+        return FeasibilityRejection.COLLISION_BASKET
 
     def describe(self) -> str:
         """Short sentence for logs and feedback."""
@@ -235,7 +249,9 @@ class FeasibilityResult:
     reachability_checks: int = 0
     offset: Tuple[float, float, float] = (0.0, 0.0, 0.0)   # rad, of the chosen variation
     duration: float = 0.0                    # s wall
-    rejections: List[str] = field(default_factory=list)
+    rejections: List[str] = field(default_factory=list)   # per refused variation, for people
+    rejection_kinds: List[FeasibilityRejection] = field(default_factory=list)  # the same,
+    #                                                         as structured values
 
 
 class FeasibilityChecker:
@@ -280,6 +296,7 @@ class FeasibilityChecker:
         distance = grasp.pre_grasp_distance if grasp.pre_grasp_distance > 0 \
             else self.pre_grasp_distance
         rejections: List[str] = []
+        kinds: List[FeasibilityRejection] = []
         reach_checks = 0
         last_collision = ''
         last_unreachable = ''
@@ -288,6 +305,7 @@ class FeasibilityChecker:
             if report.collides:
                 last_collision = report.describe()
                 rejections.append(last_collision)
+                kinds.append(report.rejection)
                 continue
             if self.reachable is not None:
                 if reach_checks >= self.max_reachability_checks:
@@ -297,6 +315,7 @@ class FeasibilityChecker:
                 if not ok:
                     last_unreachable = message or 'unreachable'
                     rejections.append(f'unreachable: {last_unreachable}')
+                    kinds.append(FeasibilityRejection.UNREACHABLE)
                     continue
             varied = replace(grasp, pose=candidate_pose, pre_grasp_distance=distance,
                              roll=float(grasp.roll + offset[2]),
@@ -307,7 +326,7 @@ class FeasibilityChecker:
                 f'{np.degrees(offset[2]):.1f} deg')
             return FeasibilityResult(True, varied, reason, index + 1, reach_checks,
                                      tuple(float(v) for v in offset),
-                                     time.perf_counter() - started, rejections)
+                                     time.perf_counter() - started, rejections, kinds)
         parts = []
         if last_collision:
             parts.append(f'collision ({last_collision})')
@@ -316,7 +335,8 @@ class FeasibilityChecker:
         reason = (f'infeasible in all {len(rejections)} variations checked: '
                   + ' / '.join(parts)) if parts else 'infeasible'
         return FeasibilityResult(False, None, reason, len(rejections), reach_checks,
-                                 duration=time.perf_counter() - started, rejections=rejections)
+                                 duration=time.perf_counter() - started, rejections=rejections,
+                                 rejection_kinds=kinds)
 
 
 class PerceptionFeasibility:

@@ -23,6 +23,7 @@ from bin_picking.executive.records import AttemptLog, format_summary_text, write
 from bin_picking.executive.settings import ExecutiveSettings, load_executive_settings
 from bin_picking.grasp import GraspCandidate, PlanningError
 from bin_picking.hand_geometry import OrientedBox
+from bin_picking.outcomes import GraspOutcome, GraspPhase
 
 
 def _locomo_planner(hand) -> Callable:
@@ -123,9 +124,11 @@ class InProcessStages:
         try:
             outcome = self.cell.execute_grasp(grasp.pose, opening, grasp.pre_grasp_distance)
         except ValueError as error:
-            return ExecutionResult('invalid_request', [], str(error), 0.0, False)
+            return ExecutionResult(GraspOutcome.INVALID_REQUEST, [], str(error), 0.0, False,
+                                   phase=GraspPhase.VALIDATION)
         return ExecutionResult(outcome.outcome, list(outcome.held_objects), outcome.message,
-                               outcome.duration, outcome.reachable)
+                               outcome.duration, outcome.reachable,
+                               list(outcome.touched_objects), outcome.phase)
 
     def identify(self, grasp: GraspCandidate, result: ExecutionResult) -> str:
         best, name = np.inf, ''

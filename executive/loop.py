@@ -17,21 +17,20 @@ from __future__ import annotations
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from bin_picking.basket_model import BasketModel
 from bin_picking.executive.failure_memory import FailureMemory
 from bin_picking.executive.feasibility import FeasibilityResult
-from bin_picking.executive.records import AttemptLog, REMOVAL_OUTCOMES, RunSummary
-from bin_picking.executive.records import summarise_attempts
+from bin_picking.executive.records import AttemptLog, RunSummary, summarise_attempts
 from bin_picking.executive.scene_analysis import basket_is_empty, count_objects
 from bin_picking.executive.settings import ExecutiveSettings, PLANNERS
 from bin_picking.grasp import GraspCandidate
+from bin_picking.outcomes import FeasibilityRejection, GraspOutcome, GraspPhase
+from bin_picking.outcomes import no_grasp_cause, NoGraspCause, REMOVAL_OUTCOMES, StopReason
 
-STOP_REASONS = ('emptied', 'no_grasps', 'max_attempts', 'max_consecutive_failures',
-                'time_limit', 'canceled', 'error')
 SINGLE_PLANNERS = ('haf', 'locomo')
 
 
@@ -61,8 +60,8 @@ class Perception:
     objects_seen: int = -1                 # -1: counted by the loop from object_points
     duration: float = 0.0                  # s wall
     message: str = ''
-    source: Any = None                     # transport data (e.g. the ROS replies), opaque
     stage_times: Dict[str, float] = field(default_factory=dict)   # s, e.g. capture, detect
+    viewpoint: Optional[np.ndarray] = None  # (3,) m, world position of the camera, if known
 
 
 @dataclass
@@ -79,11 +78,14 @@ class PlanResult:
 class ExecutionResult:
     """What the driver reports after one grasp execution."""
 
-    outcome: str                            # ExecuteGrasp OUTCOME_* value
+    outcome: GraspOutcome
     held_objects: List[str] = field(default_factory=list)
-    message: str = ''
+    message: str = ''                       # for people; the fields say what happened
     duration: float = 0.0
     reachable: bool = True
+    touched_objects: List[str] = field(default_factory=list)  # what the fingers closed on,
+    #                                         or what the hand/arm hit (when reported)
+    phase: Optional[GraspPhase] = None      # where the verdict was reached (when reported)
 
 
 @dataclass
@@ -122,9 +124,10 @@ class RunResult:
     """How a run ended: the summary (Table II/III form) and where the log is."""
 
     summary: RunSummary
-    stop_reason: str
+    stop_reason: StopReason
     message: str
     log_file: str
+    no_grasp_cause: Optional[NoGraspCause] = None   # with stop_reason no_grasps
 
 
 def merge_ranked(results: Sequence[PlanResult],
@@ -289,6 +292,7 @@ class EmptyBasketLoop:
         started = self._clock()
         blocked_count = 0
         reasons: List[str] = []
+        kinds: List[List[FeasibilityRejection]] = []
         checked = 0
         if candidates:
             blocked = self.memory.blocked(np.stack([g.pose for g in candidates]))
@@ -305,24 +309,29 @@ class EmptyBasketLoop:
                 result = self._check(grasp, perception)
             except ValueError as error:
                 reasons.append(f'invalid hypothesis: {error}')
+                kinds.append([FeasibilityRejection.INVALID_HYPOTHESIS])
                 continue
             if result.feasible:
                 return result.grasp, result, dict(
                     check_time=self._clock() - started, hypotheses_checked=checked,
                     hypotheses_blocked=blocked_count)
             reasons.append(result.reason)
+            kinds.append(list(result.rejection_kinds))
         summary = dict(check_time=self._clock() - started, hypotheses_checked=checked,
-                       hypotheses_blocked=blocked_count, rejections=reasons[:10])
+                       hypotheses_blocked=blocked_count, rejections=reasons[:10],
+                       rejection_kinds=kinds[:10],
+                       cause=no_grasp_cause(kinds, blocked_count))
         return None, None, summary
 
     # ------------------------------------------------------------------------------------
     def run(self, request: RunRequest) -> RunResult:
         """Empty the basket; returns how the run ended. Never raises for a stage failure:
-        it ends the run with ``stop_reason='error'`` and the message."""
+        it ends the run with stop reason ``error`` and the message."""
         self._started = self._clock()
         self._attempt = 0
         failures = consecutive = removed = 0
-        stop_reason, message = 'error', ''
+        stop_reason, message = StopReason.ERROR, ''
+        cause: Optional[NoGraspCause] = None
         truth_start = self._call_truth()
         self.log.write(dict(type='run_start', planner=request.planner,
                             allow_fallback=request.allow_fallback,
@@ -338,7 +347,7 @@ class EmptyBasketLoop:
                 if self._is_empty(perception):
                     confirmed, perception = self._confirm_empty(perception)
                     if confirmed:
-                        stop_reason = 'emptied'
+                        stop_reason = StopReason.EMPTIED
                         message = (f'basket empty after {self._attempt} attempts, confirmed '
                                    f'by {self.settings.empty_confirmations} fresh capture(s)')
                         break
@@ -351,15 +360,17 @@ class EmptyBasketLoop:
                 if not candidates:
                     message = 'the planners found no grasp: ' + '; '.join(
                         f'{r.planner}: {r.message or "nothing"}' for r in plan_results)
-                    self._event('no_grasp', message, request.planner)
+                    self._event('no_grasp', message, request.planner,
+                                cause=NoGraspCause.PLANNER_FOUND_NONE)
                     if replans_left > 0:      # a fresh capture may show what noise hid
                         replans_left -= 1
                         perception = self._perception()
                         continue
-                    stop_reason = 'no_grasps'
+                    stop_reason, cause = StopReason.NO_GRASPS, NoGraspCause.PLANNER_FOUND_NONE
                     break
                 if self._should_stop():
-                    stop_reason, message = 'canceled', 'canceled before the next motion'
+                    stop_reason = StopReason.CANCELED
+                    message = 'canceled before the next motion'
                     break
                 grasp, feasibility, check_info = self._choose(candidates, perception)
                 if grasp is None:
@@ -369,11 +380,12 @@ class EmptyBasketLoop:
                         replans_left -= 1
                         perception = self._perception()
                         continue
-                    stop_reason = 'no_grasps'
+                    stop_reason, cause = StopReason.NO_GRASPS, check_info['cause']
                     break
                 replans_left = self.settings.replan_captures
                 if self._should_stop():
-                    stop_reason, message = 'canceled', 'canceled before the next motion'
+                    stop_reason = StopReason.CANCELED
+                    message = 'canceled before the next motion'
                     break
                 self._attempt += 1
                 result = self._execute(grasp)   # DriverFailure ends the run
@@ -406,6 +418,7 @@ class EmptyBasketLoop:
                                  check=check_info['check_time'], execute=result.duration,
                                  verify=self._clock() - verify_started),
                     outcome=result.outcome, reason=result.message,
+                    phase=result.phase, touched_objects=list(result.touched_objects),
                     held_objects=list(result.held_objects), object_name=object_name,
                     objects_seen_left=perception.objects_seen, elapsed=self._elapsed(),
                     failures_remembered=len(self.memory))
@@ -417,27 +430,28 @@ class EmptyBasketLoop:
                                     objects_seen_left=perception.objects_seen,
                                     elapsed=record['elapsed']))
         except StageError as error:
-            stop_reason = 'error'
+            stop_reason = StopReason.ERROR
             message = f'{type(error).__name__}: {error}'
             try:
                 self._event('stage_error', message)
             except Exception:  # the log must not hide the original error
                 pass
-        return self._finish(request, stop_reason, message, objects_initial, truth_start)
+        return self._finish(request, stop_reason, message, objects_initial, truth_start, cause)
 
     # ------------------------------------------------------------------------------------
     def _limits(self, request: RunRequest, failures: int,
-                consecutive: int) -> Optional[Tuple[str, str]]:
+                consecutive: int) -> Optional[Tuple[StopReason, str]]:
         if self._should_stop():
-            return 'canceled', 'canceled'
+            return StopReason.CANCELED, 'canceled'
         if self._attempt >= request.max_attempts:
-            return 'max_attempts', f'reached the limit of {request.max_attempts} attempts'
+            return (StopReason.MAX_ATTEMPTS,
+                    f'reached the limit of {request.max_attempts} attempts')
         if consecutive >= request.max_consecutive_failures:
-            return ('max_consecutive_failures',
+            return (StopReason.MAX_CONSECUTIVE_FAILURES,
                     f'{consecutive} failed attempts in a row (limit '
                     f'{request.max_consecutive_failures})')
         if self._elapsed() >= request.time_limit:
-            return 'time_limit', f'time limit of {request.time_limit:.0f} s reached'
+            return StopReason.TIME_LIMIT, f'time limit of {request.time_limit:.0f} s reached'
         return None
 
     def _confirm_empty(self, perception: Perception) -> Tuple[bool, Perception]:
@@ -472,12 +486,14 @@ class EmptyBasketLoop:
             parts.append('first rejection: ' + info['rejections'][0])
         return '; '.join(parts)
 
-    def _finish(self, request: RunRequest, stop_reason: str, message: str,
-                objects_initial: int, truth_start: Optional[Dict]) -> RunResult:
+    def _finish(self, request: RunRequest, stop_reason: StopReason, message: str,
+                objects_initial: int, truth_start: Optional[Dict],
+                cause: Optional[NoGraspCause] = None) -> RunResult:
         total_time = self._elapsed()
-        truth_end = self._call_truth() if stop_reason != 'error' or truth_start else None
+        truth_end = self._call_truth() if stop_reason != StopReason.ERROR or truth_start \
+            else None
         ground_truth = bool(truth_start) and bool(truth_end)
-        emptied = stop_reason == 'emptied'
+        emptied = stop_reason == StopReason.EMPTIED
         removed = None
         if ground_truth:
             objects_initial = int(truth_start['objects_in_basket'])
@@ -487,11 +503,12 @@ class EmptyBasketLoop:
             self.attempt_records, run=self.log.path.stem, planner=request.planner,
             objects_initial=objects_initial, basket_emptied=emptied, stop_reason=stop_reason,
             message=message, total_time=total_time, objects_removed=removed,
-            ground_truth=ground_truth, log_file=str(self.log.path))
+            ground_truth=ground_truth, log_file=str(self.log.path),
+            no_grasp_cause=cause or '')
         try:
             self.log.write(dict(type='run_end', stop_reason=stop_reason, message=message,
                                 summary=summary.to_dict(), ground_truth=truth_end))
         except OSError:
             pass
         return RunResult(summary=summary, stop_reason=stop_reason, message=message,
-                         log_file=str(self.log.path))
+                         log_file=str(self.log.path), no_grasp_cause=cause)

@@ -17,9 +17,7 @@ from typing import Any, Dict, IO, List, Optional, Sequence
 
 import numpy as np
 
-FAILURE_OUTCOMES = ('unreachable', 'collision_on_approach', 'empty_grasp', 'slipped',
-                    'invalid_request')
-REMOVAL_OUTCOMES = ('success', 'multiple_objects')
+from bin_picking.outcomes import REMOVAL_OUTCOMES
 
 
 def _json_default(value: Any) -> Any:
@@ -116,22 +114,18 @@ class RunSummary:
     outcomes: Dict[str, int] = field(default_factory=dict)
     ground_truth: bool = False
     log_file: str = ''
+    no_grasp_cause: str = ''      # NoGraspCause value when stop_reason is no_grasps
 
     def to_dict(self) -> Dict[str, Any]:
         """JSON-ready dictionary."""
         return asdict(self)
 
-    @classmethod
-    def from_dict(cls, values: Dict[str, Any]) -> 'RunSummary':
-        """Inverse of :meth:`to_dict` (unknown keys ignored)."""
-        names = set(cls.__dataclass_fields__)
-        return cls(**{k: v for k, v in values.items() if k in names})
-
 
 def summarise_attempts(records: Sequence[Dict[str, Any]], run: str, planner: str,
                        objects_initial: int, basket_emptied: bool, stop_reason: str,
                        message: str, total_time: float, objects_removed: Optional[int] = None,
-                       ground_truth: bool = False, log_file: str = '') -> RunSummary:
+                       ground_truth: bool = False, log_file: str = '',
+                       no_grasp_cause: str = '') -> RunSummary:
     """A RunSummary from the run's ``attempt`` records (other record types are ignored).
 
     An attempt's object is its ``object_name`` (the held object on success, the object the
@@ -177,7 +171,7 @@ def summarise_attempts(records: Sequence[Dict[str, Any]], run: str, planner: str
         grasp_failures=failures_total, first_try_successes=first_try, stop_reason=stop_reason,
         message=message, total_time=float(total_time), failures_per_object=failures,
         tries_per_object=tries, outcomes=outcomes, ground_truth=ground_truth,
-        log_file=log_file)
+        log_file=log_file, no_grasp_cause=str(no_grasp_cause))
 
 
 def format_table_ii(summaries: Sequence[RunSummary]) -> str:

@@ -25,7 +25,9 @@ from bin_picking.ros_conversions import basket_to_msg, make_header, matrix_to_po
 from bin_picking.ros_conversions import matrix_to_pose_stamped, msg_to_basket, pose_to_matrix
 from bin_picking.ros_conversions import xyz_to_cloud
 from bin_picking.ros_parameters import declare_settings
-from bin_picking.robot_driver.sim_cell import CaptureResult, CellSettings, NODE_NAME, SimCell
+from bin_picking.robot_driver.cell_capture import CaptureResult
+from bin_picking.robot_driver.cell_settings import CellSettings, NODE_NAME
+from bin_picking.robot_driver.sim_cell import SimCell
 from bin_picking_interfaces.msg import Basket, ObjectState
 from bin_picking_interfaces.srv import Capture, ExecuteGrasp, ResetScene, SceneState
 
@@ -121,6 +123,7 @@ class RobotDriverNode(Node):
                       ) -> ExecuteGrasp.Response:
         """Execute (or with check_only, only check) one grasp given in the world frame."""
         response.outcome = ExecuteGrasp.Request.OUTCOME_INVALID_REQUEST  # until it is valid
+        response.phase = ExecuteGrasp.Request.PHASE_VALIDATION
         frame = request.grasp_pose.header.frame_id
         if frame not in ('', self.settings.frame_id):
             raise ValueError(f'grasp pose must be in the {self.settings.frame_id!r} frame, '
@@ -130,9 +133,11 @@ class RobotDriverNode(Node):
                                           float(request.pre_grasp_distance) or None,
                                           bool(request.check_only))
         response.success = True
-        response.outcome = outcome.outcome
+        response.outcome = str(outcome.outcome)
         response.reachable = outcome.reachable
         response.held_objects = list(outcome.held_objects)
+        response.touched_objects = list(outcome.touched_objects)
+        response.phase = str(outcome.phase)
         response.execution_time = float(outcome.duration)
         response.message = outcome.message
         self.get_logger().info(f'execute_grasp: {outcome.outcome}: {outcome.message} '

@@ -3,179 +3,45 @@
 Pure module (pybullet + numpy, no rclpy), used by the ``robot_driver`` node, tests,
 benchmarks and training-data generation. World frame: z up, origin at the arm base, metres.
 
-Honest physics: a grasp succeeds only when the object is still held by the fingers'
-friction after the lift and the hold; nothing is welded or teleported into the hand. The
-robot itself (hand, arm) is placed kinematically at the pre-grasp pose after a collision
-check there (standing in for a collision-free path planner); from there on it moves only by
-motors and constraints: straight approach, force-limited closing, lift, hold.
+:class:`SimCell` owns the pybullet world and its bookkeeping; its documented stages live in
+their own modules:
+
+- settings and what derives from them (hand, basket): :mod:`.cell_settings`;
+- scene build and reset (table, basket, robot, seeded pile, settling) and ground truth:
+  here;
+- capture (camera views, rendering, noise, stitched cloud): :mod:`.cell_capture`;
+- grasp execution (reachability, motion, approach, close, lift, hold, verdict):
+  :mod:`.grasp_execution`.
 """
 from __future__ import annotations
 
 import os
-import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
 from bin_picking.basket_model import BasketModel
-from bin_picking.hand_geometry import HandGeometry, hand_profile
-from bin_picking.settings import load_settings, setting
-from bin_picking.transforms import is_rigid_transform, make_transform, matrix_to_quaternion
-from bin_picking.transforms import quaternion_to_matrix, rot_x, rot_y, rot_z
+from bin_picking.hand_geometry import HandGeometry
 from bin_picking.robot_driver import camera as cameras
+from bin_picking.robot_driver.cell_capture import CameraSpec, CaptureResult, camera_specs
+from bin_picking.robot_driver.cell_capture import render_capture, warm_up_renderer
+from bin_picking.robot_driver.cell_settings import basket_of, CellSettings, FLOOR_BELOW_TABLE
+from bin_picking.robot_driver.cell_settings import hand_of, load_cell_settings, NODE_NAME
+from bin_picking.robot_driver.cell_settings import PARK_POSITION, TABLE_CENTRE_XY, TABLE_SIZE
+from bin_picking.robot_driver.grasp_execution import GraspExecutionResult, GraspExecutor
+from bin_picking.robot_driver.grasp_execution import validate_grasp_pose
 from bin_picking.robot_driver.hand_body import HandBody
 from bin_picking.robot_driver.object_sets import ObjectSource, resolve_object_set
+from bin_picking.transforms import is_rigid_transform, make_transform, matrix_to_quaternion
+from bin_picking.transforms import quaternion_to_matrix, rot_x, rot_z
 
-NODE_NAME = 'robot_driver'
-OUTCOMES = ('success', 'unreachable', 'collision_on_approach', 'empty_grasp', 'slipped',
-            'multiple_objects')
-TABLE_SIZE = (1.6, 1.6, 0.05)          # m, the table box (its top at table_height)
-TABLE_CENTRE_XY = (0.5, 0.0)
-FLOOR_BELOW_TABLE = 0.75               # m
-PARK_POSITION = (0.0, -1.2, 1.5)       # m, floating hand out of every camera's view
+# what the rest of the package imports from here
+__all__ = ['basket_of', 'CaptureResult', 'CellSettings', 'GraspExecutionResult', 'hand_of',
+           'load_cell_settings', 'NODE_NAME', 'ObjectTruth', 'SceneState', 'SimCell',
+           'validate_grasp_pose']
+
 _EGL_OWNER: Optional[int] = None       # id() of the cell rendering through the EGL plugin
-
-
-@dataclass(frozen=True)
-class CellSettings:
-    """Every tunable of the simulated cell (node ``robot_driver``); defaults in
-    ``config/robot_driver.yaml``. SI units: m, rad, s, N, kg."""
-
-    frame_id: str = setting('frame of published clouds and poses (the world frame)')
-    gui: bool = setting('open the pybullet GUI (needs a display)')
-    renderer: str = setting('depth renderer', choices=('auto', 'egl', 'tiny'))
-    time_step: float = setting('physics time step, s', 1e-4, 0.02)
-    solver_iterations: int = setting('constraint solver iterations per step', 1, 500)
-    floating_hand: bool = setting('true: the hand alone, no arm (fast data generation)')
-    hand_profile: str = setting('hand profile', choices=('pg70', 'sensorhand'))
-    hand_max_opening: float = setting('stroke override, m (0 = profile)', 0.0, 0.3)
-    hand_finger_length: float = setting('finger length override, m (0 = profile)', 0.0, 0.3)
-    hand_finger_width: float = setting('finger width override, m (0 = profile)', 0.0, 0.1)
-    hand_finger_thickness: float = setting('finger thickness override, m (0 = profile)',
-                                           0.0, 0.1)
-    hand_pad_length: float = setting('pad length override, m (0 = profile)', 0.0, 0.2)
-    hand_grip_force: float = setting('grip force per finger override, N (0 = profile)',
-                                     0.0, 500.0)
-    hand_friction: float = setting('pad friction coefficient override (0 = profile)', 0.0, 5.0)
-    table_height: float = setting('z of the table top in the world frame, m', -1.0, 1.0)
-    table_top: bool = setting('true: no basket, the objects lie on the table')
-    basket_position: Tuple[float, ...] = setting('x, y of the basket inner floor centre, m',
-                                                 -2.0, 2.0)
-    basket_yaw: float = setting('basket rotation about world z, rad', -np.pi, np.pi)
-    basket_tilt: Tuple[float, ...] = setting('basket roll and pitch, rad', -0.2, 0.2)
-    basket_inner_length: float = setting('basket inner length (x), m', 0.05, 1.5)
-    basket_inner_width: float = setting('basket inner width (y), m', 0.05, 1.5)
-    basket_wall_height: float = setting('basket wall height above the inner floor, m',
-                                        0.005, 0.6)
-    basket_wall_thickness: float = setting('basket wall thickness, m', 0.001, 0.1)
-    basket_floor_thickness: float = setting('basket floor thickness, m', 0.001, 0.1)
-    removed_objects_position: Tuple[float, ...] = setting(
-        'x, y on the table where taken objects are put down, m', -3.0, 3.0)
-    object_set: str = setting('object set: default, random_urdfs, primitives, cube or a folder')
-    object_count: int = setting('objects dropped into the basket', 1, 60)
-    object_mass: float = setting('mass of objects loaded from OBJ files, kg', 0.001, 10.0)
-    object_mesh_scale: float = setting('scale of objects loaded from OBJ files', 0.01, 100.0)
-    drop_height: float = setting('height above the rim of the first dropped object, m',
-                                 0.0, 1.0)
-    drop_spacing: float = setting('extra drop height per further object, m', 0.0, 0.5)
-    settle_max_steps: int = setting('most physics steps to let the pile settle', 0, 100000)
-    settle_linear_speed: float = setting('pile settled below this speed, m/s', 0.0, 1.0)
-    settle_angular_speed: float = setting('pile settled below this rate, rad/s', 0.0, 10.0)
-    camera_profile: str = setting('primary camera profile', choices=('kinect', 'ensenso'))
-    camera_width: int = setting('image width, px (0 = profile)', 0, 4096)
-    camera_height: int = setting('image height, px (0 = profile)', 0, 4096)
-    camera_position: Tuple[float, ...] = setting('primary camera position (world), m',
-                                                 -5.0, 5.0)
-    camera_target: Tuple[float, ...] = setting('point the primary camera looks at, m',
-                                               -5.0, 5.0)
-    camera_noise: bool = setting('apply the camera noise model')
-    ensenso_views: int = setting('stitched views of the ensenso profile', 1, 12)
-    ensenso_view_tilt: float = setting('tilt of the extra ensenso views from vertical, rad',
-                                       0.0, 1.4)
-    ensenso_view_distance: float = setting('distance of the extra ensenso views, m', 0.2, 3.0)
-    second_camera: bool = setting('add a second kinect-like camera (stitched into clouds)')
-    second_camera_position: Tuple[float, ...] = setting('second camera position, m', -5.0, 5.0)
-    second_camera_target: Tuple[float, ...] = setting('second camera target, m', -5.0, 5.0)
-    pre_grasp_distance: float = setting('default pre-grasp back-off along the approach, m',
-                                        0.0, 0.5)
-    approach_speed: float = setting('straight approach speed, m/s', 0.005, 2.0)
-    lift_height: float = setting('lift after closing, m', 0.0, 0.6)
-    lift_speed: float = setting('lift speed, m/s', 0.005, 2.0)
-    hold_time: float = setting('hold after the lift before judging, s', 0.0, 30.0)
-    held_lift_fraction: float = setting('lifted = rose by this fraction of lift_height',
-                                        0.05, 1.0)
-    collision_force: float = setting('contact force that stops an approach, N', 0.01, 1000.0)
-    hand_drive_force: float = setting('floating-hand constraint force limit, N', 1.0, 10000.0)
-    reach_position_tolerance: float = setting('reached-pose position tolerance, m',
-                                              1e-5, 0.1)
-    reach_orientation_tolerance: float = setting('reached-pose orientation tolerance, rad',
-                                                 1e-4, 1.0)
-
-
-def load_cell_settings(**overrides) -> CellSettings:
-    """CellSettings with the defaults of ``config/robot_driver.yaml`` and ``overrides``."""
-    return load_settings(CellSettings, NODE_NAME, overrides)
-
-
-def hand_of(settings: CellSettings) -> HandGeometry:
-    """The HandGeometry of the settings' profile with its non-zero overrides applied."""
-    overrides = {name: value for name, value in (
-        ('max_opening', settings.hand_max_opening), ('finger_length', settings.hand_finger_length),
-        ('finger_width', settings.hand_finger_width),
-        ('finger_thickness', settings.hand_finger_thickness),
-        ('pad_length', settings.hand_pad_length), ('grip_force', settings.hand_grip_force),
-        ('finger_friction', settings.hand_friction)) if value > 0}
-    return hand_profile(settings.hand_profile, **overrides)
-
-
-def basket_of(settings: CellSettings) -> BasketModel:
-    """The BasketModel the settings describe, its floor's lowest corner on the table."""
-    rotation = rot_z(settings.basket_yaw) @ rot_y(settings.basket_tilt[1]) \
-        @ rot_x(settings.basket_tilt[0])
-    model = BasketModel(pose=make_transform(rotation, [0, 0, 0]),
-                        inner_length=settings.basket_inner_length,
-                        inner_width=settings.basket_inner_width,
-                        wall_height=settings.basket_wall_height,
-                        wall_thickness=settings.basket_wall_thickness,
-                        floor_thickness=settings.basket_floor_thickness)
-    lowest = min(float(np.min(box.corners()[:, 2])) for box in model.boxes())
-    x, y = settings.basket_position[:2]
-    pose = make_transform(rotation, [x, y, settings.table_height - lowest])
-    return replace(model, pose=pose)
-
-
-@dataclass
-class CaptureResult:
-    """One capture: the cloud in the world frame plus ground truth for evaluation."""
-
-    points: np.ndarray          # (N, 3) float32, world frame, NaN-free (noise applied)
-    point_body_ids: np.ndarray  # (N,) int32 pybullet body id of each point's surface (-1 none)
-    body_names: dict            # body id -> 'basket' | 'table' | 'floor' | 'hand' | 'arm' | name
-    camera_pose: np.ndarray     # 4x4 world_T_optical of the primary camera
-    intrinsics: np.ndarray      # 3x3 K of the primary camera, px
-    width: int
-    height: int
-    depth_image: np.ndarray     # (H, W) float32 m, NaN for holes (primary camera)
-    camera_names: List[str] = field(default_factory=list)   # the views stitched
-    point_view_index: Optional[np.ndarray] = None            # (N,) int view of each point
-
-
-@dataclass
-class GraspOutcome:
-    """The result of one grasp execution (or reachability check)."""
-
-    outcome: str                # one of OUTCOMES
-    reachable: bool
-    held_objects: List[str]
-    message: str
-    duration: float             # s wall
-    simulated_time: float = 0.0     # s of simulated time
-    lifted_height: float = 0.0      # m, rise of the held object(s)
-    final_opening: float = 0.0      # m, pad distance after closing
-    removed_objects: List[str] = field(default_factory=list)
-    touched_objects: List[str] = field(default_factory=list)  # what the fingers closed on,
-    #                               or what the hand/arm hit during the approach
 
 
 @dataclass
@@ -198,15 +64,6 @@ class SceneState:
     objects_removed: int
     basket: Optional[BasketModel]
     table_top: bool
-
-
-@dataclass
-class _CameraSpec:
-    name: str
-    profile: cameras.CameraProfile
-    pose: np.ndarray
-    width: int
-    height: int
 
 
 class SimCell:
@@ -239,6 +96,7 @@ class SimCell:
         self.removed: Dict[int, bool] = {}
         self.arm = None
         self._ik_twin: Optional[Tuple[int, int]] = None
+        self.grasping = GraspExecutor(self)
         self._build_world(self.settings.table_top, basket_of(self.settings))
 
     # --- context manager ----------------------------------------------------------------
@@ -552,40 +410,15 @@ class SimCell:
         if settle:
             self._settle(self.settings.settle_max_steps)
 
-    # --- cameras --------------------------------------------------------------------------
-    def camera_specs(self, camera: str = '') -> List[_CameraSpec]:
+    # --- cameras (see cell_capture) --------------------------------------------------------
+    def camera_specs(self, camera: str = '') -> List[CameraSpec]:
         """The camera views a capture renders (``camera`` = '' for all, or one name:
         'primary', 'second', or 'ensenso_<i>'). ValueError for unknown names."""
-        s = self.settings
-        profile = cameras.camera_profile(self.camera_profile_name)
-        width = s.camera_width or profile.width
-        height = s.camera_height or profile.height
-        primary_pose = (self.camera_pose_override if self.camera_pose_override is not None
-                        else cameras.look_at(s.camera_position, s.camera_target))
-        specs = [_CameraSpec('primary', profile, primary_pose, width, height)]
-        if profile.name == 'ensenso' and s.ensenso_views > 1:
-            poses = cameras.view_poses_around(s.camera_target, s.ensenso_view_distance,
-                                              s.ensenso_view_tilt, s.ensenso_views, primary_pose)
-            specs += [_CameraSpec(f'ensenso_{i}', profile, pose, width, height)
-                      for i, pose in enumerate(poses[1:], start=1)]
-        if s.second_camera:
-            kinect = cameras.camera_profile('kinect')
-            specs.append(_CameraSpec('second', kinect, cameras.look_at(
-                s.second_camera_position, s.second_camera_target), kinect.width, kinect.height))
-        if camera:
-            chosen = [spec for spec in specs if spec.name == camera]
-            if not chosen:
-                raise ValueError(f'unknown camera {camera!r}; this cell has '
-                                 f'{[spec.name for spec in specs]}')
-            return chosen
-        return specs
+        return camera_specs(self.settings, self.camera_profile_name, self.camera_pose_override,
+                            camera)
 
     def _warm_up_renderer(self) -> None:
-        """One tiny render: the renderer uploads the new scene's meshes now, not in the
-        first capture (about 0.2 s with EGL)."""
-        spec = self.camera_specs()[0]
-        cameras.render(self.client, spec.pose, 32, 24, spec.profile.fov_vertical,
-                       spec.profile.near, spec.profile.far, self.renderer)
+        warm_up_renderer(self.client, self.renderer, self.camera_specs()[0])
 
     def capture(self, camera: str = '') -> CaptureResult:
         """Render the camera(s) with noise and return the stitched world-frame cloud.
@@ -596,301 +429,19 @@ class SimCell:
         specs = self.camera_specs(camera)
         rng = np.random.default_rng([self.seed, self.capture_count, 7919])
         self.capture_count += 1
-        all_points, all_ids, all_views = [], [], []
-        primary = None
-        for view_index, spec in enumerate(specs):
-            k = cameras.intrinsics(spec.width, spec.height, spec.profile.fov_vertical)
-            depth, segmentation = cameras.render(
-                self.client, spec.pose, spec.width, spec.height, spec.profile.fov_vertical,
-                spec.profile.near * 0.5, spec.profile.far * 1.2, self.renderer)
-            if self.settings.camera_noise:
-                measured = cameras.apply_noise(depth, spec.profile, k[1, 1], rng)
-            else:
-                measured = np.where((depth >= spec.profile.near) & (depth <= spec.profile.far),
-                                    depth, np.nan).astype(np.float32)
-            points, index = cameras.depth_to_points(measured, k, spec.pose)
-            all_points.append(points)
-            all_ids.append(segmentation.reshape(-1)[index].astype(np.int32))
-            all_views.append(np.full(len(points), view_index, dtype=np.int32))
-            if primary is None:
-                primary = (spec, k, measured)
-        spec, k, measured = primary
-        return CaptureResult(
-            points=np.concatenate(all_points), point_body_ids=np.concatenate(all_ids),
-            body_names=dict(self.body_names), camera_pose=spec.pose.copy(), intrinsics=k,
-            width=spec.width, height=spec.height, depth_image=measured,
-            camera_names=[sp.name for sp in specs],
-            point_view_index=np.concatenate(all_views))
+        return render_capture(self.client, self.renderer, specs, self.settings.camera_noise,
+                              rng, self.body_names)
 
-    # --- grasp execution ------------------------------------------------------------------
+    # --- grasp execution (see grasp_execution) ---------------------------------------------
     def execute_grasp(self, grasp_pose: np.ndarray, opening_width: float,
                       pre_grasp_distance: Optional[float] = 0.07,
-                      check_only: bool = False) -> GraspOutcome:
-        """Execute one grasp given as a 4x4 world_T_grasp (TCP frame, +z approach, +y
-        closing; world frame, m) with the pads ``opening_width`` m apart (0 = full stroke).
+                      check_only: bool = False) -> GraspExecutionResult:
+        """Execute one grasp (4x4 world_T_grasp, pads ``opening_width`` m apart, 0 = full
+        stroke); see :meth:`GraspExecutor.execute`. ValueError for invalid input."""
+        return self.grasping.execute(grasp_pose, opening_width, pre_grasp_distance,
+                                     check_only)
 
-        Reachability check (IK with the arm), pre-grasp ``pre_grasp_distance`` m back along
-        the approach (None or 0 = the settings' value), straight approach, force-limited
-        closing, lift, hold, verdict, put-down of the held object(s) outside the basket.
-        ``check_only`` only checks reachability and moves nothing. Invalid input raises
-        ValueError before anything moves.
-        """
-        started = time.perf_counter()
-        pose = validate_grasp_pose(grasp_pose)
-        width = self._validate_width(opening_width)
-        distance = self._validate_pre_grasp_distance(pre_grasp_distance)
-        s = self.settings
-        pre = pose.copy()
-        pre[:3, 3] = pose[:3, 3] - distance * pose[:3, 2]
-        lifted = pose.copy()
-        lifted[:3, 3] = pose[:3, 3] + np.array([0.0, 0.0, s.lift_height])
-        motion, reason = self._plan_motion(pre, pose, lifted)
-        if motion is None:
-            return GraspOutcome('unreachable', False, [], reason,
-                                time.perf_counter() - started)
-        if check_only:
-            return GraspOutcome('success', True, [], 'reachable (check only, nothing moved)',
-                                time.perf_counter() - started)
-        outcome = self._run_grasp(motion, width)
-        outcome.duration = time.perf_counter() - started
-        return outcome
-
-    def _validate_width(self, opening_width: float) -> float:
-        if isinstance(opening_width, bool) or not isinstance(opening_width,
-                                                             (int, float, np.floating)):
-            raise ValueError(f'opening width must be a number, got {opening_width!r}')
-        if not np.isfinite(opening_width):
-            raise ValueError(f'opening width is not finite: {opening_width}')
-        if opening_width < 0:
-            raise ValueError(f'opening width must not be negative, got {opening_width}')
-        if opening_width == 0:
-            return self.hand.max_opening
-        return self.hand.validate_opening(float(opening_width))
-
-    def _validate_pre_grasp_distance(self, distance: Optional[float]) -> float:
-        if distance is None or distance == 0:
-            return self.settings.pre_grasp_distance
-        if not np.isfinite(distance) or distance < 0 or distance > 0.5:
-            raise ValueError(f'pre-grasp distance must be in [0, 0.5] m, got {distance}')
-        return float(distance)
-
-    def _plan_motion(self, pre: np.ndarray, grasp: np.ndarray, lifted: np.ndarray):
-        """The robot motion of a grasp: ('floating', poses) or ('arm', joint path, index of
-        the grasp waypoint), or (None, reason) when unreachable."""
-        if self.arm is None:
-            return {'kind': 'floating', 'pre': pre, 'grasp': grasp, 'lifted': lifted}, ''
-        from bin_picking.robot_driver.arm import flipped_about_approach
-        reasons = []
-        for candidate in (grasp, flipped_about_approach(grasp)):
-            rotation = candidate[:3, :3]
-            pre_c = make_transform(rotation, pre[:3, 3])
-            lifted_c = make_transform(rotation, lifted[:3, 3])
-            approach = _line(pre_c, candidate, 0.02)
-            lift = _line(candidate, lifted_c, 0.04)
-            path, reason = self.arm.plan(approach + lift[1:])
-            if path is not None:
-                return {'kind': 'arm', 'path': path, 'grasp_index': len(approach) - 1,
-                        'pre': pre_c, 'grasp': candidate, 'lifted': lifted_c}, ''
-            reasons.append(reason)
-        return None, 'unreachable: ' + '; with the fingers swapped: '.join(reasons)
-
-    def _place_robot(self, motion: dict, width: float) -> None:
-        if motion['kind'] == 'floating':
-            self.hand_body.set_tcp_pose(motion['pre'])
-        else:
-            self.arm.reset_joints(motion['path'][0])
-        self.hand_body.set_opening(width)
-
-    def _command_robot(self, motion: dict, segment: str, fraction: float) -> None:
-        """Servo targets at ``fraction`` (0..1) of the 'approach' or 'lift' segment."""
-        fraction = float(np.clip(fraction, 0.0, 1.0))
-        if motion['kind'] == 'floating':
-            start, end = (('pre', 'grasp') if segment == 'approach' else ('grasp', 'lifted'))
-            target = motion[start].copy()
-            target[:3, 3] = (1 - fraction) * motion[start][:3, 3] + fraction * motion[end][:3, 3]
-            self.hand_body.drive_to(target)
-            return
-        path, grasp_index = motion['path'], motion['grasp_index']
-        first, last = (0, grasp_index) if segment == 'approach' else (grasp_index, len(path) - 1)
-        position = first + fraction * (last - first)
-        below = int(np.floor(position))
-        above = min(below + 1, last)
-        weight = position - below
-        self.arm.command((1 - weight) * path[below] + weight * path[above])
-
-    def _park_robot(self) -> None:
-        self.hand_body.command_opening(self.hand.max_opening, self.hand.grip_force)
-        if self.arm is not None:
-            self.arm.park()
-        else:
-            self.hand_body.set_tcp_pose(make_transform(rot_x(np.pi), PARK_POSITION))
-        self.hand_body.set_opening(self.hand.max_opening)
-
-    def _contact_force(self) -> Tuple[float, List[str]]:
-        """Summed normal force (N) between the robot and everything else, and the names of
-        what it touches."""
-        total, touched = 0.0, set()
-        for robot in self.robot_bodies:
-            for point in self.pb.getContactPoints(bodyA=robot, physicsClientId=self.client):
-                if point[2] in self.robot_bodies:
-                    continue
-                total += point[9]
-                touched.add(self.body_names.get(point[2], str(point[2])))
-        return total, sorted(touched)
-
-    def _penetrations(self) -> List[str]:
-        """Names of the bodies the robot penetrates now (collision detection, no step)."""
-        self.pb.performCollisionDetection(physicsClientId=self.client)
-        hits = set()
-        for robot in self.robot_bodies:
-            for point in self.pb.getContactPoints(bodyA=robot, physicsClientId=self.client):
-                if point[2] not in self.robot_bodies and point[8] < -1e-4:
-                    hits.add(self.body_names.get(point[2], str(point[2])))
-        return sorted(hits)
-
-    def _finger_contacts(self) -> Tuple[set, set]:
-        """Object body ids touching the -y finger and the +y finger."""
-        sets = []
-        for link in self.hand_body.finger_links:
-            points = self.pb.getContactPoints(bodyA=self.hand_body.body, linkIndexA=link,
-                                              physicsClientId=self.client)
-            sets.append({p[2] for p in points if p[2] in self.objects})
-        return sets[0], sets[1]
-
-    def _hand_objects(self) -> set:
-        """Object body ids touching any part of the hand."""
-        points = self.pb.getContactPoints(bodyA=self.hand_body.body,
-                                          physicsClientId=self.client)
-        return {p[2] for p in points if p[2] in self.objects}
-
-    def _step(self, count: int = 1) -> None:
-        for _ in range(count):
-            self.pb.stepSimulation(physicsClientId=self.client)
-
-    def _run_grasp(self, motion: dict, width: float) -> GraspOutcome:
-        s, dt = self.settings, self.settings.time_step
-        self._place_robot(motion, width)
-        steps = 0
-        penetrated = self._penetrations()
-        if penetrated:
-            self._park_robot()
-            return GraspOutcome('collision_on_approach', True, [],
-                                f'the hand/arm at the pre-grasp pose collides with '
-                                f'{", ".join(penetrated)}', 0.0, touched_objects=penetrated)
-        heights = {b: self.object_pose(b)[2, 3] for b in self.objects if not self.removed[b]}
-        # straight approach
-        distance = float(np.linalg.norm(motion['grasp'][:3, 3] - motion['pre'][:3, 3]))
-        approach_steps = max(1, int(np.ceil(distance / s.approach_speed / dt)))
-        for step in range(1, approach_steps + 1):
-            self._command_robot(motion, 'approach', step / approach_steps)
-            self._step()
-            steps += 1
-            force, touched = self._contact_force()
-            if force > s.collision_force:
-                return self._abort(steps, f'contact force {force:.1f} N with '
-                                          f'{", ".join(touched)} during the approach, '
-                                          f'{(1 - step / approach_steps) * distance * 1000:.0f}'
-                                          ' mm before the grasp pose', touched)
-        # settle into the grasp pose, then check the reached pose
-        for _ in range(12):
-            self._step()
-            steps += 1
-        reached = self.hand_body.tcp_pose()
-        position_error = float(np.linalg.norm(reached[:3, 3] - motion['grasp'][:3, 3]))
-        cos = (np.trace(reached[:3, :3].T @ motion['grasp'][:3, :3]) - 1.0) / 2.0
-        angle_error = float(np.arccos(np.clip(cos, -1.0, 1.0)))
-        if position_error > s.reach_position_tolerance \
-                or angle_error > s.reach_orientation_tolerance:
-            force, touched = self._contact_force()
-            reason = (f'the hand stopped {position_error * 1000:.1f} mm / '
-                      f'{np.degrees(angle_error):.1f} deg from the grasp pose')
-            if force > 0.5:
-                return self._abort(steps, reason + f', pressing on {", ".join(touched)}',
-                                   touched)
-            self._park_robot()
-            return GraspOutcome('unreachable', True, [], reason, 0.0, steps * dt)
-        # close with the grip force
-        self.hand_body.close()
-        max_close = int(np.ceil(width / 2.0 / self.hand.closing_speed / dt)) + 60
-        still = 0
-        for step in range(max_close):
-            self._step()
-            steps += 1
-            if np.all(np.abs(self.hand_body.finger_velocities()) < 2e-3) and step > 8:
-                still += 1
-                if still >= 6:
-                    break
-            else:
-                still = 0
-        final_opening = self.hand_body.opening()
-        neg, pos = self._finger_contacts()
-        between = neg | pos      # both fingers press on something: an object or a chain
-        if not (neg and pos):
-            touching = neg | pos
-            self._park_robot()
-            self._settle(240)
-            detail = ('nothing between the fingers' if not touching else
-                      f'only one finger touches {", ".join(self.objects[b] for b in touching)}')
-            return GraspOutcome('empty_grasp', True, [], f'the hand closed to '
-                                f'{final_opening * 1000:.1f} mm: {detail}', 0.0,
-                                steps * dt, final_opening=final_opening,
-                                touched_objects=sorted(self.objects[b] for b in touching))
-        # lift and hold
-        lift_steps = max(1, int(np.ceil(s.lift_height / s.lift_speed / dt)))
-        for step in range(1, lift_steps + 1):
-            self._command_robot(motion, 'lift', step / lift_steps)
-            self._step()
-            steps += 1
-        hold_steps = int(round(s.hold_time / dt))
-        self._step(hold_steps)
-        steps += hold_steps
-        # verdict
-        threshold = s.held_lift_fraction * s.lift_height
-        rises = {b: self.object_pose(b)[2, 3] - z for b, z in heights.items()}
-        lifted = sorted(b for b, rise in rises.items() if rise > threshold)
-        neg, pos = self._finger_contacts()
-        in_hand = self._hand_objects()
-        held = [b for b in lifted if b in in_hand or b in (neg | pos)]
-        names = [self.objects[b] for b in lifted]
-        rise = max((rises[b] for b in lifted), default=0.0)
-        if not lifted:
-            grasped = ', '.join(self.objects[b] for b in between)
-            result = GraspOutcome('slipped', True, [], f'{grasped} '
-                                  f'was between the fingers but is not held after the lift and '
-                                  f'{s.hold_time:.1f} s hold', 0.0)
-        elif len(lifted) > 1:
-            result = GraspOutcome('multiple_objects', True, names,
-                                  f'{len(lifted)} objects were lifted: {", ".join(names)}', 0.0)
-        elif lifted[0] in neg and lifted[0] in pos:
-            result = GraspOutcome('success', True, names,
-                                  f'{names[0]} held between the fingers at '
-                                  f'{final_opening * 1000:.1f} mm after lifting '
-                                  f'{rise * 100:.1f} cm and holding {s.hold_time:.1f} s', 0.0)
-        else:
-            how = 'touches only one finger' if held else 'rose without touching the hand'
-            result = GraspOutcome('slipped', True, [], f'{names[0]} {how} after the lift: '
-                                  'not held between the fingers', 0.0)
-        result.simulated_time = steps * dt
-        result.lifted_height = float(rise)
-        result.final_opening = final_opening
-        result.touched_objects = sorted(self.objects[b] for b in between)
-        # put the lifted objects down outside the basket
-        if result.outcome in ('success', 'multiple_objects'):
-            for body in lifted:
-                self._remove_object(body)
-            result.removed_objects = names
-        self._park_robot()
-        self._settle(480)
-        return result
-
-    def _abort(self, steps: int, reason: str, touched: List[str]) -> GraspOutcome:
-        """End a grasp with collision_on_approach: park the robot, let the pile settle."""
-        self._park_robot()
-        self._settle(240)
-        return GraspOutcome('collision_on_approach', True, [], reason, 0.0,
-                            steps * self.settings.time_step, touched_objects=list(touched))
-
-    def _remove_object(self, body: int) -> None:
+    def remove_object(self, body: int) -> None:
         """Put an object down on the table outside the basket and mark it removed."""
         s = self.settings
         k = self.removed_count
@@ -932,31 +483,6 @@ class SimCell:
                           objects_in_basket=sum(t.in_basket for t in truths),
                           objects_removed=sum(t.removed for t in truths),
                           basket=self.basket, table_top=self.table_top)
-
-
-def validate_grasp_pose(grasp_pose) -> np.ndarray:
-    """The grasp pose as a float 4x4 array; ValueError for NaN, wrong shape, non-rigid."""
-    pose = np.asarray(grasp_pose, dtype=float)
-    if pose.shape != (4, 4):
-        raise ValueError(f'grasp pose must be a 4x4 matrix, got shape {pose.shape}')
-    if not np.all(np.isfinite(pose)):
-        raise ValueError('grasp pose contains NaN or infinite values')
-    if not is_rigid_transform(pose, 1e-4):
-        raise ValueError('grasp pose is not a rigid transform (its rotation is not orthonormal '
-                         'with determinant +1, or its last row is not 0 0 0 1)')
-    return pose
-
-
-def _line(start: np.ndarray, end: np.ndarray, spacing: float) -> List[np.ndarray]:
-    """Poses from ``start`` to ``end`` (same rotation) at most ``spacing`` m apart."""
-    length = float(np.linalg.norm(end[:3, 3] - start[:3, 3]))
-    count = max(1, int(np.ceil(length / spacing)))
-    poses = []
-    for i in range(count + 1):
-        pose = start.copy()
-        pose[:3, 3] = start[:3, 3] + (end[:3, 3] - start[:3, 3]) * (i / count)
-        poses.append(pose)
-    return poses
 
 
 def _validate_basket(basket: BasketModel) -> None:

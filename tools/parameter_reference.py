@@ -11,7 +11,7 @@ from pathlib import Path
 from bin_picking.settings import default_values, field_specs
 
 NODES = [
-    ('robot_driver', 'bin_picking.robot_driver.sim_cell', 'CellSettings'),
+    ('robot_driver', 'bin_picking.robot_driver.cell_settings', 'CellSettings'),
     ('basket_detector', 'bin_picking.basket_detector.detection', 'BasketDetectorSettings'),
     ('haf_grasp_planner', 'bin_picking.haf_grasping.planner', 'HafSettings'),
     ('locomo_grasp_planner', 'bin_picking.locomo_grasping.planner', 'LocomoSettings'),
@@ -22,10 +22,12 @@ NODES = [
 def _range(spec: dict) -> str:
     if spec['choices']:
         return ', '.join(spec['choices'])
+    size = f"{spec['size']} values" if spec.get('size') is not None else ''
     if spec['low'] is None and spec['high'] is None:
-        return ''
-    return f"[{spec['low'] if spec['low'] is not None else ''}, " \
-           f"{spec['high'] if spec['high'] is not None else ''}]"
+        return size
+    bounds = f"[{spec['low'] if spec['low'] is not None else ''}, " \
+             f"{spec['high'] if spec['high'] is not None else ''}]"
+    return f'{size} in {bounds}' if size else bounds
 
 
 OUTPUT = Path(__file__).resolve().parent.parent / 'docs' / 'parameters.md'

@@ -60,15 +60,15 @@ class SimStages(InProcessStages):
                                 basket=detection.basket,
                                 support_height=float(detection.support_height),
                                 duration=time.perf_counter() - started,
-                                message=detection.message)
-        perception.source = capture.camera_pose[:3, 3].copy()   # the viewpoint
+                                message=detection.message,
+                                viewpoint=capture.camera_pose[:3, 3].copy())
         return perception
 
     def plan(self, planner: str, perception: Perception) -> PlanResult:
         """The planner's grasps on the perception's object cloud; a PlanningError becomes an
         empty result with its message (the loop then stops with ``no_grasps``)."""
         cloud = ObjectCloud(perception.object_points, perception.basket,
-                            perception.support_height, perception.source)
+                            perception.support_height, perception.viewpoint)
         started = time.perf_counter()
         try:
             output = self.planner.plan(cloud)
