@@ -44,4 +44,7 @@ executive:
     failure_radius: 0.015
     failure_angle: 0.35
     max_failures_per_grasp: 1
+    failure_near_radius: 0.04        # m: near a recent failure = on the object that failed
+    failure_retry_angle: 0.5         # rad: same roll/approach + planner = near-identical retry
+    failure_recent_attempts: 3       # failures of the last 3 attempts order the next (0 = off)
     log_directory: ''

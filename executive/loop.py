@@ -196,7 +196,10 @@ class EmptyBasketLoop:
         self._truth = truth
         self._clock = clock
         self.memory = FailureMemory(settings.failure_radius, settings.failure_angle,
-                                    settings.max_failures_per_grasp)
+                                    settings.max_failures_per_grasp,
+                                    near_radius=settings.failure_near_radius,
+                                    retry_angle=settings.failure_retry_angle,
+                                    recent_attempts=settings.failure_recent_attempts)
         self.attempt_records: List[Dict] = []
         self._started = 0.0
         self._objects_seen = 0
@@ -295,7 +298,13 @@ class EmptyBasketLoop:
         kinds: List[List[FeasibilityRejection]] = []
         checked = 0
         if candidates:
-            blocked = self.memory.blocked(np.stack([g.pose for g in candidates]))
+            poses = np.stack([g.pose for g in candidates])
+            blocked = self.memory.blocked(poses)
+            # other objects first, then other rolls/planners, near-identical retries last
+            order = self.memory.retry_order(poses, [g.planner for g in candidates],
+                                            self._attempt + 1)
+            candidates = [candidates[i] for i in order]
+            blocked = blocked[order]
         else:
             blocked = np.zeros(0, dtype=bool)
         for grasp, is_blocked in zip(candidates, blocked):
@@ -398,7 +407,8 @@ class EmptyBasketLoop:
                 else:
                     failures += 1
                     consecutive += 1
-                    self.memory.remember(grasp.pose, result.outcome, self._attempt)
+                    self.memory.remember(grasp.pose, result.outcome, self._attempt,
+                                         grasp.planner)
                 verify_started = self._clock()
                 perception_used = perception
                 perception = self._perception()      # verify: fresh capture

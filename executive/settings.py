@@ -93,6 +93,14 @@ class ExecutiveSettings:
                                    'rad', 0.0, 3.2)
     max_failures_per_grasp: int = setting('failures of the same grasp before it is not tried '
                                           'again', 1, 1000)
+    failure_near_radius: float = setting('a hypothesis whose TCP is this close to a recent '
+                                         'failure aims at the object that just failed: grasps '
+                                         'of other objects are tried first, m', 0.0, 0.5)
+    failure_retry_angle: float = setting('... and if also its approach and closing axes are '
+                                         'this close (same planner) it is a near-identical '
+                                         'retry, tried last, rad', 0.0, 3.2)
+    failure_recent_attempts: int = setting('failures of the last N attempts order the next '
+                                           'hypotheses this way (0 = off)', 0, 1000)
     # --- records ---------------------------------------------------------------------------
     log_directory: str = setting('folder for the JSON Lines attempt logs and summaries; empty '
                                  '= $ROS_LOG_DIR/bin_picking_runs (or ~/.ros/log/...)')

@@ -147,8 +147,9 @@ def test_empty_basket_per_object_accounting(tmp_path):
     assert summary['first_try_successes'] == 1              # only 'a' went on the first try
     per_object = summary['per_object']
     assert per_object['a'] == {'tries': 1, 'failures': 0, 'scenes': 1}
-    assert per_object['b'] == {'tries': 3, 'failures': 2, 'scenes': 1}
-    assert per_object['c'] == {'tries': 2, 'failures': 1, 'scenes': 1}
+    # after b fails the loop turns to c first (failure memory's retry order), then b again
+    assert per_object['b'] == {'tries': 2, 'failures': 1, 'scenes': 1}
+    assert per_object['c'] == {'tries': 3, 'failures': 2, 'scenes': 1}
     assert summary['failure_causes'] == {'bad or missing data': 1,
                                          'path planning / reachability': 1,
                                          'unstable grasp': 0, 'collision': 1}

@@ -391,3 +391,27 @@ def test_both_planners_are_asked_at_the_same_time(tmp_path):
     record = loop.attempt_records[0]
     assert 0.3 <= record['timings']['plan'] < 0.55
     assert set(record['timings']['planner_core']) == {'haf', 'locomo'}
+
+
+def test_after_a_failure_another_object_goes_first_then_another_roll(tmp_path):
+    """Issue 14: no near-identical retry on the object that just failed while other
+    objects or other rolls are left (the planner ranks obj0's grasps first throughout)."""
+    world = ToyWorld(2, seed=2, hard={'obj0': 1})
+
+    def plan(planner, perception):
+        grasps = []
+        for name in sorted(world.objects):
+            grasps.append(world.grasp_for(name, planner, 10.0))
+            grasps.append(world.grasp_for(name, planner, 9.5,
+                                          roll=np.radians(25)))     # not blocked, but close
+            grasps.append(world.grasp_for(name, planner, 5.0, roll=np.radians(90)))
+        grasps.sort(key=lambda g: -g.score)
+        return PlanResult(planner, grasps, 0.0)
+
+    loop, _ = make_loop(world, tmp_path, plan=plan)
+    result = loop.run(request(planner='haf'))
+    assert result.stop_reason == 'emptied', result.message
+    sequence = [(world_name, round(float(np.degrees(g.roll)))) for world_name, g in
+                zip([r['object_name'] for r in loop.attempt_records], world.executed)]
+    # obj0 fails; obj1 next (other object); then obj0 again, at its other roll
+    assert sequence == [('obj0', 0), ('obj1', 0), ('obj0', 90)]
