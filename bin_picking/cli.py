@@ -33,6 +33,10 @@ BENCH_COMMANDS: Dict[str, Tuple[str, str]] = {
     'empty-basket': ('bin_picking.benchmarks.protocols', "HAF paper's Table II protocol"),
     'single-object': ('bin_picking.benchmarks.protocols', "LoCoMo paper's Table I protocol"),
     'pile': ('bin_picking.benchmarks.protocols', 'clutter removal protocol (VGN)'),
+    'robustness': ('bin_picking.benchmarks.robustness',
+                   'hostile-input corpus against the real node processes'),
+    'empty-basket-graph': ('bin_picking.benchmarks.graph_protocol',
+                           "Table II protocol through the five node processes (ROS graph)"),
 }
 
 
