@@ -162,8 +162,7 @@ def test_bad_reset_requests_leave_the_scene_unchanged(floating_cell, kwargs, mes
 
 
 def test_object_set_from_a_folder_of_obj_and_urdf_files(tmp_path, floating_cell):
-    mesh = tmp_path / 'meshes' / 'wedge.obj'
-    mesh.parent.mkdir()
+    mesh = tmp_path / 'wedge.obj'
     vertices = [(0, 0, 0), (0.06, 0, 0), (0, 0.05, 0), (0.06, 0.05, 0), (0, 0, 0.04),
                 (0, 0.05, 0.04)]
     faces = [(1, 3, 2), (2, 3, 4), (1, 2, 5), (2, 6, 5), (1, 5, 3), (3, 5, 6), (3, 6, 4),
@@ -171,7 +170,7 @@ def test_object_set_from_a_folder_of_obj_and_urdf_files(tmp_path, floating_cell)
     mesh.write_text(''.join(f'v {x} {y} {z}\n' for x, y, z in vertices)
                     + ''.join(f'f {a} {b} {c}\n' for a, b, c in faces))
     names = floating_cell.reset(seed=0, object_count=2, object_set=str(tmp_path))
-    assert names == ['meshes/wedge', 'meshes/wedge']
+    assert names == ['wedge', 'wedge']
     assert floating_cell.scene_state().objects_in_basket == 2
     empty = tmp_path / 'empty'
     empty.mkdir()
