@@ -105,7 +105,9 @@ def run_graph_scene(client, spec, time_limit: float) -> Tuple[Optional[object], 
                                                    + '_summary.json') if result.log_file \
         else None
     if summary_path is not None and summary_path.is_file():
-        summary = RunSummary.from_dict(json.loads(summary_path.read_text()))
+        values = json.loads(summary_path.read_text())
+        summary = RunSummary(**{k: v for k, v in values.items()
+                                if k in RunSummary.__dataclass_fields__})
     else:   # an aborted run may not have written its summary: the action result has it
         summary = RunSummary(run=str(spec.index), planner=spec.planner,
                              objects_initial=result.objects_initial,
