@@ -20,6 +20,8 @@ COMMANDS: Dict[str, Tuple[str, str]] = {
                     'generate HAF training data in the simulated cell'),
     'haf-train': ('bin_picking.haf_grasping.train_cli',
                   'select HAF features and train the RBF SVM'),
+    'objects': ('bin_picking.object_world_cli',
+                'generate, list and picture the procedural household objects'),
 }
 BENCH_COMMANDS: Dict[str, Tuple[str, str]] = {
     'basket': ('bin_picking.basket_detector.benchmark',
@@ -31,6 +33,10 @@ BENCH_COMMANDS: Dict[str, Tuple[str, str]] = {
     'empty-basket': ('bin_picking.benchmarks.protocols', "HAF paper's Table II protocol"),
     'single-object': ('bin_picking.benchmarks.protocols', "LoCoMo paper's Table I protocol"),
     'pile': ('bin_picking.benchmarks.protocols', 'clutter removal protocol (VGN)'),
+    'robustness': ('bin_picking.benchmarks.robustness',
+                   'hostile-input corpus against the real node processes'),
+    'empty-basket-graph': ('bin_picking.benchmarks.graph_protocol',
+                           "Table II protocol through the five node processes (ROS graph)"),
 }
 
 

@@ -23,6 +23,7 @@ from bin_picking.executive.loop import RunRequest, RunResult
 from bin_picking.executive.records import AttemptLog, format_summary_text, write_summary
 from bin_picking.executive.settings import ExecutiveSettings, load_executive_settings
 from bin_picking.grasp import GraspCandidate, PlanningError
+from bin_picking.outcomes import GraspOutcome, GraspPhase
 from bin_picking.planning import GraspPlanner, make_planner, object_request, PlanResult
 from bin_picking.planning import PlannerNotAvailable
 
@@ -67,9 +68,11 @@ class InProcessStages:
         try:
             outcome = self.cell.execute_grasp(grasp.pose, opening, grasp.pre_grasp_distance)
         except ValueError as error:
-            return ExecutionResult('invalid_request', [], str(error), 0.0, False)
+            return ExecutionResult(GraspOutcome.INVALID_REQUEST, [], str(error), 0.0, False,
+                                   phase=GraspPhase.VALIDATION)
         return ExecutionResult(outcome.outcome, list(outcome.held_objects), outcome.message,
-                               outcome.duration, outcome.reachable)
+                               outcome.duration, outcome.reachable,
+                               list(outcome.touched_objects), outcome.phase)
 
     def identify(self, grasp: GraspCandidate, result: ExecutionResult) -> str:
         best, name = np.inf, ''

@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Tuple
 
-from bin_picking.settings import load_settings, setting
+from bin_picking.settings import load_settings, setting, SettingsError
 
 NODE_NAME = 'locomo_grasp_planner'
 
@@ -43,7 +43,7 @@ class LocomoSettings:
     min_finger_probability: float = setting('C_i below which a finger pose is not paired',
                                             0.0, 1.0)
     finger_weights: Tuple[float, ...] = setting('w_i of eq. 6 (two values, summing to 1)',
-                                                0.0, 1.0)
+                                                0.0, 1.0, size=2)
     tilt_exponent: float = setting('k = cos(tilt)^tilt_exponent in eq. 6 (0: the paper\'s '
                                    'pure ranking)', 0.0, 20.0)
     antipodal_exponent: float = setting('k also has (cos a_1 cos a_2)^antipodal_exponent, a_i '
@@ -73,7 +73,7 @@ class LocomoSettings:
                                  'the collision checks stop once a grasp is found', 0.01,
                                  600.0)
     viewpoint: Tuple[float, ...] = setting('m, camera position normals face (x, y, z)',
-                                           -100.0, 100.0)
+                                           -100.0, 100.0, size=3)
     viewpoint_relative: bool = setting('viewpoint is an offset from the cloud centroid')
     free_space_reach: float = setting('m, flip normals whose ray meets the object\'s far side '
                                       'within this distance while the opposite ray is free '
@@ -85,16 +85,13 @@ class LocomoSettings:
     wall_min_step: float = setting('m, height step between neighbouring cells that makes a '
                                    'hidden wall', 0.001, 0.5)
 
-    def __post_init__(self) -> None:
-        """Cross-field checks: ValueError naming the parameter."""
-        if len(self.finger_weights) != 2 or abs(sum(self.finger_weights) - 1) > 1e-6:
-            raise ValueError('finger_weights must be two values summing to 1, got '
-                             f'{list(self.finger_weights)}')
-        if len(self.viewpoint) != 3:
-            raise ValueError(f'viewpoint must have 3 values, got {list(self.viewpoint)}')
+    def check(self) -> None:
+        """Cross-field checks (``settings_from_mapping`` calls this): SettingsError."""
+        if abs(sum(self.finger_weights) - 1) > 1e-6:
+            raise SettingsError('finger_weights must sum to 1, got '
+                                f'{list(self.finger_weights)}')
         if not self.depth_offsets:
-            raise ValueError('depth_offsets needs at least one value (0.0: pad centre)')
-
+            raise SettingsError('depth_offsets needs at least one value (0.0: pad centre)')
 
 def load_locomo_settings(**overrides) -> LocomoSettings:
     """Settings from config/locomo_grasp_planner.yaml with ``overrides`` applied."""

@@ -61,15 +61,15 @@ class SimStages(InProcessStages):
                                 basket=detection.basket,
                                 support_height=float(detection.support_height),
                                 duration=time.perf_counter() - started,
-                                message=detection.message)
-        perception.source = capture.camera_pose[:3, 3].copy()   # the viewpoint
+                                message=detection.message,
+                                viewpoint=capture.camera_pose[:3, 3].copy())
         return perception
 
     def plan(self, planner: str, perception: Perception) -> PlanResult:
         """The planner's grasps on the perception's object cloud; a PlanningError becomes an
         empty result with its message (the loop then stops with ``no_grasps``)."""
         request = object_request(perception.object_points, self.cell.hand, perception.basket,
-                                 perception.support_height, perception.source)
+                                 perception.support_height, perception.viewpoint)
         started = time.perf_counter()
         try:
             result = self.planners[planner].plan(request)
