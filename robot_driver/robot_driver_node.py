@@ -99,8 +99,9 @@ class RobotDriverNode(Node):
         response.settle_time = time.perf_counter() - started
         response.object_names = names
         response.success = True
-        response.message = (f'{len(names)} objects settled in {response.settle_time:.2f} s '
-                            f'(seed {request.seed})')
+        where = 'on the table' if self.cell.basket is None else 'in the basket'
+        response.message = (f'{self.cell.last_reset.describe(where)}; settled in '
+                            f'{response.settle_time:.2f} s (seed {request.seed})')
         self.get_logger().info('reset_scene: ' + response.message)
         return response
 

@@ -16,8 +16,8 @@ their own modules:
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
-from typing import Dict, List, Optional, Tuple
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Tuple, Union
 
 import numpy as np
 
@@ -32,14 +32,14 @@ from bin_picking.robot_driver.cell_settings import PARK_POSITION, TABLE_CENTRE_X
 from bin_picking.robot_driver.grasp_execution import GraspExecutionResult, GraspExecutor
 from bin_picking.robot_driver.grasp_execution import validate_grasp_pose
 from bin_picking.robot_driver.hand_body import HandBody
-from bin_picking.robot_driver.object_sets import ObjectSource, resolve_object_set
+from bin_picking.robot_driver.object_sets import check_source, ObjectSource, resolve_object_set
 from bin_picking.transforms import is_rigid_transform, make_transform, matrix_to_quaternion
 from bin_picking.transforms import quaternion_to_matrix, rot_x, rot_z
 
 # what the rest of the package imports from here
 __all__ = ['basket_of', 'CaptureResult', 'CellSettings', 'GraspExecutionResult', 'hand_of',
-           'load_cell_settings', 'NODE_NAME', 'ObjectTruth', 'SceneState', 'SimCell',
-           'validate_grasp_pose']
+           'load_cell_settings', 'NODE_NAME', 'ObjectTruth', 'ResetReport', 'SceneState',
+           'SimCell', 'validate_grasp_pose']
 
 _EGL_OWNER: Optional[int] = None       # id() of the cell rendering through the EGL plugin
 
@@ -64,6 +64,56 @@ class SceneState:
     objects_removed: int
     basket: Optional[BasketModel]
     table_top: bool
+
+
+@dataclass
+class ResetReport:
+    """What the last successful reset placed where (world frame).
+
+    ``requested``: objects asked for; ``placed``: names of the objects that came to rest in
+    the basket (or on the table's work area in table-top mode), the scene's objects;
+    ``fell_outside``: names of those that ended elsewhere after the re-drops and were taken
+    out of the scene; ``settle_steps``: physics steps spent settling.
+    """
+
+    requested: int
+    placed: List[str] = field(default_factory=list)
+    fell_outside: List[str] = field(default_factory=list)
+    settle_steps: int = 0
+
+    def describe(self, where: str = 'in the basket') -> str:
+        """One sentence for a person: how many of the requested objects are where."""
+        text = f'{len(self.placed)} of {self.requested} objects came to rest {where}'
+        if self.fell_outside:
+            text += (f'; {len(self.fell_outside)} fell outside it and were taken out of the '
+                     f'scene: {", ".join(self.fell_outside)}')
+        return text
+
+
+@dataclass
+class _BoxRecipe:
+    """How an object added by :meth:`SimCell.add_box` is built again."""
+
+    boxes: list
+    colour: tuple
+    mass: float
+
+
+@dataclass
+class _SceneSnapshot:
+    """Everything that makes a scene, to rebuild it exactly when a reset is refused."""
+
+    table_top: bool
+    basket: Optional[BasketModel]
+    seed: int
+    capture_count: int
+    camera_profile_name: str
+    camera_pose_override: Optional[np.ndarray]
+    removed_count: int
+    last_settle_steps: int
+    last_reset: Optional[ResetReport]
+    # (body id, name, recipe, position, orientation, linear, angular velocity, removed)
+    objects: List[tuple]
 
 
 class SimCell:
@@ -94,6 +144,9 @@ class SimCell:
         self.capture_count = 0
         self.objects: Dict[int, str] = {}
         self.removed: Dict[int, bool] = {}
+        self.object_recipes: Dict[int, Union[ObjectSource, _BoxRecipe]] = {}
+        self.last_settle_steps = 0
+        self.last_reset: Optional[ResetReport] = None
         self.arm = None
         self._ik_twin: Optional[Tuple[int, int]] = None
         self.grasping = GraspExecutor(self)
@@ -229,6 +282,7 @@ class SimCell:
         self.robot_bodies = {self.hand_body.body} | ({self.arm.body} if self.arm else set())
         self.objects = {}
         self.removed = {}
+        self.object_recipes = {}
         self.removed_count = 0
         if self.settings.gui:
             pb.configureDebugVisualizer(pb.COV_ENABLE_RENDERING, 1, physicsClientId=c)
@@ -239,6 +293,14 @@ class SimCell:
         return self.object_sources_cache[object_set]
 
     def _load_object(self, source: ObjectSource, position, orientation) -> int:
+        """Load one object; ValueError naming the file when pybullet cannot load it."""
+        try:
+            return self._load_object_file(source, position, orientation)
+        except self.pb.error as error:
+            raise ValueError(f'{source.kind.upper()} {source.path} (object {source.name!r}) '
+                             f'could not be loaded by pybullet: {error}') from error
+
+    def _load_object_file(self, source: ObjectSource, position, orientation) -> int:
         pb, c = self.pb, self.client
         if source.kind == 'urdf':
             flags = pb.URDF_USE_INERTIA_FROM_FILE if source.inertia_from_file else 0
@@ -250,7 +312,7 @@ class SimCell:
         visual = pb.createVisualShape(pb.GEOM_MESH, fileName=source.path, meshScale=scale,
                                       physicsClientId=c)
         if collision < 0:
-            raise ValueError(f'cannot load mesh {source.path}')
+            raise ValueError(f'OBJ {source.path}: pybullet made no collision shape of it')
         body = pb.createMultiBody(baseMass=self.settings.object_mass,
                                   baseCollisionShapeIndex=collision,
                                   baseVisualShapeIndex=visual, basePosition=position,
@@ -267,8 +329,15 @@ class SimCell:
         into the basket (world frame) or onto the table and let them settle.
 
         None means the settings' value. ``camera_pose`` (4x4 world_T_optical) overrides the
-        primary camera's pose until the next reset. Returns the object names. Invalid
-        arguments raise ValueError before anything changes.
+        primary camera's pose until the next reset. Returns the names of the objects in the
+        scene: those that came to rest in the basket (on the table's work area in table-top
+        mode). Objects still outside it after three re-drops are taken out of the scene and
+        named in :attr:`last_reset` (a :class:`ResetReport`).
+
+        Refused with ValueError, the previous scene left exactly as it was: invalid
+        arguments, an object file that cannot be loaded (the message names it; checked
+        before anything changes), and a pile of which no object stays in the basket (the
+        new scene is built completely, and the old one rebuilt when the build fails).
         """
         s = self.settings
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -291,22 +360,46 @@ class SimCell:
             if not is_rigid_transform(camera_pose, 1e-4):
                 raise ValueError('camera pose must be a finite rigid 4x4 transform')
         basket_model = basket if basket is not None else basket_of(s)
-        # everything valid: build the scene
-        self.seed = int(seed)
+        rng = np.random.default_rng(int(seed))
+        picks = [int(p) for p in rng.choice(len(sources), size=count,
+                                            replace=len(sources) < count)]
+        for pick in sorted(set(picks)):     # files that cannot load: refused, nothing built
+            check_source(sources[pick])
+        # everything valid: build the new scene; on any failure the old one is rebuilt
+        snapshot = self._snapshot()
+        try:
+            report = self._build_scene(int(seed), table_top, basket_model, profile, camera_pose,
+                                       [sources[p] for p in picks], rng)
+        except BaseException as error:
+            self._restore(snapshot)
+            if isinstance(error, ValueError):
+                raise ValueError(f'{error} (the previous scene is kept)') from error
+            raise
+        self._warm_up_renderer()
+        self.last_reset = report
+        return [self.objects[b] for b in sorted(self.objects)]
+
+    def _build_scene(self, seed: int, table_top: bool, basket_model: BasketModel,
+                     profile: str, camera_pose: Optional[np.ndarray],
+                     chosen: List[ObjectSource], rng: np.random.Generator) -> ResetReport:
+        """Replace the world by a new scene (see :meth:`reset`); ValueError when nothing of
+        it stays in the basket (the caller then restores the previous scene)."""
+        s = self.settings
+        self.seed = seed
         self.capture_count = 0
         self.camera_profile_name = profile
         self.camera_pose_override = camera_pose
         self._build_world(table_top, basket_model)
-        rng = np.random.default_rng(self.seed)
-        picks = rng.choice(len(sources), size=count, replace=len(sources) < count)
-        for index, pick in enumerate(picks):
+        for index, source in enumerate(chosen):
             position, orientation = self._drop_pose(rng, index)
-            body = self._load_object(sources[int(pick)], position, orientation)
-            self.objects[body] = sources[int(pick)].name
+            body = self._load_object(source, position, orientation)
+            self.objects[body] = source.name
             self.removed[body] = False
-            self.body_names[body] = sources[int(pick)].name
+            self.body_names[body] = source.name
+            self.object_recipes[body] = source
         self.last_settle_steps = self._settle(s.settle_max_steps)
         # an object that bounced out (or lies on the rim) is dropped again, up to 3 times
+        strays: List[int] = []
         for _ in range(3):
             strays = [b for b in sorted(self.objects) if not self.object_in_basket(b)]
             if not strays:
@@ -318,8 +411,68 @@ class SimCell:
                 self.pb.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0],
                                           physicsClientId=self.client)
             self.last_settle_steps += self._settle(s.settle_max_steps)
+            strays = [b for b in sorted(self.objects) if not self.object_in_basket(b)]
+        where = 'on the table' if self.basket is None else 'in the basket'
+        if len(strays) == len(self.objects):
+            raise ValueError(f'none of the {len(chosen)} objects came to rest {where} '
+                             f'(all fell outside it: {", ".join(self.objects[b] for b in strays)})'
+                             + ('' if self.basket is None else
+                                f'; the basket ({self.basket.inner_length:.3f} x '
+                                f'{self.basket.inner_width:.3f} m) is too small for them'))
+        fell_outside = [self.objects[b] for b in strays]
+        for body in strays:        # the scene holds what is where the reply says it is
+            self.pb.removeBody(body, physicsClientId=self.client)
+            for table in (self.objects, self.removed, self.body_names, self.object_recipes):
+                table.pop(body, None)
+        if strays:
+            self.last_settle_steps += self._settle(s.settle_max_steps)
+        return ResetReport(requested=len(chosen),
+                           placed=[self.objects[b] for b in sorted(self.objects)],
+                           fell_outside=fell_outside, settle_steps=self.last_settle_steps)
+
+    def _snapshot(self) -> _SceneSnapshot:
+        """The current scene: world settings and every object's recipe, pose and velocity."""
+        objects = []
+        for body in sorted(self.objects):
+            position, orientation = self.pb.getBasePositionAndOrientation(
+                body, physicsClientId=self.client)
+            linear, angular = self.pb.getBaseVelocity(body, physicsClientId=self.client)
+            objects.append((body, self.objects[body], self.object_recipes.get(body),
+                            position, orientation, linear, angular, self.removed[body]))
+        return _SceneSnapshot(self.table_top, self.basket, self.seed, self.capture_count,
+                              self.camera_profile_name, self.camera_pose_override,
+                              self.removed_count, self.last_settle_steps, self.last_reset,
+                              objects)
+
+    def _restore(self, snapshot: _SceneSnapshot) -> None:
+        """Rebuild the scene of ``snapshot``: same world, objects at the same poses and
+        velocities (loaded in the same order, so with the same body ids)."""
+        self._build_world(snapshot.table_top, snapshot.basket)
+        for (_, name, recipe, position, orientation, linear, angular,
+             removed) in snapshot.objects:
+            if isinstance(recipe, _BoxRecipe):
+                body = self._box_body(recipe.boxes, recipe.colour, recipe.mass)
+                self.pb.changeDynamics(body, -1, lateralFriction=1.0,
+                                       physicsClientId=self.client)
+            elif recipe is not None:
+                body = self._load_object(recipe, position, orientation)
+            else:   # no recipe (an object made outside this class): cannot come back
+                continue
+            self.pb.resetBasePositionAndOrientation(body, position, orientation,
+                                                    physicsClientId=self.client)
+            self.pb.resetBaseVelocity(body, linear, angular, physicsClientId=self.client)
+            self.objects[body] = name
+            self.removed[body] = removed
+            self.body_names[body] = name
+            self.object_recipes[body] = recipe
+        self.seed = snapshot.seed
+        self.capture_count = snapshot.capture_count
+        self.camera_profile_name = snapshot.camera_profile_name
+        self.camera_pose_override = snapshot.camera_pose_override
+        self.removed_count = snapshot.removed_count
+        self.last_settle_steps = snapshot.last_settle_steps
+        self.last_reset = snapshot.last_reset
         self._warm_up_renderer()
-        return [self.objects[b] for b in sorted(self.objects)]
 
     def _drop_pose(self, rng: np.random.Generator, index: int) -> Tuple[list, list]:
         s = self.settings
@@ -377,6 +530,7 @@ class SimCell:
             raise ValueError('box size must be positive, position, yaw and mass finite')
         box = OrientedBox(name, (0.0, 0.0, 0.0), tuple(size / 2.0))
         body = self._box_body([box], colour, mass)
+        self.object_recipes[body] = _BoxRecipe([box], tuple(colour), float(mass))
         self.pb.resetBasePositionAndOrientation(
             body, position.tolist(), matrix_to_quaternion(rot_z(yaw)).tolist(),
             physicsClientId=self.client)

@@ -419,9 +419,23 @@ def garbage_obj_folder(context: CorpusContext) -> str:
     return str(folder)
 
 
-def placement_reported(context: CorpusContext, reply) -> List[str]:
-    """A crowded reset may succeed only when every object it names lies in the basket
-    (ground truth); a refusal must say where the objects went."""
+def placement_reported(requested: int) -> Callable[[CorpusContext, object], List[str]]:
+    """Check of a crowded reset of ``requested`` objects: it may succeed only when every
+    object it names lies in the basket (ground truth) and, when that is fewer than asked
+    for, the message says how many of them and that the others fell outside; a refusal
+    must say where the objects went."""
+    def check(context: CorpusContext, reply) -> List[str]:
+        problems = _placement_problems(context, reply)
+        if reply.success and len(reply.object_names) < requested and not (
+                re.search(rf'\b{len(reply.object_names)} of {requested}\b', reply.message)
+                and re.search(r'outside|fell', reply.message, re.I)):
+            problems.append(f'{len(reply.object_names)} of {requested} objects placed, yet the '
+                            f'message does not say so: {reply.message!r}')
+        return problems
+    return check
+
+
+def _placement_problems(context: CorpusContext, reply) -> List[str]:
     from bin_picking_interfaces.srv import SceneState
     if not reply.success:
         if not re.search(r'basket', reply.message, re.I) or not re.search(
@@ -471,10 +485,10 @@ def _driver_cases() -> List[HostileCase]:
                     'is reported placed is in the basket, or the reset is refused',
                     lambda c: reset_request(object_count=60, object_set='default'), 300.0,
                     expect_success=None, long=True, scene_unchanged=True,
-                    check=placement_reported),
+                    check=placement_reported(60)),
         HostileCase('driver/basket_5cm_5_objects', r, '12.9', 'a 5 cm basket and 5 objects',
                     tiny_basket, 60.0, expect_success=None, scene_unchanged=True,
-                    check=placement_reported),
+                    check=placement_reported(5)),
     ]
 
 
