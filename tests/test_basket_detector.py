@@ -16,10 +16,11 @@ import pytest
 
 from bin_picking.basket_detector import synthetic
 from bin_picking.basket_detector.benchmark import point_fractions, scene_errors
-from bin_picking.basket_detector.detection import (BasketDetectorSettings, box_union_sdf,
-                                                   detect_basket, load_detector_settings,
-                                                   min_area_rectangle, object_mask_in_basket,
-                                                   to_frame)
+from bin_picking.basket_detector.cut import object_mask_in_basket
+from bin_picking.basket_detector.detection import (BasketDetectorSettings, detect_basket,
+                                                   load_detector_settings)
+from bin_picking.basket_detector.geometry import min_area_rectangle, to_frame
+from bin_picking.basket_detector.refinement import box_union_sdf
 from bin_picking.basket_model import BasketModel
 from bin_picking.settings import SettingsError
 from bin_picking.transforms import make_transform, rot_z
