@@ -4,8 +4,10 @@ PointCloud2) and the fitted basket (``~/basket_markers``, MarkerArray) for RViz.
 
 Thin by design: parameters come from config/basket_detector.yaml through
 ``declare_settings``; messages are converted with ``bin_picking.ros_conversions``. Bad
-requests (empty cloud, cloud in another frame, no basket in view, two planes) are answered
-with success=false and a message saying which, and the node keeps serving.
+requests (empty cloud, a cloud in another frame than ``frame_id`` or without one, a cloud
+outside the input bounds (in millimetres, garbage values, a wrong ``is_bigendian``: said so),
+no basket in view, an ambiguous table) are answered with success=false and a message saying
+which, and the node keeps serving.
 """
 from __future__ import annotations
 
@@ -19,8 +21,9 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from bin_picking.basket_detector.detection import BasketDetectorSettings
+from bin_picking.basket_detector.detection import BasketDetectorSettings, CloudBoundsError
 from bin_picking.basket_detector.detection import NODE_NAME, detect_basket
+from bin_picking.basket_detector.support import validated_points
 from bin_picking.basket_model import BasketModel
 from bin_picking.node_support import guarded_service, spin_node
 from bin_picking.ros_conversions import basket_to_msg, cloud_to_xyz, make_header
@@ -68,6 +71,21 @@ def basket_markers(basket: Optional[BasketModel], header: Header,
     return MarkerArray(markers=markers)
 
 
+def byte_order_hint(cloud: PointCloud2, settings: BasketDetectorSettings) -> str:
+    """'' or, when the cloud read in the other byte order is within the detector's input
+    bounds, a sentence saying that ``is_bigendian`` looks wrong."""
+    flipped = PointCloud2(header=cloud.header, height=cloud.height, width=cloud.width,
+                          fields=cloud.fields, is_bigendian=not cloud.is_bigendian,
+                          point_step=cloud.point_step, row_step=cloud.row_step,
+                          data=cloud.data, is_dense=cloud.is_dense)
+    try:
+        validated_points(cloud_to_xyz(flipped, skip_nans=False), settings)
+    except ValueError:
+        return ''
+    return (f'; read as {"little" if cloud.is_bigendian else "big"}-endian the same bytes are '
+            f'a plausible cloud: is_bigendian = {cloud.is_bigendian} looks wrong')
+
+
 class BasketDetectorNode(Node):
     """The basket detector as a service (see the module docstring)."""
 
@@ -90,10 +108,14 @@ class BasketDetectorNode(Node):
         started = time.perf_counter()
         header = request.cloud.header
         if header.frame_id != self.settings.frame_id:
-            raise ValueError(f'the cloud is in frame {header.frame_id!r}, the detector needs '
-                             f'{self.settings.frame_id!r} (z up); transform it first')
+            given = f'frame {header.frame_id!r}' if header.frame_id else 'no frame_id'
+            raise ValueError(f'the cloud has {given}, the detector needs frame '
+                             f'{self.settings.frame_id!r} (world, z up); transform it first')
         points = cloud_to_xyz(request.cloud, skip_nans=False)
-        detection = detect_basket(points, self.settings)
+        try:
+            detection = detect_basket(points, self.settings)
+        except CloudBoundsError as error:
+            raise ValueError(f'{error}{byte_order_hint(request.cloud, self.settings)}') from error
         out_header = make_header(header.frame_id, header.stamp)
         objects = np.ascontiguousarray(points[detection.object_mask])
         response.object_cloud = xyz_to_cloud(objects, out_header)

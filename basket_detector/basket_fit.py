@@ -13,7 +13,7 @@ from bin_picking.basket_detector.refinement import box_union_sdf, refine
 from bin_picking.basket_detector.rim_fit import (Candidate, NotABasket, fit_candidate,
                                                  occupancy_components)
 from bin_picking.basket_detector.settings import BasketDetectorSettings
-from bin_picking.basket_detector.support import Plane
+from bin_picking.basket_detector.support import CloudBoundsError, Plane
 from bin_picking.basket_model import BasketModel
 from bin_picking.transforms import make_transform
 
@@ -32,6 +32,13 @@ def fit_basket_on_support(sample: np.ndarray, support: Plane,
     above = sample[above_mask]
     basis = plane_basis(support.normal)
     uv = np.column_stack([dot_rows(above, basis[0]), dot_rows(above, basis[1])])
+    span = uv.max(axis=0) - uv.min(axis=0)
+    cells = float(np.prod(np.floor(span / settings.grid_cell) + 1.0))
+    if cells > settings.max_grid_cells:
+        raise CloudBoundsError(f'the points above the plane at z = {support.height_at(0, 0):.3f}'
+                               f' m span {span[0]:.3g} x {span[1]:.3g} m: their top-view grid '
+                               f'would hold {cells:.3g} cells, more than max_grid_cells = '
+                               f'{settings.max_grid_cells}: crop the cloud')
     labels, sizes, _ = occupancy_components(uv, settings.grid_cell)
     min_cells = int(2 * settings.min_inner_size / settings.grid_cell)
     for component in np.argsort(-sizes)[:4]:

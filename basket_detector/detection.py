@@ -41,22 +41,24 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from bin_picking.basket_detector.basket_fit import fit_basket_on_support
 from bin_picking.basket_detector.cut import (floor_margin_from_noise, object_mask_in_basket,
                                              wall_margins_from_noise)
-from bin_picking.basket_detector.geometry import dot_rows, to_frame
+from bin_picking.basket_detector.geometry import to_frame
 from bin_picking.basket_detector.settings import (NODE_NAME, BasketDetectorSettings,
                                                   load_detector_settings)
-from bin_picking.basket_detector.support import (Plane, find_support_planes, plane_summary,
-                                                 strided_sample, validated_points)
+from bin_picking.basket_detector.support import (CloudBoundsError, Plane, find_support_planes,
+                                                 plane_summary, strided_sample,
+                                                 validated_points)
+from bin_picking.basket_detector.table_top import remove_table
 from bin_picking.basket_model import BasketModel
 
-__all__ = ['NODE_NAME', 'BasketDetection', 'BasketDetectorSettings', 'detect_basket',
-           'load_detector_settings']
+__all__ = ['NODE_NAME', 'BasketDetection', 'BasketDetectorSettings', 'CloudBoundsError',
+           'detect_basket', 'load_detector_settings']
 
 
 @dataclass
@@ -83,11 +85,18 @@ class BasketDetection:
         return self.basket is not None
 
 
-def detect_basket(points: np.ndarray, settings: BasketDetectorSettings) -> BasketDetection:
+def detect_basket(points: np.ndarray, settings: BasketDetectorSettings,
+                  support_z: Optional[float] = None,
+                  region: Optional[Sequence[float]] = None) -> BasketDetection:
     """Find the basket (or, in table-top mode, the table) in an (N, 3) world-frame cloud (m).
 
-    Raises ValueError with a message saying why for an empty cloud, a cloud with no finite
-    points, no basket in view or two competing support planes.
+    Table-top mode only: ``support_z`` (world z, m) names the table's height, ``region``
+    ((x_min, x_max, y_min, y_max), world m) where the objects of interest are; without them
+    the table is the plane the objects stand on (see ``table_top``).
+
+    Raises ValueError with a message saying why for an empty cloud, a cloud outside the input
+    bounds (CloudBoundsError), a cloud with no finite points, no basket in view, or no table
+    or an ambiguous one in table-top mode.
     """
     timings: Dict[str, float] = {}
     started = time.perf_counter()
@@ -97,8 +106,12 @@ def detect_basket(points: np.ndarray, settings: BasketDetectorSettings) -> Baske
     timings['support'] = time.perf_counter() - started
     rng = np.random.default_rng(0)
     if settings.table_top:
-        return _detect_table(points, finite_points, finite, sample, planes, settings, timings,
-                             started)
+        table, above, height, message = remove_table(finite_points, sample, planes, settings,
+                                                     support_z, region)
+        mask = np.zeros(np.asarray(points).shape[0], dtype=bool)
+        mask[np.flatnonzero(finite)] = above
+        timings['total'] = time.perf_counter() - started
+        return BasketDetection(None, mask, table, height, message, timings)
     candidates = list(planes)  # lowest first: floor, then table, then the basket's own floor
     lowest = float(np.percentile(sample[:, 2], 1.0))
     candidates.append(Plane(np.array([0.0, 0.0, 1.0]), lowest, 0.0))
@@ -135,31 +148,3 @@ def detect_basket(points: np.ndarray, settings: BasketDetectorSettings) -> Baske
                f'walls {", ".join(f"{m * 1000:.1f}" for m in wall_margins)} mm)')
     return BasketDetection(basket, mask, chosen_support, float(basket.pose[2, 3]), message,
                            timings, floor_margin, tuple(float(m) for m in wall_margins))
-
-
-def _detect_table(points: np.ndarray, finite_points: np.ndarray, finite: np.ndarray,
-                  sample: np.ndarray, planes: List[Plane], settings: BasketDetectorSettings,
-                  timings: Dict[str, float], started: float) -> BasketDetection:
-    """Table-top mode: the dominant support plane is removed, the points above it kept."""
-    if not planes:
-        raise ValueError('no table in view: no plane within '
-                         f'{np.degrees(settings.max_support_tilt):.0f} deg of horizontal holds '
-                         f'{100 * settings.min_plane_fraction:.0f} % of the points')
-    by_size = sorted(planes, key=lambda plane: -plane.fraction)
-    table = by_size[0]
-    if len(by_size) > 1 and by_size[1].fraction > 0.5 * table.fraction:
-        raise ValueError(f'two planes could be the table: {plane_summary(by_size[:2])}; '
-                         'crop the cloud to one table')
-    mask = np.zeros(np.asarray(points).shape[0], dtype=bool)
-    normal = table.normal.astype(np.float32)
-    above = dot_rows(finite_points, normal) - np.float32(table.offset) > settings.table_margin
-    mask[np.flatnonzero(finite)] = above
-    if above.any():
-        centre = finite_points[above].mean(axis=0)
-    else:
-        centre = finite_points.mean(axis=0)
-    height = table.height_at(float(centre[0]), float(centre[1]))
-    timings['total'] = time.perf_counter() - started
-    message = (f'table-top mode: table plane at z = {height:.3f} m removed; '
-               f'{int(mask.sum())} object points above it')
-    return BasketDetection(None, mask, table, height, message, timings)

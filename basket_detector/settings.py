@@ -62,6 +62,17 @@ class BasketDetectorSettings:
     table_margin: float = setting('table-top mode: object points lie this far above the '
                                   'table plane, m', 0.0, 0.1)
     min_points: int = setting('fewest finite points accepted in a cloud', 1, 10000000)
+    max_points: int = setting('most points accepted in a cloud (a larger one is refused; '
+                              'the fit always runs on fit_points of them)', 1000, 100000000)
+    max_extent: float = setting('largest span of the finite points along x, y or z accepted, '
+                                'm (a cloud in millimetres or with garbage values spans more)',
+                                0.1, 1000.0)
+    min_extent: float = setting('smallest span of the finite points in x or y accepted, m '
+                                '(a smaller cloud is one point or not in metres)',
+                                0.0, 1.0)
+    max_grid_cells: int = setting('most cells of the top-view occupancy grid (the cloud\'s '
+                                  'x-y span over grid_cell, squared) accepted', 10000,
+                                  1000000000)
 
 
 def load_detector_settings(**overrides: Any) -> BasketDetectorSettings:

@@ -31,17 +31,31 @@ class Plane:
         return float((self.offset - n[0] * x - n[1] * y) / n[2])
 
 
+class CloudBoundsError(ValueError):
+    """The cloud is outside the input bounds (too many points, too large or too small a span,
+    a grid too large): the message says which bound and what the cloud holds."""
+
+
 def validated_points(points: np.ndarray, settings: BasketDetectorSettings
                      ) -> Tuple[np.ndarray, np.ndarray]:
-    """(finite (M, 3) float32 points, finite mask over the input); ValueError for bad input."""
+    """(finite (M, 3) float32 points, finite mask over the input) of an (N, 3) world-frame
+    cloud (m); ValueError for bad input, CloudBoundsError when it is outside the bounds
+    (``max_points``, ``max_extent``, ``min_extent``, ``max_grid_cells``), checked before
+    anything is allocated from its size."""
     array = np.asarray(points)
     if array.ndim != 2 or array.shape[1] != 3:
         raise ValueError(f'the cloud must be an (N, 3) array of x, y, z, got shape {array.shape}')
     if array.shape[0] == 0:
         raise ValueError('the cloud is empty (0 points): nothing to detect')
-    array = np.ascontiguousarray(array, dtype=np.float32)
-    # a row sum is NaN or infinite exactly when a coordinate is (sums beyond 3e38 m aside)
-    finite = np.isfinite(array[:, 0] + array[:, 1] + array[:, 2])
+    if array.shape[0] > settings.max_points:
+        raise CloudBoundsError(f'the cloud has {array.shape[0]} points, more than max_points = '
+                               f'{settings.max_points}: downsample it first')
+    if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
+        raise ValueError(f'the cloud must hold numbers (x, y, z in m), got dtype {array.dtype}')
+    with np.errstate(over='ignore', invalid='ignore'):
+        array = np.ascontiguousarray(array, dtype=np.float32)
+        # a row sum is NaN or infinite exactly when a coordinate is (sums beyond 3e38 m aside)
+        finite = np.isfinite(array[:, 0] + array[:, 1] + array[:, 2])
     count = int(finite.sum())
     if count == 0:
         raise ValueError(f'the cloud has no finite points ({array.shape[0]} points, all NaN '
@@ -49,7 +63,43 @@ def validated_points(points: np.ndarray, settings: BasketDetectorSettings
     if count < settings.min_points:
         raise ValueError(f'the cloud has only {count} finite points; at least '
                          f'{settings.min_points} are needed to find a basket or table')
-    return (array if count == array.shape[0] else array[finite]), finite
+    finite_points = array if count == array.shape[0] else array[finite]
+    check_extent(finite_points, settings)
+    return finite_points, finite
+
+
+def check_extent(points: np.ndarray, settings: BasketDetectorSettings) -> None:
+    """Raise CloudBoundsError when the span of the (N, 3) finite points (m, world frame) is
+    beyond ``max_extent``, below ``min_extent`` in x-y, or would need a top-view grid of more
+    than ``max_grid_cells`` cells of ``grid_cell``."""
+    low = points.min(axis=0).astype(np.float64)
+    high = points.max(axis=0).astype(np.float64)
+    span = high - low
+    spans = ' x '.join(f'{value:.3g}' for value in span)
+    if span.max() > settings.max_extent:
+        if span.max() / 1000.0 <= settings.max_extent:
+            cause = ('it looks like millimetres: the detector needs metres')
+        else:
+            cause = ('values this large are garbage: coordinates near +-3e38, or the bytes '
+                     'read in the wrong order (check is_bigendian of the PointCloud2)')
+        raise CloudBoundsError(f'the cloud spans {spans} m (x, y, z), more than max_extent = '
+                               f'{settings.max_extent} m: {cause}')
+    if max(span[0], span[1]) < settings.min_extent:
+        if not span.any():
+            where = ', '.join(f'{value:.6g}' for value in low)
+            raise CloudBoundsError(f'all {points.shape[0]} finite points of the cloud are at '
+                                   f'the same position ({where}) m: nothing to detect')
+        raise CloudBoundsError(f'the cloud spans only {spans} m (x, y, z), less than '
+                               f'min_extent = {settings.min_extent} m in x-y: it cannot hold a '
+                               'basket or table (are the coordinates in metres?)')
+    cells = (np.floor(span[0] / settings.grid_cell) + 1.0) \
+        * (np.floor(span[1] / settings.grid_cell) + 1.0)
+    if cells > settings.max_grid_cells:
+        raise CloudBoundsError(f'the cloud spans {span[0]:.3g} x {span[1]:.3g} m in x-y: its '
+                               f'top-view grid of {settings.grid_cell * 1000:.1f} mm cells '
+                               f'would hold {cells:.3g} cells, more than max_grid_cells = '
+                               f'{settings.max_grid_cells}: crop the cloud or use a coarser '
+                               'grid_cell')
 
 
 def strided_sample(points: np.ndarray, count: int) -> np.ndarray:
@@ -66,7 +116,8 @@ def find_support_planes(sample: np.ndarray, settings: BasketDetectorSettings
     z = sample[:, 2]
     low, high = float(z.min()), float(z.max())
     bin_size = band / 2.0
-    bins = max(1, int(np.ceil((high - low) / bin_size)) + 1)
+    # at least the 5 bins of the window below (a perfectly flat cloud has one bin of data)
+    bins = max(5, int(np.ceil((high - low) / bin_size)) + 1)
     counts = np.bincount(((z - low) / bin_size).astype(np.int64), minlength=bins)
     window = np.convolve(counts, np.ones(5), mode='same')  # +-2 bins = +-band
     needed = settings.min_plane_fraction * z.size

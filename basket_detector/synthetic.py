@@ -230,3 +230,101 @@ def random_scene(seed: int, object_count: Optional[int] = None,
         rim_occluders = int(rng.integers(0, 3))
     objects = _random_objects(rng, basket, object_count, rim_occluders)
     return render_scene(rng, basket, objects, width=width, height=height, noise=noise)
+
+
+# --- table-top scenes (table-top mode: which plane is the table) -----------------------------
+@dataclass
+class TableScene:
+    """Points (world frame, m, float32) of a table-top scene and which of them lie on the
+    table a user means (``on_table``); ``table_z``: that table's height (m)."""
+
+    points: np.ndarray
+    on_table: np.ndarray
+    table_z: float
+
+
+def _plane_patch(rng: np.random.Generator, x: tuple, y: tuple, z: float,
+                 holes: tuple = (), density: float = 40000.0) -> np.ndarray:
+    """Points on a horizontal rectangle x[0]..x[1], y[0]..y[1] at height z (1.5 mm noise),
+    ``density`` per m^2, without the rectangles ``holes`` ((x0, x1), (y0, y1)): occluded."""
+    count = int(density * (x[1] - x[0]) * (y[1] - y[0]))
+    points = np.column_stack([rng.uniform(*x, count), rng.uniform(*y, count),
+                              z + rng.normal(0.0, 0.0015, count)])
+    for (x0, x1), (y0, y1) in holes:
+        points = points[~((points[:, 0] > x0) & (points[:, 0] < x1)
+                          & (points[:, 1] > y0) & (points[:, 1] < y1))]
+    return points
+
+
+def _box_surface(rng: np.random.Generator, centre: tuple, size: tuple, bottom: float,
+                 density: float = 40000.0) -> np.ndarray:
+    """Points of the top and the four sides of an axis-aligned box standing at z = bottom
+    (a camera above and a little oblique sees the sides at half the density of the top)."""
+    (cx, cy), (sx, sy, sz) = centre, size
+    parts = [_plane_patch(rng, (cx - sx / 2, cx + sx / 2), (cy - sy / 2, cy + sy / 2),
+                          bottom + sz, density=density)]
+    count = int(density * 0.5 * sz * (sx + sy) / 2)
+    for axis in (0, 1):
+        for sign in (-1.0, 1.0):
+            side = np.empty((count, 3))
+            side[:, axis] = centre[axis] + sign * size[axis] / 2
+            other = 1 - axis
+            side[:, other] = rng.uniform(centre[other] - size[other] / 2,
+                                         centre[other] + size[other] / 2, count)
+            side[:, 2] = rng.uniform(bottom, bottom + sz, count)
+            parts.append(side)
+    return np.concatenate(parts)
+
+
+def _scene(table: np.ndarray, others: list, table_z: float) -> TableScene:
+    points = np.concatenate([table] + others).astype(np.float32)
+    on_table = np.zeros(points.shape[0], dtype=bool)
+    on_table[:table.shape[0]] = True
+    return TableScene(points, on_table, table_z)
+
+
+def table_with_a_big_box(seed: int, table_z: float, box_top_z: float,
+                         table_half: float = 0.35) -> TableScene:
+    """A table (2 table_half square at table_z) with a 30 cm box on it whose top (box_top_z)
+    holds as many points as the visible table, and two smaller objects."""
+    rng = np.random.default_rng(seed)
+    table = _plane_patch(rng, (-table_half, table_half), (-table_half, table_half), table_z,
+                         holes=(((-0.15, 0.15), (-0.15, 0.15)),
+                                ((0.2, 0.3), (0.2, 0.3)), ((-0.3, -0.22), (0.15, 0.25))))
+    others = [_box_surface(rng, (0.0, 0.0), (0.3, 0.3, box_top_z - table_z), table_z),
+              _box_surface(rng, (0.25, 0.25), (0.1, 0.1, 0.12), table_z),
+              _box_surface(rng, (-0.26, 0.2), (0.08, 0.1, 0.07), table_z)]
+    return _scene(table, others, table_z)
+
+
+def table_above_a_floor(seed: int) -> TableScene:
+    """A table at z = 0 with two objects, and more floor (z = -0.7 m) in view in front of
+    and beside it than table."""
+    rng = np.random.default_rng(seed)
+    floor = [_plane_patch(rng, (-1.2, 1.2), (-1.5, -0.45), -0.7, density=20000.0),
+             _plane_patch(rng, (0.5, 1.2), (-0.45, 0.6), -0.7, density=20000.0)]
+    table = _plane_patch(rng, (-0.4, 0.4), (-0.4, 0.4), 0.0,
+                         holes=(((0.0, 0.1), (0.0, 0.1)), ((-0.3, -0.2), (-0.2, -0.05))))
+    objects = [_box_surface(rng, (0.05, 0.05), (0.1, 0.1, 0.12), 0.0),
+               _box_surface(rng, (-0.25, -0.125), (0.1, 0.15, 0.06), 0.0)]
+    return _scene(table, floor + objects, 0.0)
+
+
+def two_tables(seed: int) -> TableScene:
+    """Two tables side by side (z = 0 at x < 0, z = 0.3 m at x > 0), one object on each;
+    ``on_table`` marks the lower one."""
+    rng = np.random.default_rng(seed)
+    lower = _plane_patch(rng, (-0.6, -0.1), (-0.3, 0.3), 0.0,
+                         holes=(((-0.4, -0.3), (-0.05, 0.05)),))
+    upper = _plane_patch(rng, (0.1, 0.6), (-0.3, 0.3), 0.3, holes=(((0.3, 0.4), (-0.05, 0.05)),))
+    objects = [_box_surface(rng, (-0.35, 0.0), (0.05, 0.04, 0.06), 0.0, density=100000.0),
+               _box_surface(rng, (0.35, 0.0), (0.05, 0.04, 0.06), 0.3, density=100000.0)]
+    return _scene(lower, [upper] + objects, 0.0)
+
+
+def object_only(seed: int) -> np.ndarray:
+    """One box (20 x 15 x 10 cm, standing at z = 0.05 m) and nothing else: a cloud cropped
+    to the object, as haf_grasping's pcd1 (float32, world m)."""
+    rng = np.random.default_rng(seed)
+    return _box_surface(rng, (0.0, 0.0), (0.2, 0.15, 0.1), 0.05,
+                        density=200000.0).astype(np.float32)

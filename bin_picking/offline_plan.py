@@ -18,7 +18,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Dict, Optional, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -60,14 +60,18 @@ def load_cloud(path: Path) -> np.ndarray:
     return points
 
 
-def prepare_cloud(points: np.ndarray, remove: str, support_z: Optional[float] = None
+def prepare_cloud(points: np.ndarray, remove: str, support_z: Optional[float] = None,
+                  region: Optional[Sequence[float]] = None
                   ) -> Tuple[np.ndarray, Optional[BasketModel], float, str]:
     """(object points, basket or None, support height, message) after ``remove``.
 
     ``basket``: the basket detector core finds the basket (obstacle, search region) and
-    cuts out the objects inside; ``table``: the dominant horizontal plane is removed;
-    ``none``: the cloud as it is, on a support at ``support_z`` (default: the 1st
-    percentile of the cloud's z). Raises ValueError when the detection fails.
+    cuts out the objects inside; ``table``: the table plane is removed: the plane the
+    objects stand on, or the plane nearest to ``support_z`` (m), or the one under the objects
+    in ``region`` ((x_min, x_max, y_min, y_max), m; only those objects are kept), the message
+    says which plane was chosen; ``none``: the cloud as it is, on a support at ``support_z``
+    (default: the 1st percentile of the cloud's z). Raises ValueError when the detection
+    fails.
     """
     if remove not in REMOVE_MODES:
         raise ValueError(f'unknown removal {remove!r}; use one of {list(REMOVE_MODES)}')
@@ -76,7 +80,17 @@ def prepare_cloud(points: np.ndarray, remove: str, support_z: Optional[float] = 
             else float(support_z)
         return points, None, support, f'no removal; support at z = {support:.3f} m'
     from bin_picking.basket_detector.detection import detect_basket, load_detector_settings
-    detection = detect_basket(points, load_detector_settings(table_top=remove == 'table'))
+    table = remove == 'table'
+    try:
+        detection = detect_basket(points, load_detector_settings(table_top=table),
+                                  support_z=support_z if table else None,
+                                  region=region if table else None)
+    except ValueError as error:
+        if table and 'no table in view' in str(error):
+            raise ValueError(f'{error} (--remove none)') from error
+        if table and 'could be the table' in str(error):
+            raise ValueError(f'{error} (--support-z Z or --region X0 X1 Y0 Y1)') from error
+        raise
     objects = points[detection.object_mask]
     if objects.shape[0] == 0:
         raise ValueError(f'nothing left after removing the {remove}: {detection.message}')
@@ -85,7 +99,7 @@ def prepare_cloud(points: np.ndarray, remove: str, support_z: Optional[float] = 
 
 def plan_file(path: Path, planner_name: str, remove: str = 'none', hand_name: str = 'pg70',
               support_z: Optional[float] = None, max_grasps: int = 10,
-              time_budget: float = 0.0) -> Dict:
+              time_budget: float = 0.0, region: Optional[Sequence[float]] = None) -> Dict:
     """Plan on the cloud file; returns a dict with the JSON-ready ``report`` and the
     ``output`` (PlannerOutput), ``points`` and ``basket`` for the picture.
 
@@ -99,7 +113,7 @@ def plan_file(path: Path, planner_name: str, remove: str = 'none', hand_name: st
     raw = load_cloud(path)
     load_time = time.perf_counter() - started
     tick = time.perf_counter()
-    points, basket, support, message = prepare_cloud(raw, remove, support_z)
+    points, basket, support, message = prepare_cloud(raw, remove, support_z, region)
     prepare_time = time.perf_counter() - tick
     hand = hand_profile(hand_name)
     planner = make_planner(planner_name, hand, time_budget)
@@ -155,8 +169,13 @@ def configure(parser: argparse.ArgumentParser, command_name: str = 'plan') -> No
     parser.add_argument('--remove', default='none', choices=REMOVE_MODES,
                         help='remove the basket (detector core) or the table plane first')
     parser.add_argument('--support-z', type=float, default=None,
-                        help='support height, m, with --remove none (default: the cloud\'s '
-                             '1st percentile z)')
+                        help='support height, m: with --remove none the support (default: '
+                             'the cloud\'s 1st percentile z), with --remove table the table '
+                             'plane nearest to it (default: the plane the objects stand on)')
+    parser.add_argument('--region', type=float, nargs=4, default=None,
+                        metavar=('X_MIN', 'X_MAX', 'Y_MIN', 'Y_MAX'),
+                        help='with --remove table: the objects of interest are in this x-y '
+                             'box, m (picks their table, keeps only them)')
     parser.add_argument('--hand', default='pg70', choices=('pg70', 'sensorhand'))
     parser.add_argument('--max-grasps', type=int, default=10, help='grasps written')
     parser.add_argument('--time-budget', type=float, default=0.0,
@@ -180,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
     png_path = Path(args.png) if args.png else out_dir / f'{stem}.png'
     try:
         result = plan_file(path, args.planner, args.remove, args.hand, args.support_z,
-                           max(1, args.max_grasps), args.time_budget)
+                           max(1, args.max_grasps), args.time_budget, args.region)
     except PlannerNotAvailable as error:
         print(f'plan: {error}', file=sys.stderr)
         return 2

@@ -36,4 +36,9 @@ basket_detector:
     max_floor_margin: 0.012
     max_wall_margin: 0.008
     table_margin: 0.008
+    # input bounds: a cloud outside them is refused up front with the reason
     min_points: 500
+    max_points: 10000000
+    max_extent: 20.0                # m, along x, y or z (a room; a cloud in mm spans 1000x)
+    min_extent: 0.02                # m, in x or y
+    max_grid_cells: 16000000        # 20 x 20 m at the 5 mm grid_cell

@@ -19,7 +19,11 @@ from typing import Iterator, List, Optional
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-SHARED_PCD_DIR = REPO.parent / 'shared' / 'data' / 'haf_grasping_pcd'
+# ../shared beside the project; from a git worktree in <root>/wt/<name>, <root>/shared
+SHARED_PCD_DIR = next((folder for folder in (REPO.parent / 'shared' / 'data' / 'haf_grasping_pcd',
+                                             REPO.parent.parent / 'shared' / 'data'
+                                             / 'haf_grasping_pcd') if folder.is_dir()),
+                      REPO.parent / 'shared' / 'data' / 'haf_grasping_pcd')
 
 _LOG_DIR = tempfile.mkdtemp(prefix='bin_picking_ros_log_')
 os.environ['ROS_DOMAIN_ID'] = os.environ.get('BIN_PICKING_TEST_DOMAIN_ID',

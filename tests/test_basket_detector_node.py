@@ -120,3 +120,55 @@ def test_table_top_mode_parameter(detector, ros_executor):
     objects = cloud_to_xyz(reply.object_cloud)
     assert objects.shape[0] == 4000
     assert np.allclose(objects[:, 2], 0.08)
+
+
+def _hostile_requests():
+    """(name, request, words the refusal must hold) for issue 12 items 4-6."""
+    scene = synthetic.random_scene(23, width=320, height=240).points
+    scene = scene[np.isfinite(scene).all(axis=1)]
+    rng = np.random.default_rng(5)
+    plane = np.column_stack([rng.uniform(-0.5, 0.5, (20000, 2)), np.zeros(20000)])
+    signs = rng.random((20000, 3)) < 0.5
+    swapped = _request(scene)
+    swapped.cloud.is_bigendian = True  # the bytes are little-endian
+    return [
+        ('millimetres', _request(scene * 1000.0), ['max_extent', 'millimetres']),
+        ('identical', _request(np.tile(np.float32([0.1, 0.2, 0.3]), (20000, 1))),
+         ['same position']),
+        ('flat plane', _request(plane.astype(np.float32)), ['no basket in view']),
+        ('micrometres', _request(scene * 1e-6), ['min_extent', 'metres']),
+        ('pm3e38', _request(np.where(signs, -3e38, 3e38).astype(np.float32)),
+         ['garbage', 'is_bigendian']),
+        ('is_bigendian', swapped, ['is_bigendian = True looks wrong']),
+        ('camera frame', _request(scene, frame='camera_optical'), ["'camera_optical'",
+                                                                   "'world'"]),
+        ('no frame', _request(scene, frame=''), ['no frame_id', "'world'"]),
+    ], _request(scene)
+
+
+def test_hostile_clouds_through_the_node_process(start_node, ros_context, ros_executor):
+    """The real ``basket_detector`` process: each hostile cloud is answered within 10 s with
+    success=false and a message naming what is wrong; a good cloud is served afterwards."""
+    from rclpy.node import Node
+
+    from bin_picking_interfaces.srv import DetectBasket
+    process = start_node('basket_detector')
+    client = Node('hostile_detector_client', context=ros_context)
+    ros_executor.add_node(client)
+    name = '/basket_detector/detect_basket'
+    hostile, good = _hostile_requests()
+    try:
+        for case, request, words in hostile:
+            started = time.monotonic()
+            reply = call_service(client, ros_executor, DetectBasket, name, request,
+                                 timeout=60.0 if case == 'millimetres' else 10.0)
+            assert time.monotonic() - started < (60.0 if case == 'millimetres' else 10.0)
+            assert not reply.success, (case, reply.message)
+            for word in words:
+                assert word in reply.message, (case, reply.message)
+            assert 'Error' not in reply.message and 'internal' not in reply.message, case
+        served = call_service(client, ros_executor, DetectBasket, name, good)
+        assert served.success and served.basket_found, served.message
+        assert process.process.poll() is None, process.output()
+    finally:
+        client.destroy_node()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -125,6 +126,49 @@ def test_plan_command_on_the_real_kinect_table_scene(haf_pcd_dir, tmp_path):
     assert report['grasps'] and all(g['position'][2] > report['support_height']
                                     for g in report['grasps'])
     assert (out / 'table1_mult_obj_baseline.png').read_bytes()[:8] == PNG_MAGIC
+
+
+# every real cloud of the shared folder with --remove table (issue 15 item 10): the table
+# scene and the cloud with part of its table left plan, the object-only cloud is refused
+# with the reason and what to do instead
+REAL_TABLE_CLOUDS = {'table1_mult_obj.pcd': 0, 'pcd2.pcd': 0, 'pcd1.pcd': 1}
+
+
+@pytest.mark.parametrize('name', sorted(REAL_TABLE_CLOUDS))
+def test_remove_table_on_every_real_cloud(haf_pcd_dir, tmp_path, capsys, name):
+    out = tmp_path / 'real'
+    code = main(['plan', str(haf_pcd_dir / name), '--planner', 'baseline', '--remove', 'table',
+                 '--out-dir', str(out)])
+    printed = capsys.readouterr()
+    assert code == REAL_TABLE_CLOUDS[name], printed
+    assert 'could be the table' not in printed.out + printed.err
+    if code == 1:
+        assert 'no table in view' in printed.err and '--remove none' in printed.err
+        return
+    report = json.loads((out / f'{Path(name).stem}_baseline.json').read_text())
+    assert 'chosen as' in report['removal_message']
+    assert report['grasps'] and all(g['position'][2] > report['support_height']
+                                    for g in report['grasps'])
+
+
+def test_remove_table_with_a_support_height_or_a_region(tmp_path, capsys):
+    from bin_picking.basket_detector import synthetic
+    scene = synthetic.two_tables(3)
+    cloud = tmp_path / 'two_tables.npy'
+    np.save(cloud, scene.points)
+    out = tmp_path / 'out'
+    assert main(['plan', str(cloud), '--planner', 'baseline', '--remove', 'table',
+                 '--out-dir', str(out)]) == 1
+    assert '--support-z Z or --region' in capsys.readouterr().err
+    assert main(['plan', str(cloud), '--planner', 'baseline', '--remove', 'table',
+                 '--support-z', '0.3', '--out-dir', str(out)]) == 0
+    upper = json.loads((out / 'two_tables_baseline.json').read_text())
+    assert upper['support_height'] == pytest.approx(0.3, abs=0.005)
+    assert main(['plan', str(cloud), '--planner', 'baseline', '--remove', 'table',
+                 '--region', '-0.6', '-0.1', '-0.3', '0.3', '--out-dir', str(out)]) == 0
+    lower = json.loads((out / 'two_tables_baseline.json').read_text())
+    assert lower['support_height'] == pytest.approx(0.0, abs=0.005)
+    assert all(g['position'][0] < -0.1 for g in lower['grasps'])
 
 
 @pytest.mark.parametrize('planner', ['haf', 'locomo'])
