@@ -283,17 +283,17 @@ def _scene(table: np.ndarray, others: list, table_z: float) -> TableScene:
     return TableScene(points, on_table, table_z)
 
 
-def table_with_a_big_box(seed: int, table_z: float, box_top_z: float,
-                         table_half: float = 0.35) -> TableScene:
-    """A table (2 table_half square at table_z) with a 30 cm box on it whose top (box_top_z)
-    holds as many points as the visible table, and two smaller objects."""
+def table_with_a_big_box(seed: int, table_z: float, box_top_z: float) -> TableScene:
+    """A table (54 cm square at table_z) with a 40 cm box on it whose top (box_top_z) holds
+    more points than the table left in view (as in the real scenes where the box top is the
+    largest plane), and two smaller objects."""
     rng = np.random.default_rng(seed)
-    table = _plane_patch(rng, (-table_half, table_half), (-table_half, table_half), table_z,
-                         holes=(((-0.15, 0.15), (-0.15, 0.15)),
-                                ((0.2, 0.3), (0.2, 0.3)), ((-0.3, -0.22), (0.15, 0.25))))
-    others = [_box_surface(rng, (0.0, 0.0), (0.3, 0.3, box_top_z - table_z), table_z),
-              _box_surface(rng, (0.25, 0.25), (0.1, 0.1, 0.12), table_z),
-              _box_surface(rng, (-0.26, 0.2), (0.08, 0.1, 0.07), table_z)]
+    table = _plane_patch(rng, (-0.27, 0.27), (-0.27, 0.27), table_z,
+                         holes=(((-0.26, 0.14), (-0.26, 0.14)),
+                                ((0.16, 0.24), (0.16, 0.24)), ((-0.23, -0.17), (0.18, 0.24))))
+    others = [_box_surface(rng, (-0.06, -0.06), (0.4, 0.4, box_top_z - table_z), table_z),
+              _box_surface(rng, (0.2, 0.2), (0.08, 0.08, 0.12), table_z),
+              _box_surface(rng, (-0.2, 0.21), (0.06, 0.06, 0.07), table_z)]
     return _scene(table, others, table_z)
 
 
