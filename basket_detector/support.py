@@ -87,8 +87,8 @@ def check_extent(points: np.ndarray, settings: BasketDetectorSettings) -> None:
     if max(span[0], span[1]) < settings.min_extent:
         if not span.any():
             where = ', '.join(f'{value:.6g}' for value in low)
-            raise CloudBoundsError(f'all {points.shape[0]} finite points of the cloud are at '
-                                   f'the same position ({where}) m: nothing to detect')
+            raise CloudBoundsError(f'all {points.shape[0]} finite points of the cloud are '
+                                   f'identical (at {where} m): nothing to detect')
         raise CloudBoundsError(f'the cloud spans only {spans} m (x, y, z), less than '
                                f'min_extent = {settings.min_extent} m in x-y: it cannot hold a '
                                'basket or table (are the coordinates in metres?)')

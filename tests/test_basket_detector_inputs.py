@@ -51,7 +51,7 @@ def test_too_many_points_are_refused_with_the_bound(settings):
 
 def test_all_points_identical(any_mode):
     points = np.tile(np.float32([0.1, 0.2, 0.3]), (20000, 1))
-    with pytest.raises(CloudBoundsError, match='all 20000 finite points .* same position'):
+    with pytest.raises(CloudBoundsError, match='all 20000 finite points .* identical'):
         detect_basket(points, any_mode)
 
 

@@ -134,7 +134,7 @@ def _hostile_requests():
     return [
         ('millimetres', _request(scene * 1000.0), ['max_extent', 'millimetres']),
         ('identical', _request(np.tile(np.float32([0.1, 0.2, 0.3]), (20000, 1))),
-         ['same position']),
+         ['identical']),
         ('flat plane', _request(plane.astype(np.float32)), ['no basket in view']),
         ('micrometres', _request(scene * 1e-6), ['min_extent', 'metres']),
         ('pm3e38', _request(np.where(signs, -3e38, 3e38).astype(np.float32)),
