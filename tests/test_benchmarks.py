@@ -14,16 +14,17 @@ from typing import Dict, List
 import numpy as np
 import pytest
 
-from bin_picking.benchmarks import protocols
-from bin_picking.benchmarks.protocols import SceneSpec, failure_class, scene_result
-from bin_picking.benchmarks.protocols import scene_specs, summarise
-from bin_picking.benchmarks.sim_stages import make_request
+from bin_picking.benchmarks import overrides, scenes, summaries
+from bin_picking.benchmarks.scenes import scene_result, scene_specs, SceneSpec
+from bin_picking.benchmarks.summaries import failure_class, summarise
 from bin_picking.executive.feasibility import FeasibilityResult
 from bin_picking.executive.loop import EmptyBasketLoop, ExecutionResult, Perception
 from bin_picking.executive.loop import PlanResult
 from bin_picking.executive.records import AttemptLog, read_log
 from bin_picking.executive.settings import load_executive_settings
 from bin_picking.grasp import GraspCandidate, finger_points_of, grasp_pose
+from bin_picking.outcomes import GraspPhase, NoGraspCause
+from bin_picking.sim_pipeline import run_request
 
 OBJECT_SIZE = 0.04
 
@@ -103,7 +104,7 @@ def run_scripted(tmp_path, protocol: str, names: List[str], outcomes: List[str],
     with AttemptLog(tmp_path / f'{protocol}_{index}.jsonl') as log:
         loop = EmptyBasketLoop(settings, world.perceive, world.plan, world.check,
                                world.execute, log, identify=world.identify, truth=world.truth)
-        run = loop.run(make_request('fake', 40, max_consecutive_failures, 900.0))
+        run = loop.run(run_request('fake', 40, max_consecutive_failures, 900.0))
     return scene_result(spec, names, run, loop.attempt_records, world.plan_calls), world
 
 
@@ -220,7 +221,7 @@ def test_run_scenes_keeps_the_order_of_the_specs():
     def runner(spec):
         return None, f'scene {spec.index}'
     seen = []
-    results = protocols.run_scenes(specs, 1, lambda d, t, r: seen.append(d), runner)
+    results = scenes.run_scenes(specs, 1, lambda d, t, r: seen.append(d), runner)
     assert [message for _, message in results] == [f'scene {i}' for i in range(4)]
     assert seen == [1, 2, 3, 4]
 
@@ -233,7 +234,7 @@ def tiny_spec(tmp_path, index: int, seed: int) -> SceneSpec:
 
 
 def test_tiny_real_run_in_the_sim_cell(tmp_path):
-    result = protocols.run_scene(tiny_spec(tmp_path, 0, 0))
+    result = scenes.run_scene(tiny_spec(tmp_path, 0, 0))
     summary = result.summary
     assert len(result.objects_placed) == 2
     assert summary['ground_truth'] is True
@@ -252,9 +253,9 @@ def test_tiny_real_run_in_the_sim_cell(tmp_path):
 
 def test_workers_give_the_same_results(tmp_path):
     specs = [tiny_spec(tmp_path / 'one', 0, 3), tiny_spec(tmp_path / 'one', 1, 4)]
-    serial = protocols.run_scenes(specs, workers=1)
-    parallel = protocols.run_scenes([replace(s, log_directory=str(tmp_path / 'two'))
-                                     for s in specs], workers=2)
+    serial = scenes.run_scenes(specs, workers=1)
+    parallel = scenes.run_scenes([replace(s, log_directory=str(tmp_path / 'two'))
+                                  for s in specs], workers=2)
     for (a, _), (b, _) in zip(serial, parallel):
         first, second = a.comparable(), b.comparable()
         first['spec'].pop('log_directory')
@@ -279,55 +280,83 @@ def test_bench_command_writes_json_markdown_and_png(tmp_path):
 
 
 def test_unfinished_scene_causes(tmp_path):
-    assert protocols.unfinished_cause('no_grasps', 'the planners found no grasp: x') == \
-        'planner found no grasp'
-    assert protocols.unfinished_cause(
-        'no_grasps', 'the planners found no grasp: locomo: all 9 kinematically feasible '
-        'grasps collide with the observed cloud; all 12 points lie on one plane') == \
-        'planner found no grasp: all N kinematically feasible grasps collide with the ' \
-        'observed cloud'
-    assert protocols.unfinished_cause(
-        'no_grasps', 'the planners found no grasp: baseline: baseline: no blob fits') == \
-        'planner found no grasp: no blob fits'
-    assert protocols.unfinished_cause(
-        'no_grasps', 'none of the 1 hypotheses is feasible; 1 repeat grasps that already '
-        'failed') == 'no feasible grasp (only repeats of failed grasps)'
-    assert protocols.unfinished_cause(
-        'no_grasps', 'none of the 3 hypotheses is feasible; first rejection: unreachable: '
-        'no IK') == 'no feasible grasp (reachability)'
-    assert protocols.unfinished_cause(
-        'no_grasps', 'none of the 3 hypotheses is feasible; first rejection: palm hits '
-        'basket:wall_x_neg at the grasp') == 'no feasible grasp (collision check)'
+    cause = summaries.unfinished_cause
+    assert cause('no_grasps', NoGraspCause.PLANNER_FOUND_NONE) == 'planner found no grasp'
+    assert cause('no_grasps', 'only_repeats') == \
+        'no feasible grasp (only repeats of failed grasps)'
+    assert cause('no_grasps', NoGraspCause.UNREACHABLE) == 'no feasible grasp (reachability)'
+    assert cause('no_grasps', NoGraspCause.COLLISION) == 'no feasible grasp (collision check)'
+    assert cause('max_attempts') == 'attempt limit'
     result, _ = run_scripted(tmp_path, 'pile', ['a', 'b'], ['slipped', 'slipped'], 2)
     summary = summarise('pile', 'fake', [result])
     assert summary['scenes_left_unfinished'] == {'failures in a row limit': 1}
 
 
+def test_a_run_without_feasible_grasps_carries_its_cause(tmp_path):
+    world = ScriptedWorld(['a'], [])
+    settings = load_executive_settings(check_reachability=False, replan_captures=0)
+
+    def refuse(grasp, perception):
+        from bin_picking.outcomes import FeasibilityRejection
+        return FeasibilityResult(False, None, 'unreachable: no IK', 1, 1,
+                                 rejections=['unreachable: no IK'],
+                                 rejection_kinds=[FeasibilityRejection.UNREACHABLE])
+    spec = SceneSpec('pile', 'fake', 0, seed=0, object_count=1, object_set='scripted',
+                     table_top=True)
+    with AttemptLog(tmp_path / 'refused.jsonl') as log:
+        loop = EmptyBasketLoop(settings, world.perceive, world.plan, refuse, world.execute,
+                               log, identify=world.identify, truth=world.truth)
+        run = loop.run(run_request('fake', 40, 2, 900.0))
+    assert run.stop_reason == 'no_grasps' and run.no_grasp_cause is NoGraspCause.UNREACHABLE
+    result = scene_result(spec, ['a'], run, loop.attempt_records, world.plan_calls)
+    summary = summarise('pile', 'fake', [result])
+    assert summary['scenes_left_unfinished'] == {'no feasible grasp (reachability)': 1}
+
+
+def test_a_crashed_scene_is_counted_apart_and_strict_aborts(tmp_path, monkeypatch):
+    def broken(spec):
+        raise ZeroDivisionError('a bug in a core')
+    monkeypatch.setattr(scenes, 'run_scene', broken)
+    specs = scene_specs('pile', 'baseline', 2, 1, 0, 'cube', True)
+    outcomes = scenes.run_scenes(specs, 1)
+    crashed = [result for result, _ in outcomes]
+    assert all(result.crashed for result in crashed)
+    assert 'ZeroDivisionError: a bug in a core' in crashed[0].error
+    assert 'Traceback' in crashed[0].error
+    good, _ = run_scripted(tmp_path, 'pile', ['a'], ['success'], 2)
+    summary = summarise('pile', 'baseline', crashed + [good])
+    assert summary['scenes_crashed'] == 2 and summary['runs'] == 1
+    assert summary['objects_total'] == 1 and summary['objects_removed'] == 1
+    assert summary['crashed_scenes'][0]['seed'] == 0
+    with pytest.raises(ZeroDivisionError):
+        scenes.run_scenes(specs, 1, runner=scenes.run_job_strict)
+
+
 def test_setting_overrides_are_parsed_and_validated():
-    parsed = protocols.parse_overrides(['executive.hand_padding=0.003',
+    parsed = overrides.parse_overrides(['executive.hand_padding=0.003',
                                         'cell.basket_tilt=[0.1, 0.0]', 'detector.table_top=true'])
     assert parsed == (('executive', 'hand_padding', 0.003), ('cell', 'basket_tilt', (0.1, 0.0)),
                       ('detector', 'table_top', True))
-    protocols.validate_overrides(parsed)
+    overrides.validate_overrides(parsed)
     with pytest.raises(ValueError, match='section.field=value'):
-        protocols.parse_overrides(['hand_padding=0.003'])
+        overrides.parse_overrides(['hand_padding=0.003'])
     with pytest.raises(ValueError, match='unknown section'):
-        protocols.parse_overrides(['robot.speed=1'])
+        overrides.parse_overrides(['robot.speed=1'])
     with pytest.raises(ValueError, match='no_such_field'):
-        protocols.validate_overrides(protocols.parse_overrides(['executive.no_such_field=1']))
+        overrides.validate_overrides(overrides.parse_overrides(['executive.no_such_field=1']))
     with pytest.raises(ValueError, match='outside its range'):
-        protocols.validate_overrides(protocols.parse_overrides(['executive.hand_padding=5']))
+        overrides.validate_overrides(overrides.parse_overrides(['executive.hand_padding=5']))
 
 
 def test_table_obstacle_rejects_fingertips_below_the_table():
-    from bin_picking.benchmarks.sim_stages import TableAwareFeasibility
     from bin_picking.executive.feasibility import feasibility_from_settings
     from bin_picking.hand_geometry import hand_profile
+    from bin_picking.outcomes import FeasibilityRejection
     hand = hand_profile('pg70')
-    settings = load_executive_settings(check_reachability=False)
-    plain = feasibility_from_settings(settings, hand, None)
-    aware = TableAwareFeasibility(plain.checker, plain.octree_resolution, plain.hand_padding,
-                                  plain.cloud_contact_tolerance)
+    plain = feasibility_from_settings(
+        load_executive_settings(check_reachability=False, table_obstacle=False), hand, None)
+    aware = feasibility_from_settings(
+        load_executive_settings(check_reachability=False, table_obstacle=True), hand, None)
     world = ScriptedWorld(['a'], [])
     perception = world.perceive()                   # a 4 cm cube on a table at z = 0
 
@@ -338,20 +367,21 @@ def test_table_obstacle_rejects_fingertips_below_the_table():
     low = grasp_at(hand.pad_length / 2 - 0.004)     # fingertips 4 mm into the table
     assert plain(low, perception).feasible          # the cloud alone does not see the table
     result = aware(low, perception)
-    assert not result.feasible and 'basket:floor' in result.reason
+    assert not result.feasible
+    assert set(result.rejection_kinds) <= {FeasibilityRejection.COLLISION_TABLE,
+                                           FeasibilityRejection.CLOSES_ON_BASKET}
+    assert FeasibilityRejection.COLLISION_TABLE in result.rejection_kinds
     assert aware(grasp_at(0.025), perception).feasible
 
 
-def test_collision_kinds_from_the_cell_messages():
-    kind = protocols.collision_kind
-    assert kind('contact force 11.1 N with random_urdfs/852 during the approach, 0 mm before '
-                'the grasp pose') == 'an object'
-    assert kind('contact force 264.4 N with random_urdfs/557, table during the approach') == \
-        'table'
-    assert kind('contact force 5.0 N with basket during the approach, 11 mm before') == \
-        'basket'
-    assert kind('the hand/arm at the pre-grasp pose collides with basket, table') == \
+def test_collision_kinds_from_the_attempt_fields():
+    kind = summaries.collision_kind
+    assert kind(GraspPhase.APPROACH, ['random_urdfs/852']) == 'an object'
+    assert kind('approach', ['random_urdfs/557', 'table']) == 'table'
+    assert kind('approach', ['basket']) == 'basket'
+    assert kind(GraspPhase.PRE_GRASP, ['basket', 'table']) == \
         'robot in collision at the pre-grasp pose'
+    assert kind('', []) == 'unknown'
 
 
 def test_grasps_that_close_on_the_basket_are_recognised():
@@ -365,6 +395,6 @@ def test_grasps_that_close_on_the_basket_are_recognised():
     inward[2] = 0.0
     inward /= np.linalg.norm(inward)
     across_wall = grasp_pose(wall_top - [0, 0, 0.01], (0, 0, -1), inward)
-    assert protocols.closes_on_basket(across_wall, 0.06, hand, basket)
+    assert scenes.closes_on_basket(across_wall, 0.06, hand, basket)
     centre = grasp_pose(basket.pose[:3, 3] + [0, 0, 0.05], (0, 0, -1), inward)
-    assert not protocols.closes_on_basket(centre, 0.06, hand, basket)
+    assert not scenes.closes_on_basket(centre, 0.06, hand, basket)

@@ -1,8 +1,10 @@
 """Every node is installed for ``ros2 run`` and, started as its own process, answers.
 
 "Answers" means: the node's parameter services reply (every rclpy node has them) with the
-parameters it declared, each with a description, and its own main service or action appears.
-The service calls use the generated types from this test process.
+parameters it declared, each with a description, and its own main service or action appears
+and is called: each service with a cheap request whose answer is known, the executive's
+action with a one-attempt goal on a one-cube scene served by the driver, the detector and
+LoCoMo (also started as processes). The calls use the generated types from this test process.
 """
 import os
 import sys
@@ -43,13 +45,20 @@ def test_node_executable_is_installed(executable):
 
 
 @pytest.mark.parametrize('executable', sorted(NODES))
-def test_node_starts_and_answers(executable, start_node, ros_context, ros_executor):
+def test_node_starts_and_answers(executable, start_node, ros_context, ros_executor, tmp_path):
     from rcl_interfaces.srv import DescribeParameters, ListParameters
     from rclpy.node import Node
 
     from conftest import call_service
 
-    process = start_node(executable)
+    if executable == 'executive':    # the nodes its goal needs, a one-cube scene
+        for name, parameters in (('robot_driver', ['object_count:=1', 'object_set:=cube']),
+                                 ('basket_detector', []), ('locomo_grasp_planner', [])):
+            start_node(name, _ros_args(name, *parameters))
+        process = start_node(executable, _ros_args(executable,
+                                                   f'log_directory:={tmp_path}'))
+    else:
+        process = start_node(executable)
     client_node = Node(f'test_client_{executable}', context=ros_context)
     ros_executor.add_node(client_node)
     try:
@@ -68,10 +77,56 @@ def test_node_starts_and_answers(executable, start_node, ros_context, ros_execut
         while main_service not in dict(client_node.get_service_names_and_types()):
             ros_executor.spin_once(timeout_sec=0.1)
             assert time.monotonic() < deadline, f'{main_service} never appeared'
-        _call_own_service(executable, client_node, ros_executor)
+        if executable == 'executive':
+            _send_short_goal(client_node, ros_executor, tmp_path)
+        else:
+            _call_own_service(executable, client_node, ros_executor)
         assert process.process.poll() is None, process.output()
     finally:
         client_node.destroy_node()
+
+
+def _ros_args(name, *parameters):
+    """--ros-args with the node's installed config file and ``name:=value`` overrides."""
+    arguments = ['--ros-args', '--params-file',
+                 str(Path(sys.prefix) / 'share' / 'bin_picking' / 'config' / f'{name}.yaml')]
+    for parameter in parameters:
+        arguments += ['-p', parameter]
+    return arguments
+
+
+def _send_short_goal(node, executor, log_directory, timeout=300.0):
+    """An EmptyBasket goal (LoCoMo, one attempt) through the action; the run must end on
+    its own (not aborted), with at most one attempt, a known stop reason and its log."""
+    from action_msgs.msg import GoalStatus
+    from rclpy.action import ActionClient
+
+    from bin_picking.outcomes import StopReason
+    from bin_picking_interfaces.action import EmptyBasket
+    client = ActionClient(node, EmptyBasket, '/executive/empty_basket')
+    deadline = time.monotonic() + timeout
+    try:
+        while not client.server_is_ready():
+            executor.spin_once(timeout_sec=0.1)
+            assert time.monotonic() < deadline, 'the action server never became ready'
+        send = client.send_goal_async(EmptyBasket.Goal(planner='locomo', allow_fallback=False,
+                                                       max_attempts=1))
+        while not send.done():
+            executor.spin_once(timeout_sec=0.05)
+            assert time.monotonic() < deadline, 'the goal was not answered'
+        handle = send.result()
+        assert handle.accepted
+        reply = handle.get_result_async()
+        while not reply.done():
+            executor.spin_once(timeout_sec=0.05)
+            assert time.monotonic() < deadline, f'no result within {timeout} s'
+    finally:
+        client.destroy()
+    status, result = reply.result().status, reply.result().result
+    assert status == GoalStatus.STATUS_SUCCEEDED, (status, result.message)
+    assert result.stop_reason in set(StopReason) - {StopReason.ERROR}, result.message
+    assert result.grasp_attempts <= 1 and result.objects_initial >= 1
+    assert Path(result.log_file).is_file() and Path(result.log_file).parent == log_directory
 
 
 def _call_own_service(executable, node, executor):

@@ -5,14 +5,15 @@ from __future__ import annotations
 import pytest
 
 from bin_picking import object_world
-from bin_picking.benchmarks import protocols, report
+from bin_picking.benchmarks import report, scenes, summaries
 from bin_picking.benchmarks.families import family_rows, per_family
-from bin_picking.benchmarks.protocols import SceneResult, SceneSpec, summarise
+from bin_picking.benchmarks.scenes import SceneResult, SceneSpec
+from bin_picking.benchmarks.summaries import summarise
 
 
 def _attempt(outcome: str, target: str, held=()):
     return dict(attempt=0, planner='fake', outcome=outcome,
-                failure_class=protocols.failure_class(outcome), object_name=target,
+                failure_class=summaries.failure_class(outcome), object_name=target,
                 held_objects=list(held), score=1.0, tilt=0.0, position=[], feasibility='',
                 reason='', plan_s=0.0, execute_s=0.0)
 
@@ -75,7 +76,7 @@ def test_a_generated_set_runs_through_the_benchmark_in_the_cell(tmp_path):
     spec = SceneSpec('empty-basket', 'baseline', 0, 2, object_count=2,
                      object_set=str(folder), table_top=False, max_attempts=2,
                      log_directory=str(tmp_path / 'logs'))
-    result = protocols.run_scene(spec)
+    result = scenes.run_scene(spec)
     assert not result.error
     assert len(result.objects_placed) == 2
     assert set(result.objects_placed) <= {'box/box_000', 'mug/mug_000'}

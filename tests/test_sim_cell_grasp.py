@@ -63,6 +63,7 @@ def test_cube_with_a_good_pose_succeeds_and_shifted_5cm_is_empty(request, cell_n
     shifted[:3, 3] += 0.05 * grasp[:3, 0]        # along the finger width: beside the cube
     outcome = cell.execute_grasp(shifted, 0.068)
     assert outcome.outcome == 'empty_grasp', outcome.message
+    assert outcome.phase == 'close'
     assert outcome.held_objects == [] and outcome.final_opening < 0.002
     state = cell.scene_state()
     assert state.objects_in_basket == 1 and state.objects_removed == 0
@@ -76,6 +77,7 @@ def test_fingers_landing_on_the_cube_is_a_collision_on_approach(hand_cell):
     outcome = hand_cell.execute_grasp(grasp, 0.068)
     assert outcome.outcome == 'collision_on_approach', outcome.message
     assert 'cube_small' in outcome.message and outcome.touched_objects == ['cube_small']
+    assert outcome.phase in ('pre_grasp', 'approach')
 
 
 def test_hand_pushed_into_the_basket_floor_is_a_collision(arm_cell):
@@ -84,7 +86,7 @@ def test_hand_pushed_into_the_basket_floor_is_a_collision(arm_cell):
     corner = floor + arm_cell.basket.pose[:3, :3] @ [0.12, 0.09, 0.0]
     outcome = arm_cell.execute_grasp(top_down_grasp(corner, depth=0.01), 0.05)
     assert outcome.outcome == 'collision_on_approach', outcome.message
-    assert 'basket' in outcome.message
+    assert 'basket' in outcome.message and 'basket' in outcome.touched_objects
 
 
 def test_two_boxes_side_by_side_are_multiple_objects(hand_cell):
@@ -123,6 +125,7 @@ def test_unreachable_pose_and_check_only_move_nothing(arm_cell):
     far = top_down_grasp([1.6, 0.0, 0.05])
     outcome = arm_cell.execute_grasp(far, 0.05)
     assert outcome.outcome == 'unreachable' and not outcome.reachable
+    assert outcome.phase == 'reachability'
     assert 'inverse kinematics' in outcome.message
     check = arm_cell.execute_grasp(top_down_grasp(cube[:3, 3]), 0.068, check_only=True)
     assert check.reachable and check.outcome == 'success'

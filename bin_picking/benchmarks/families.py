@@ -9,8 +9,7 @@ from __future__ import annotations
 from typing import Dict, List, Sequence
 
 from bin_picking.object_world import object_family
-
-SUCCESS_OUTCOMES = ('success', 'multiple_objects')
+from bin_picking.outcomes import REMOVAL_OUTCOMES
 
 
 def per_family(protocol: str, results: Sequence) -> Dict[str, Dict[str, float]]:
@@ -31,7 +30,7 @@ def per_family(protocol: str, results: Sequence) -> Dict[str, Dict[str, float]]:
         for name in result.objects_placed:
             entry(name)['objects'] += 1
         for attempt in result.attempts:
-            success = attempt['outcome'] in SUCCESS_OUTCOMES
+            success = attempt['outcome'] in REMOVAL_OUTCOMES
             held = list(attempt.get('held_objects', []))
             target = attempt.get('object_name', '') or (held[0] if held else '')
             if target:

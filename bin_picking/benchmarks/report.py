@@ -1,6 +1,6 @@
 """Markdown tables and PNG plots of the protocol benchmarks (planners side by side).
 
-Input: the summary objects of :func:`bin_picking.benchmarks.protocols.summarise`, one per
+Input: the summary objects of :func:`bin_picking.benchmarks.summaries.summarise`, one per
 planner. Tables follow the papers: HAF Table II (runs), III (failures per object), IV
 (failure causes); LoCoMo Table I (single objects); the clutter-removal rates of VGN.
 """
@@ -11,8 +11,8 @@ from typing import Dict, List, Sequence
 
 import numpy as np
 
-from bin_picking.benchmarks.protocols import FAILURE_CLASS_ORDER, machine_description
-from bin_picking.benchmarks.protocols import PAPER_FIGURES
+from bin_picking.benchmarks.summaries import FAILURE_CLASS_ORDER, machine_description
+from bin_picking.benchmarks.summaries import PAPER_FIGURES
 
 
 # the issue's aims beyond the papers: grasp success (single-object success) per protocol
@@ -71,6 +71,9 @@ def headline_rows(protocol: str, summaries: Sequence[Dict]) -> List[List[str]]:
             paper.get('first_try_successes', paper.get('first_attempts', '')))
     add('runs ended with objects left, no grasp',
         each(lambda s: str(s['runs_ended_without_grasp'])), '')
+    if any(s.get('scenes_crashed', 0) for s in summaries):
+        add('scenes crashed (exception in a core; not counted above)',
+            each(lambda s: str(s.get('scenes_crashed', 0))), '')
     add('mean / median planning time',
         each(lambda s: f'{s["mean_planning_s"]:.2f} / {s["median_planning_s"]:.2f} s'),
         {'empty-basket': '2-3 s', 'single-object': '13.5 s (1500 hypotheses)'}.get(
