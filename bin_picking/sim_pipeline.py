@@ -170,16 +170,20 @@ def run_request(planner: str, max_attempts: int, max_consecutive_failures: int,
 
 
 def start_planners(names: List[str], hand, substitutes: Optional[Dict[str, str]] = None,
-                   required: Optional[List[str]] = None) -> Dict[str, object]:
+                   required: Optional[List[str]] = None,
+                   overrides: Optional[Dict[str, Dict[str, object]]] = None
+                   ) -> Dict[str, object]:
     """The planner cores of ``names`` for ``hand`` (``substitutes`` maps a name to the core
-    that serves it, e.g. ``{'haf': 'baseline'}``). A core that cannot start is logged and
-    left out; RuntimeError when one of ``required`` cannot start."""
+    that serves it, e.g. ``{'haf': 'baseline'}``; ``overrides`` a name to fields of its
+    settings). A core that cannot start is logged and left out; RuntimeError when one of
+    ``required`` cannot start."""
     from bin_picking.benchmarks.planners import make_planner, PlannerNotAvailable
     planners: Dict[str, object] = {}
     for name in names:
         core = (substitutes or {}).get(name, name)
         try:
-            planners[name] = make_planner(core, hand)
+            planners[name] = make_planner(core, hand,
+                                          overrides=(overrides or {}).get(name) or None)
         except PlannerNotAvailable as error:
             if name in (required or []):
                 raise RuntimeError(f'planner {name} is not available: {error}') from error

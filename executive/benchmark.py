@@ -23,6 +23,7 @@ from bin_picking.executive.scene_analysis import count_objects
 from bin_picking.executive.settings import load_executive_settings
 from bin_picking.grasp import finger_points_of, grasp_pose, GraspCandidate
 from bin_picking.hand_geometry import hand_profile
+from bin_picking.outcomes import GraspOutcome
 from bin_picking.transforms import make_transform, rot_z
 
 
@@ -101,7 +102,7 @@ def run_benchmark(seed: int, objects: int, hypotheses: int, repeats: int) -> Dic
                               repeats) / hypotheses
     memory = FailureMemory(settings.failure_radius, settings.failure_angle)
     for grasp in grasps[:50]:
-        memory.remember(grasp.pose, 'slipped', 0)
+        memory.remember(grasp.pose, GraspOutcome.SLIPPED, 0)
     poses = np.stack([g.pose for g in grasps])
     memory_time = _median_time(lambda: memory.blocked(poses), repeats)
     count_time = _median_time(lambda: count_objects(points, settings.cluster_voxel,
