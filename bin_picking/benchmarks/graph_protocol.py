@@ -7,7 +7,7 @@ the five nodes as processes the way ``scripts/empty_basket.sh`` does
 (:class:`~bin_picking.benchmarks.node_graph.NodeGraph`), and for each scene resets the
 driver through ``~/reset_scene``, sends the ``EmptyBasket`` goal to the executive and reads
 its JSON Lines attempt log. The scene results go through the same
-:func:`~bin_picking.benchmarks.protocols.summarise` and report as the in-process protocol,
+:func:`~bin_picking.benchmarks.summaries.summarise` and report as the in-process protocol,
 so the figures (objects removed, baskets emptied, failures, first-try successes, failure
 causes) compare one to one; a scene whose goal is rejected, aborted or unanswered counts
 as a failed scene with the reason (``node_errors``). World frame, metres, seconds.
@@ -71,7 +71,7 @@ def _node_parameters(texts: List[str]) -> Dict[str, List[str]]:
 def run_graph_scene(client, spec, time_limit: float) -> Tuple[Optional[object], str]:
     """One scene through the graph: reset, goal, log. Returns (SceneResult, '') or
     (None, why the scene could not be run)."""
-    from bin_picking.benchmarks.protocols import scene_result
+    from bin_picking.benchmarks.scenes import scene_result
     from bin_picking.executive.records import RunSummary, read_log
     from bin_picking.hand_geometry import hand_profile
     from bin_picking.ros_conversions import msg_to_basket
@@ -143,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
     """Start the graph, run the scenes of every planner, print and write the summaries."""
     from bin_picking.benchmarks import report
     from bin_picking.benchmarks.node_graph import GraphClient, NODE_NAMES, NodeGraph
-    from bin_picking.benchmarks.protocols import SceneSpec, machine_description, summarise
+    from bin_picking.benchmarks.scenes import SceneSpec
+    from bin_picking.benchmarks.summaries import machine_description, summarise
     if args.runs < 1 or args.objects < 1:
         print('bench empty-basket-graph: --runs and --objects must be at least 1',
               file=sys.stderr)

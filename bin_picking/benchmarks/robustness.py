@@ -754,7 +754,7 @@ def _targets_needed(cases: Sequence[HostileCase]) -> List[str]:
 def run(args: argparse.Namespace) -> int:
     """Start the nodes, run the cases, print a table, write the JSON; 0 when all pass."""
     from bin_picking.benchmarks.node_graph import GraphClient, NodeGraph
-    from bin_picking.benchmarks.protocols import machine_description
+    from bin_picking.benchmarks.summaries import machine_description
     cases = [c for c in all_cases() if (not args.no_long or not c.long)
              and (not args.only or re.search(args.only, c.name))]
     if not cases:
