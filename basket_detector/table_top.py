@@ -45,7 +45,7 @@ class SupportRating:
     """One support plane rated as the table (counts of sampled points)."""
 
     plane: Plane
-    height: float       # world z (m) of the plane at the centre of the cloud (or region)
+    height: float       # world z (m) of the plane under the objects' x-y centroid
     objects_on: int     # object points resting on it
     points_below: int   # object points below it inside its footprint
     surface_cells: int  # cells of its footprint (0: only cuts through the sides of objects)
@@ -118,9 +118,9 @@ def rate_supports(sample: np.ndarray, planes: Sequence[Plane],
     objects = ~in_plane.any(axis=0)
     if region is not None:
         objects &= in_region(sample, region)
-        centre = ((region[0] + region[1]) / 2.0, (region[2] + region[3]) / 2.0)
-    else:
-        centre = tuple(float(v) for v in sample[:, :2].mean(axis=0))
+    # heights are given under the objects (their x-y centroid), as the removal reports them
+    reference = sample[objects] if objects.any() else sample
+    centre = tuple(float(v) for v in reference[:, :2].mean(axis=0))
     grids, ij = _footprints(sample, in_plane, footprint_cell(sample, settings))
     resting = np.full(sample.shape[0], -1)
     below = []
