@@ -13,7 +13,7 @@ occluding edges and random dropout.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, Optional, Tuple
+from typing import Dict, Tuple
 
 import numpy as np
 
@@ -217,8 +217,3 @@ def view_poses_around(target, distance: float, tilt: float, count: int, first_po
                                       np.sin(tilt) * np.sin(azimuth), np.cos(tilt)])
         poses.append(look_at(target + offset, target))
     return poses
-
-
-def optional_profile(name: Optional[str]) -> Optional[CameraProfile]:
-    """camera_profile(name), or None for an empty name."""
-    return camera_profile(name) if name else None
