@@ -3,45 +3,39 @@
 Pure module (pybullet + numpy, no rclpy), used by the ``robot_driver`` node, tests,
 benchmarks and training-data generation. World frame: z up, origin at the arm base, metres.
 
-:class:`SimCell` owns the pybullet world and its bookkeeping; its documented stages live in
-their own modules:
+:class:`SimCell` is the cell; its documented stages live in their own modules:
 
 - settings and what derives from them (hand, basket): :mod:`.cell_settings`;
-- scene build and reset (table, basket, robot, seeded pile, settling) and ground truth:
-  here;
+- the pybullet world (connection, renderer, table, basket, robot, object files, settling):
+  :mod:`.cell_world`;
+- scenes (seeded pile, refused resets restored exactly) and ground truth: here;
 - capture (camera views, rendering, noise, stitched cloud): :mod:`.cell_capture`;
 - grasp execution (reachability, motion, approach, close, lift, hold, verdict):
   :mod:`.grasp_execution`.
 """
 from __future__ import annotations
 
-import os
-from dataclasses import dataclass
-from typing import Dict, List, Optional, Tuple
+from dataclasses import dataclass, field
+from typing import List, Optional, Tuple
 
 import numpy as np
 
 from bin_picking.basket_model import BasketModel
-from bin_picking.hand_geometry import HandGeometry
 from bin_picking.robot_driver import camera as cameras
 from bin_picking.robot_driver.cell_capture import CameraSpec, CaptureResult, camera_specs
 from bin_picking.robot_driver.cell_capture import render_capture, warm_up_renderer
-from bin_picking.robot_driver.cell_settings import basket_of, CellSettings, FLOOR_BELOW_TABLE
-from bin_picking.robot_driver.cell_settings import hand_of, load_cell_settings, NODE_NAME
-from bin_picking.robot_driver.cell_settings import PARK_POSITION, TABLE_CENTRE_XY, TABLE_SIZE
+from bin_picking.robot_driver.cell_settings import basket_of, CellSettings, hand_of
+from bin_picking.robot_driver.cell_settings import load_cell_settings, NODE_NAME
+from bin_picking.robot_driver.cell_world import CellWorld
 from bin_picking.robot_driver.grasp_execution import GraspExecutionResult, GraspExecutor
 from bin_picking.robot_driver.grasp_execution import validate_grasp_pose
-from bin_picking.robot_driver.hand_body import HandBody
-from bin_picking.robot_driver.object_sets import ObjectSource, resolve_object_set
-from bin_picking.transforms import is_rigid_transform, make_transform, matrix_to_quaternion
-from bin_picking.transforms import quaternion_to_matrix, rot_x, rot_z
+from bin_picking.robot_driver.object_sets import check_source, ObjectSource
+from bin_picking.transforms import is_rigid_transform, matrix_to_quaternion, rot_z
 
 # what the rest of the package imports from here
 __all__ = ['basket_of', 'CaptureResult', 'CellSettings', 'GraspExecutionResult', 'hand_of',
-           'load_cell_settings', 'NODE_NAME', 'ObjectTruth', 'SceneState', 'SimCell',
-           'validate_grasp_pose']
-
-_EGL_OWNER: Optional[int] = None       # id() of the cell rendering through the EGL plugin
+           'load_cell_settings', 'NODE_NAME', 'ObjectTruth', 'ResetReport', 'SceneState',
+           'SimCell', 'validate_grasp_pose']
 
 
 @dataclass
@@ -66,197 +60,72 @@ class SceneState:
     table_top: bool
 
 
-class SimCell:
-    """A pybullet world with table, basket (or table top), objects, hand (and arm), cameras.
+@dataclass
+class ResetReport:
+    """What the last successful reset placed where (world frame).
+
+    ``requested``: objects asked for; ``placed``: names of the objects that came to rest in
+    the basket (or on the table's work area in table-top mode), the scene's objects;
+    ``fell_outside``: names of those that ended elsewhere after the re-drops and were taken
+    out of the scene; ``settle_steps``: physics steps spent settling.
+    """
+
+    requested: int
+    placed: List[str] = field(default_factory=list)
+    fell_outside: List[str] = field(default_factory=list)
+    settle_steps: int = 0
+
+    def describe(self, where: str = 'in the basket') -> str:
+        """One sentence for a person: how many of the requested objects are where."""
+        text = f'{len(self.placed)} of {self.requested} objects came to rest {where}'
+        if self.fell_outside:
+            text += (f'; {len(self.fell_outside)} fell outside it and were taken out of the '
+                     f'scene: {", ".join(self.fell_outside)}')
+        return text
+
+
+@dataclass
+class _BoxRecipe:
+    """How an object added by :meth:`SimCell.add_box` is built again."""
+
+    boxes: list
+    colour: tuple
+    mass: float
+
+
+@dataclass
+class _SceneSnapshot:
+    """Everything that makes a scene, to rebuild it exactly when a reset is refused."""
+
+    table_top: bool
+    basket: Optional[BasketModel]
+    seed: int
+    capture_count: int
+    camera_profile_name: str
+    camera_pose_override: Optional[np.ndarray]
+    removed_count: int
+    last_settle_steps: int
+    last_reset: Optional[ResetReport]
+    # (body id, name, recipe, position, orientation, linear, angular velocity, removed)
+    objects: List[tuple]
+
+
+class SimCell(CellWorld):
+    """The simulated cell: a :class:`~.cell_world.CellWorld` with seeded scenes (reset,
+    snapshot and restore of a refused reset), capture, grasp execution and ground truth.
 
     Headless (DIRECT) unless ``settings.gui``. Use as a context manager or call close().
     """
 
     def __init__(self, settings: Optional[CellSettings] = None):
-        import pybullet
-        self.pb = pybullet
-        self.settings = settings or load_cell_settings()
-        self.hand: HandGeometry = hand_of(self.settings)
-        if self.settings.gui and not (os.environ.get('DISPLAY')
-                                      or os.environ.get('WAYLAND_DISPLAY')):
-            raise ValueError('gui is true but there is no display (DISPLAY is not set); '
-                             'run headless with gui false')
-        self.client = pybullet.connect(pybullet.GUI if self.settings.gui else pybullet.DIRECT)
-        if self.client < 0:
-            raise RuntimeError('pybullet could not connect (the GUI needs a display)')
-        self.renderer = self._load_renderer()
-        self.object_sources_cache: Dict[str, List[ObjectSource]] = {}
-        self.basket: Optional[BasketModel] = None
-        self.table_top = self.settings.table_top
+        super().__init__(settings)
         self.camera_profile_name = self.settings.camera_profile
         self.camera_pose_override: Optional[np.ndarray] = None
         self.seed = 0
         self.capture_count = 0
-        self.objects: Dict[int, str] = {}
-        self.removed: Dict[int, bool] = {}
-        self.arm = None
-        self._ik_twin: Optional[Tuple[int, int]] = None
+        self.last_settle_steps = 0
+        self.last_reset: Optional[ResetReport] = None
         self.grasping = GraspExecutor(self)
-        self._build_world(self.settings.table_top, basket_of(self.settings))
-
-    # --- context manager ----------------------------------------------------------------
-    def __enter__(self) -> 'SimCell':
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """Disconnect from pybullet (idempotent); releases the EGL plugin if it owns it."""
-        global _EGL_OWNER
-        if self.client is not None and self.client >= 0:
-            if _EGL_OWNER == id(self):
-                _EGL_OWNER = None
-            if self._ik_twin is not None:
-                try:
-                    self.pb.disconnect(physicsClientId=self._ik_twin[0])
-                except Exception:  # already disconnected
-                    pass
-                self._ik_twin = None
-            try:
-                self.pb.disconnect(physicsClientId=self.client)
-            except Exception:  # already disconnected
-                pass
-            self.client = None
-
-    # --- world building -----------------------------------------------------------------
-    def _load_renderer(self) -> int:
-        """EGL (about 3x faster) for the first cell of a process, else the tiny renderer.
-
-        pybullet's EGL plugin keeps one scene per process: two cells rendering through it
-        see each other's objects, so only one live cell may own it (measured here).
-        """
-        global _EGL_OWNER
-        pb = self.pb
-        if self.settings.gui or self.settings.renderer == 'tiny':
-            return pb.ER_BULLET_HARDWARE_OPENGL if self.settings.gui else pb.ER_TINY_RENDERER
-        if _EGL_OWNER is not None:
-            if self.settings.renderer == 'egl':
-                raise RuntimeError('renderer egl requested but another SimCell of this '
-                                   'process owns the EGL plugin (one per process)')
-            return pb.ER_TINY_RENDERER
-        try:
-            import pkgutil
-            egl = pkgutil.get_loader('eglRenderer')
-            if egl is not None and pb.loadPlugin(egl.get_filename(), '_eglRendererPlugin',
-                                                 physicsClientId=self.client) >= 0:
-                _EGL_OWNER = id(self)
-                return pb.ER_BULLET_HARDWARE_OPENGL
-        except Exception:  # no EGL here: fall back to the software renderer
-            pass
-        if self.settings.renderer == 'egl':
-            raise RuntimeError('renderer egl requested but the EGL plugin did not load')
-        return pb.ER_TINY_RENDERER
-
-    @property
-    def renderer_name(self) -> str:
-        """'egl', 'tiny' or 'gui': what renders this cell's depth images."""
-        if self.settings.gui:
-            return 'gui'
-        return 'egl' if self.renderer == self.pb.ER_BULLET_HARDWARE_OPENGL else 'tiny'
-
-    def _configure_physics(self) -> None:
-        pb, c = self.pb, self.client
-        pb.setGravity(0, 0, -9.81, physicsClientId=c)
-        pb.setTimeStep(self.settings.time_step, physicsClientId=c)
-        pb.setPhysicsEngineParameter(numSolverIterations=self.settings.solver_iterations,
-                                     deterministicOverlappingPairs=1, physicsClientId=c)
-
-    def _box_body(self, boxes, colour, mass: float = 0.0) -> int:
-        pb, c = self.pb, self.client
-        kwargs = dict(shapeTypes=[pb.GEOM_BOX] * len(boxes),
-                      halfExtents=[list(b.half_extents) for b in boxes],
-                      physicsClientId=c)
-        positions = [list(b.centre) for b in boxes]
-        orientations = [matrix_to_quaternion(np.asarray(b.rotation)).tolist() for b in boxes]
-        collision = pb.createCollisionShapeArray(collisionFramePositions=positions,
-                                                 collisionFrameOrientations=orientations,
-                                                 **kwargs)
-        visual = pb.createVisualShapeArray(visualFramePositions=positions,
-                                           visualFrameOrientations=orientations,
-                                           rgbaColors=[colour] * len(boxes), **kwargs)
-        return pb.createMultiBody(baseMass=mass, baseCollisionShapeIndex=collision,
-                                  baseVisualShapeIndex=visual, basePosition=[0, 0, 0],
-                                  physicsClientId=c)
-
-    def _build_world(self, table_top: bool, basket: Optional[BasketModel]) -> None:
-        """Empty world: floor, table, basket (unless table top), hand, arm."""
-        from bin_picking.hand_geometry import OrientedBox
-        pb, c, s = self.pb, self.client, self.settings
-        pb.resetSimulation(physicsClientId=c)
-        self._configure_physics()
-        if self.settings.gui:
-            pb.configureDebugVisualizer(pb.COV_ENABLE_RENDERING, 0, physicsClientId=c)
-        self.body_names: Dict[int, str] = {}
-        half = np.array(TABLE_SIZE) / 2.0
-        floor = OrientedBox('floor', (0.5, 0.0, s.table_height - FLOOR_BELOW_TABLE - 0.05),
-                            (3.0, 3.0, 0.05))
-        self.floor_id = self._box_body([floor], (0.55, 0.55, 0.5, 1.0))
-        table = OrientedBox('table', (TABLE_CENTRE_XY[0], TABLE_CENTRE_XY[1],
-                                      s.table_height - half[2]), tuple(half))
-        self.table_id = self._box_body([table], (0.6, 0.45, 0.3, 1.0))
-        self.body_names[self.floor_id] = 'floor'
-        self.body_names[self.table_id] = 'table'
-        self.table_top = table_top
-        self.basket = None if table_top else basket
-        self.basket_id = None
-        if self.basket is not None:
-            self.basket_id = self._box_body(self.basket.boxes(), (0.2, 0.45, 0.7, 1.0))
-            self.body_names[self.basket_id] = 'basket'
-        for body in (self.floor_id, self.table_id, self.basket_id):
-            if body is not None:
-                pb.changeDynamics(body, -1, lateralFriction=0.6, physicsClientId=c)
-        park = make_transform(rot_x(np.pi), PARK_POSITION)
-        self.hand_body = HandBody(pb, c, self.hand, park, self.hand.max_opening)
-        self.body_names[self.hand_body.body] = 'hand'
-        if s.floating_hand:
-            self.hand_body.make_floating(s.hand_drive_force)
-            if self.arm is not None:
-                self.arm.close()
-            self.arm = None
-        else:
-            from bin_picking.robot_driver.arm import IiwaArm, make_twin
-            if self._ik_twin is None:      # kept across resets: IK never touches the scene
-                self._ik_twin = make_twin(pb)
-            self.arm = IiwaArm(pb, c, self.hand_body, s, twin=self._ik_twin)
-            self.arm.shared_twin = True
-            self.body_names[self.arm.body] = 'arm'
-        self.robot_bodies = {self.hand_body.body} | ({self.arm.body} if self.arm else set())
-        self.objects = {}
-        self.removed = {}
-        self.removed_count = 0
-        if self.settings.gui:
-            pb.configureDebugVisualizer(pb.COV_ENABLE_RENDERING, 1, physicsClientId=c)
-
-    def _sources(self, object_set: str) -> List[ObjectSource]:
-        if object_set not in self.object_sources_cache:
-            self.object_sources_cache[object_set] = resolve_object_set(object_set)
-        return self.object_sources_cache[object_set]
-
-    def _load_object(self, source: ObjectSource, position, orientation) -> int:
-        pb, c = self.pb, self.client
-        if source.kind == 'urdf':
-            flags = pb.URDF_USE_INERTIA_FROM_FILE if source.inertia_from_file else 0
-            return pb.loadURDF(source.path, position, orientation, flags=flags,
-                               physicsClientId=c)
-        scale = [self.settings.object_mesh_scale] * 3
-        collision = pb.createCollisionShape(pb.GEOM_MESH, fileName=source.path, meshScale=scale,
-                                            physicsClientId=c)
-        visual = pb.createVisualShape(pb.GEOM_MESH, fileName=source.path, meshScale=scale,
-                                      physicsClientId=c)
-        if collision < 0:
-            raise ValueError(f'cannot load mesh {source.path}')
-        body = pb.createMultiBody(baseMass=self.settings.object_mass,
-                                  baseCollisionShapeIndex=collision,
-                                  baseVisualShapeIndex=visual, basePosition=position,
-                                  baseOrientation=orientation, physicsClientId=c)
-        pb.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=c)
-        return body
 
     # --- reset ----------------------------------------------------------------------------
     def reset(self, seed: int, object_count: Optional[int] = None,
@@ -267,8 +136,15 @@ class SimCell:
         into the basket (world frame) or onto the table and let them settle.
 
         None means the settings' value. ``camera_pose`` (4x4 world_T_optical) overrides the
-        primary camera's pose until the next reset. Returns the object names. Invalid
-        arguments raise ValueError before anything changes.
+        primary camera's pose until the next reset. Returns the names of the objects in the
+        scene: those that came to rest in the basket (on the table's work area in table-top
+        mode). Objects still outside it after three re-drops are taken out of the scene and
+        named in :attr:`last_reset` (a :class:`ResetReport`).
+
+        Refused with ValueError, the previous scene left exactly as it was: invalid
+        arguments, an object file that cannot be loaded (the message names it; checked
+        before anything changes), and a pile of which no object stays in the basket (the
+        new scene is built completely, and the old one rebuilt when the build fails).
         """
         s = self.settings
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -291,22 +167,46 @@ class SimCell:
             if not is_rigid_transform(camera_pose, 1e-4):
                 raise ValueError('camera pose must be a finite rigid 4x4 transform')
         basket_model = basket if basket is not None else basket_of(s)
-        # everything valid: build the scene
-        self.seed = int(seed)
+        rng = np.random.default_rng(int(seed))
+        picks = [int(p) for p in rng.choice(len(sources), size=count,
+                                            replace=len(sources) < count)]
+        for pick in sorted(set(picks)):     # files that cannot load: refused, nothing built
+            check_source(sources[pick])
+        # everything valid: build the new scene; on any failure the old one is rebuilt
+        snapshot = self._snapshot()
+        try:
+            report = self._build_scene(int(seed), table_top, basket_model, profile, camera_pose,
+                                       [sources[p] for p in picks], rng)
+        except BaseException as error:
+            self._restore(snapshot)
+            if isinstance(error, ValueError):
+                raise ValueError(f'{error} (the previous scene is kept)') from error
+            raise
+        self._warm_up_renderer()
+        self.last_reset = report
+        return [self.objects[b] for b in sorted(self.objects)]
+
+    def _build_scene(self, seed: int, table_top: bool, basket_model: BasketModel,
+                     profile: str, camera_pose: Optional[np.ndarray],
+                     chosen: List[ObjectSource], rng: np.random.Generator) -> ResetReport:
+        """Replace the world by a new scene (see :meth:`reset`); ValueError when nothing of
+        it stays in the basket (the caller then restores the previous scene)."""
+        s = self.settings
+        self.seed = seed
         self.capture_count = 0
         self.camera_profile_name = profile
         self.camera_pose_override = camera_pose
         self._build_world(table_top, basket_model)
-        rng = np.random.default_rng(self.seed)
-        picks = rng.choice(len(sources), size=count, replace=len(sources) < count)
-        for index, pick in enumerate(picks):
+        for index, source in enumerate(chosen):
             position, orientation = self._drop_pose(rng, index)
-            body = self._load_object(sources[int(pick)], position, orientation)
-            self.objects[body] = sources[int(pick)].name
+            body = self._load_object(source, position, orientation)
+            self.objects[body] = source.name
             self.removed[body] = False
-            self.body_names[body] = sources[int(pick)].name
+            self.body_names[body] = source.name
+            self.object_recipes[body] = source
         self.last_settle_steps = self._settle(s.settle_max_steps)
         # an object that bounced out (or lies on the rim) is dropped again, up to 3 times
+        strays: List[int] = []
         for _ in range(3):
             strays = [b for b in sorted(self.objects) if not self.object_in_basket(b)]
             if not strays:
@@ -318,8 +218,68 @@ class SimCell:
                 self.pb.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0],
                                           physicsClientId=self.client)
             self.last_settle_steps += self._settle(s.settle_max_steps)
+            strays = [b for b in sorted(self.objects) if not self.object_in_basket(b)]
+        where = 'on the table' if self.basket is None else 'in the basket'
+        if len(strays) == len(self.objects):
+            raise ValueError(f'none of the {len(chosen)} objects came to rest {where} '
+                             f'(all fell outside it: {", ".join(self.objects[b] for b in strays)})'
+                             + ('' if self.basket is None else
+                                f'; the basket ({self.basket.inner_length:.3f} x '
+                                f'{self.basket.inner_width:.3f} m) is too small for them'))
+        fell_outside = [self.objects[b] for b in strays]
+        for body in strays:        # the scene holds what is where the reply says it is
+            self.pb.removeBody(body, physicsClientId=self.client)
+            for table in (self.objects, self.removed, self.body_names, self.object_recipes):
+                table.pop(body, None)
+        if strays:
+            self.last_settle_steps += self._settle(s.settle_max_steps)
+        return ResetReport(requested=len(chosen),
+                           placed=[self.objects[b] for b in sorted(self.objects)],
+                           fell_outside=fell_outside, settle_steps=self.last_settle_steps)
+
+    def _snapshot(self) -> _SceneSnapshot:
+        """The current scene: world settings and every object's recipe, pose and velocity."""
+        objects = []
+        for body in sorted(self.objects):
+            position, orientation = self.pb.getBasePositionAndOrientation(
+                body, physicsClientId=self.client)
+            linear, angular = self.pb.getBaseVelocity(body, physicsClientId=self.client)
+            objects.append((body, self.objects[body], self.object_recipes.get(body),
+                            position, orientation, linear, angular, self.removed[body]))
+        return _SceneSnapshot(self.table_top, self.basket, self.seed, self.capture_count,
+                              self.camera_profile_name, self.camera_pose_override,
+                              self.removed_count, self.last_settle_steps, self.last_reset,
+                              objects)
+
+    def _restore(self, snapshot: _SceneSnapshot) -> None:
+        """Rebuild the scene of ``snapshot``: same world, objects at the same poses and
+        velocities (loaded in the same order, so with the same body ids)."""
+        self._build_world(snapshot.table_top, snapshot.basket)
+        for (_, name, recipe, position, orientation, linear, angular,
+             removed) in snapshot.objects:
+            if isinstance(recipe, _BoxRecipe):
+                body = self._box_body(recipe.boxes, recipe.colour, recipe.mass)
+                self.pb.changeDynamics(body, -1, lateralFriction=1.0,
+                                       physicsClientId=self.client)
+            elif recipe is not None:
+                body = self._load_object(recipe, position, orientation)
+            else:   # no recipe (an object made outside this class): cannot come back
+                continue
+            self.pb.resetBasePositionAndOrientation(body, position, orientation,
+                                                    physicsClientId=self.client)
+            self.pb.resetBaseVelocity(body, linear, angular, physicsClientId=self.client)
+            self.objects[body] = name
+            self.removed[body] = removed
+            self.body_names[body] = name
+            self.object_recipes[body] = recipe
+        self.seed = snapshot.seed
+        self.capture_count = snapshot.capture_count
+        self.camera_profile_name = snapshot.camera_profile_name
+        self.camera_pose_override = snapshot.camera_pose_override
+        self.removed_count = snapshot.removed_count
+        self.last_settle_steps = snapshot.last_settle_steps
+        self.last_reset = snapshot.last_reset
         self._warm_up_renderer()
-        return [self.objects[b] for b in sorted(self.objects)]
 
     def _drop_pose(self, rng: np.random.Generator, index: int) -> Tuple[list, list]:
         s = self.settings
@@ -338,33 +298,6 @@ class SimCell:
                                  s.table_height + s.drop_height + index * s.drop_spacing])
         return position.tolist(), quaternion.tolist()
 
-    def _moving_objects(self) -> bool:
-        s = self.settings
-        for body, removed in self.removed.items():
-            if removed:
-                continue
-            linear, angular = self.pb.getBaseVelocity(body, physicsClientId=self.client)
-            if (np.linalg.norm(linear) > s.settle_linear_speed
-                    or np.linalg.norm(angular) > s.settle_angular_speed):
-                return True
-        return False
-
-    def settle(self, max_steps: Optional[int] = None) -> int:
-        """Step the physics until no object moves (at most ``max_steps``, default the
-        settings' settle_max_steps); returns the steps taken."""
-        return self._settle(self.settings.settle_max_steps if max_steps is None else max_steps)
-
-    def _settle(self, max_steps: int, chunk: int = 24) -> int:
-        """Step until no object moves (checked every ``chunk`` steps); return the steps."""
-        steps = 0
-        while steps < max_steps:
-            for _ in range(min(chunk, max_steps - steps)):
-                self.pb.stepSimulation(physicsClientId=self.client)
-            steps += min(chunk, max_steps - steps)
-            if steps >= 2 * chunk and not self._moving_objects():
-                break
-        return steps
-
     def add_box(self, name: str, size, position, yaw: float = 0.0, mass: float = 0.0,
                 colour=(0.8, 0.3, 0.2, 1.0)) -> int:
         """Add a box object (full ``size`` (3,) m, centre ``position`` world m, ``yaw`` rad;
@@ -377,6 +310,7 @@ class SimCell:
             raise ValueError('box size must be positive, position, yaw and mass finite')
         box = OrientedBox(name, (0.0, 0.0, 0.0), tuple(size / 2.0))
         body = self._box_body([box], colour, mass)
+        self.object_recipes[body] = _BoxRecipe([box], tuple(colour), float(mass))
         self.pb.resetBasePositionAndOrientation(
             body, position.tolist(), matrix_to_quaternion(rot_z(yaw)).tolist(),
             physicsClientId=self.client)
@@ -441,26 +375,7 @@ class SimCell:
         return self.grasping.execute(grasp_pose, opening_width, pre_grasp_distance,
                                      check_only)
 
-    def remove_object(self, body: int) -> None:
-        """Put an object down on the table outside the basket and mark it removed."""
-        s = self.settings
-        k = self.removed_count
-        self.removed_count += 1
-        x = s.removed_objects_position[0] + 0.15 * (k % 6 - 2.5)
-        y = s.removed_objects_position[1] - 0.15 * (k // 6 % 2)
-        z = s.table_height + 0.12 if k < 12 else s.table_height + 0.12 + 0.15 * (k // 12)
-        self.pb.resetBasePositionAndOrientation(body, [x, y, z], [0, 0, 0, 1],
-                                                physicsClientId=self.client)
-        self.pb.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
-        self.removed[body] = True
-
     # --- ground truth ---------------------------------------------------------------------
-    def object_pose(self, body: int) -> np.ndarray:
-        """4x4 world pose of an object body (its base frame as pybullet reports it)."""
-        position, orientation = self.pb.getBasePositionAndOrientation(
-            body, physicsClientId=self.client)
-        return make_transform(quaternion_to_matrix(orientation), position)
-
     def object_in_basket(self, body: int) -> bool:
         """True when the body's centre of mass lies in the basket's inner volume (or, in
         table-top mode, on the table near the work area) and it was not removed."""
