@@ -93,6 +93,7 @@ class LocomoSettings:
         if not self.depth_offsets:
             raise SettingsError('depth_offsets needs at least one value (0.0: pad centre)')
 
+
 def load_locomo_settings(**overrides) -> LocomoSettings:
     """Settings from config/locomo_grasp_planner.yaml with ``overrides`` applied."""
     return load_settings(LocomoSettings, NODE_NAME, overrides)
