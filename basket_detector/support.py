@@ -72,8 +72,9 @@ def check_extent(points: np.ndarray, settings: BasketDetectorSettings) -> None:
     """Raise CloudBoundsError when the span of the (N, 3) finite points (m, world frame) is
     beyond ``max_extent``, below ``min_extent`` in x-y, or would need a top-view grid of more
     than ``max_grid_cells`` cells of ``grid_cell``."""
-    low = points.min(axis=0).astype(np.float64)
-    high = points.max(axis=0).astype(np.float64)
+    # column by column: a reduction along axis 0 of an (N, 3) array is several times slower
+    low = np.array([float(points[:, axis].min()) for axis in range(3)])
+    high = np.array([float(points[:, axis].max()) for axis in range(3)])
     span = high - low
     spans = ' x '.join(f'{value:.3g}' for value in span)
     if span.max() > settings.max_extent:

@@ -150,6 +150,14 @@ def choose_table(sample: np.ndarray, planes: Sequence[Plane], settings: BasketDe
     the candidates when there is no plane, none near ``support_z``, only tops of objects, or
     the choice is ambiguous.
     """
+    if support_z is not None and not np.isfinite(support_z):
+        raise ValueError(f'the support height must be a finite z in m, got {support_z}')
+    if region is not None:
+        bounds = np.asarray(region, dtype=float)
+        if bounds.shape != (4,) or not np.isfinite(bounds).all() \
+                or bounds[0] >= bounds[1] or bounds[2] >= bounds[3]:
+            raise ValueError('the region must be (x_min, x_max, y_min, y_max) in m with '
+                             f'min < max, got {list(region)}')
     if not planes:
         raise ValueError('no table in view: no plane within '
                          f'{np.degrees(settings.max_support_tilt):.0f} deg of horizontal holds '

@@ -69,6 +69,14 @@ def test_a_region_picks_one_of_two_tables_and_bounds_the_objects(table_settings)
     assert np.all(objects[:, 2] > 0.005)
 
 
+def test_a_bad_region_or_support_height_is_refused(table_settings):
+    scene = synthetic.two_tables(3)
+    with pytest.raises(ValueError, match='region must be'):
+        detect_basket(scene.points, table_settings, region=(0.1, -0.1, 0.0, 0.2))
+    with pytest.raises(ValueError, match='support height must be a finite'):
+        detect_basket(scene.points, table_settings, support_z=float('nan'))
+
+
 def test_two_empty_planes_are_still_ambiguous(table_settings):
     rng = np.random.default_rng(4)
     floor = np.column_stack([rng.uniform(-0.6, 0.6, (40000, 2)), rng.normal(0, 0.002, 40000)])
