@@ -35,24 +35,28 @@ def cube_cell():
         yield cell
 
 
-def test_one_run_on_a_cube_records_structured_fields(cube_cell, tmp_path):
+@pytest.mark.parametrize('planner', ['baseline', 'haf'])
+def test_one_run_on_a_cube_records_structured_fields(cube_cell, tmp_path, planner):
+    """Outcome and phase of every attempt are enum values; the planner's core time is the
+    wall time of its call, not more (HAF's stage times were once summed with their total,
+    counting HAF twice)."""
     from bin_picking.benchmarks.planners import make_planner
     from bin_picking.sim_pipeline import run_request, SimPipeline
     cube_cell.reset(3, object_count=1, object_set='cube')
     settings = load_executive_settings(hand_profile=cube_cell.hand.name, max_attempts=2)
-    pipeline = SimPipeline(cube_cell, settings,
-                           {'baseline': make_planner('baseline', cube_cell.hand)})
+    pipeline = SimPipeline(cube_cell, settings, {planner: make_planner(planner, cube_cell.hand)})
     perception = pipeline.perceive()
     assert perception.viewpoint is not None and perception.viewpoint.shape == (3,)
     assert perception.basket is not None and len(perception.object_points) > 100
     with AttemptLog(tmp_path / 'run.jsonl') as log:
-        result = pipeline.run(run_request('baseline', 2, 2, 300.0), log)
+        result = pipeline.run(run_request(planner, 2, 2, 300.0), log)
     assert isinstance(result.stop_reason, StopReason)
-    assert pipeline.plan_calls and pipeline.plan_calls[0]['planner'] == 'baseline'
+    assert pipeline.plan_calls and pipeline.plan_calls[0]['planner'] == planner
+    assert pipeline.attempt_records, result.message
     for record in pipeline.attempt_records:
         assert GraspOutcome(record['outcome']) in GraspOutcome
         assert GraspPhase(record['phase']) in GraspPhase
-        core = record['timings']['planner_core']['baseline']
+        core = record['timings']['planner_core'][planner]
         assert 0.0 < core <= record['timings']['plan'] + 1e-6   # not counted twice
 
 
