@@ -25,7 +25,7 @@ from bin_picking.basket_detector.detection import BasketDetectorSettings, CloudB
 from bin_picking.basket_detector.detection import NODE_NAME, detect_basket
 from bin_picking.basket_detector.support import validated_points
 from bin_picking.basket_model import BasketModel
-from bin_picking.node_support import guarded_service, spin_node
+from bin_picking.node_support import LATCHED_QOS, SERVICE_QOS, guarded_service, spin_node
 from bin_picking.ros_conversions import basket_to_msg, cloud_to_xyz, make_header
 from bin_picking.ros_conversions import matrix_to_pose, xyz_to_cloud
 from bin_picking.ros_parameters import declare_settings
@@ -92,11 +92,14 @@ class BasketDetectorNode(Node):
     def __init__(self, **node_options) -> None:
         super().__init__(NODE_NAME, **node_options)
         self.settings: BasketDetectorSettings = declare_settings(self, BasketDetectorSettings)
-        self.object_publisher = self.create_publisher(PointCloud2, '~/objects', 1)
-        self.marker_publisher = self.create_publisher(MarkerArray, '~/basket_markers', 1)
+        # transient local: a viewer started later sees the last detection
+        self.object_publisher = self.create_publisher(PointCloud2, '~/objects', LATCHED_QOS)
+        self.marker_publisher = self.create_publisher(MarkerArray, '~/basket_markers',
+                                                      LATCHED_QOS)
         from bin_picking_interfaces.srv import DetectBasket
         callback = guarded_service(self, 'detect_basket')(self.detect_basket)
-        self.service = self.create_service(DetectBasket, '~/detect_basket', callback)
+        self.service = self.create_service(DetectBasket, '~/detect_basket', callback,
+                                           qos_profile=SERVICE_QOS)
         s = self.settings
         mode = ('table-top mode (support plane only)' if s.table_top else
                 f'known dimensions {s.inner_length} x {s.inner_width} x {s.wall_height} m'

@@ -1,17 +1,72 @@
-"""Small helpers every bin_picking node uses: guarded service callbacks and start-up.
+"""Small helpers every bin_picking node uses: guarded service callbacks, a bounded request
+queue for slow services, the service QoS, and start-up / spin / clean shutdown.
 
 Imports rclpy: only for node modules, never for cores.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
+import math
+import os
+import signal
+import sys
+import threading
 import time
 import traceback
-from typing import Callable, Optional, Type
+from typing import Callable, Iterator, Optional, Type
 
 import rclpy
-from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+# Requests waiting in DDS before a callback takes them. rclpy's default (depth 10, keep
+# last) silently drops the oldest request when more arrive at once than the node takes:
+# 16 simultaneous plan_grasps calls lost 5. 100 is far above any queue this graph builds.
+SERVICE_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=100,
+                         reliability=QoSReliabilityPolicy.RELIABLE,
+                         durability=QoSDurabilityPolicy.VOLATILE)
+
+# State a viewer started later must still see (markers, camera pose): the last message is
+# kept by the publisher and sent to every new subscriber (RViz "Transient Local").
+LATCHED_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=QoSReliabilityPolicy.RELIABLE,
+                         durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+
+# A refused request because the node is busy starts with this (success=false): callers such
+# as the executive tell "busy, try later or elsewhere" from "nothing to grasp".
+BUSY_PREFIX = 'busy:'
+
+SHUTDOWN_GRACE = 1.2   # s after SIGINT/SIGTERM for running work to end (an executive's result)
+SPIN_PERIOD = 0.1      # s, longest wait of the main thread between signal checks
+
+_in_flight_lock = threading.Lock()
+_in_flight = 0         # guarded service callbacks running now (all nodes of this process)
+
+
+def callbacks_in_flight() -> int:
+    """Number of guarded service callbacks running in this process right now."""
+    with _in_flight_lock:
+        return _in_flight
+
+
+def _count_in_flight(step: int) -> None:
+    global _in_flight
+    with _in_flight_lock:
+        _in_flight += step
+
+
+@contextlib.contextmanager
+def counted_work() -> Iterator[None]:
+    """Count a long callback (an action goal) as running work for the shutdown in
+    :func:`spin_node` (guarded services are counted already)."""
+    _count_in_flight(+1)
+    try:
+        yield
+    finally:
+        _count_in_flight(-1)
 
 
 def guarded_service(node: Node, name: str) -> Callable:
@@ -25,6 +80,7 @@ def guarded_service(node: Node, name: str) -> Callable:
         @functools.wraps(callback)
         def wrapper(request, response):
             started = time.perf_counter()
+            _count_in_flight(+1)
             try:
                 return callback(request, response)
             except ValueError as error:
@@ -36,39 +92,180 @@ def guarded_service(node: Node, name: str) -> Callable:
                                         + traceback.format_exc())
                 response.success = False
                 response.message = f'internal error in {name}: {error!r}'
-            node.get_logger().debug(f'{name} took {time.perf_counter() - started:.3f} s')
+            finally:
+                _count_in_flight(-1)
+                node.get_logger().debug(f'{name} took {time.perf_counter() - started:.3f} s')
             return response
         return wrapper
     return decorate
 
 
-def spin_node(node_type: Type[Node], args: Optional[list] = None,
-              executor_factory: Optional[Callable[[], Executor]] = None) -> int:
-    """Create ``node_type()``, spin it until Ctrl-C or shutdown, clean up; return exit code.
+class Busy(ValueError):
+    """A request refused because the node is busy; the message starts with BUSY_PREFIX."""
 
-    ``executor_factory`` builds the executor (e.g. a MultiThreadedExecutor for a node whose
-    callbacks wait on other services); without it the node spins on rclpy's default one.
-    Invalid parameters at start-up (a ValueError) print their message and return 1.
+
+class RequestQueue:
+    """One request at a time through a slow core, at most ``queue_length`` waiting behind it.
+
+    A request that finds the queue full is refused at once; a queued request that cannot
+    start before its deadline (its time budget) is refused then. Either way the caller gets
+    an answer in time instead of a request lost or answered after the caller gave up.
+    Thread-safe: service callbacks run in a reentrant group on a multi-threaded executor.
     """
-    rclpy.init(args=args)
+
+    def __init__(self, queue_length: int) -> None:
+        self.queue_length = int(queue_length)
+        self._condition = threading.Condition()
+        self._running = False
+        self._waiting = 0
+
+    def state(self) -> tuple:
+        """(running: bool, waiting: int) right now."""
+        with self._condition:
+            return self._running, self._waiting
+
+    @contextlib.contextmanager
+    def turn(self, budget: float) -> Iterator[float]:
+        """Wait for this request's turn; yield the seconds left of ``budget`` (s, > 0).
+
+        Raises Busy when the queue is full or the turn does not come within ``budget``.
+        """
+        arrived = time.monotonic()
+        deadline = arrived + budget
+        with self._condition:
+            if self._running and self._waiting >= self.queue_length:
+                raise Busy(f'{BUSY_PREFIX} one request is being planned and {self._waiting} '
+                           f'wait (queue length {self.queue_length}); refused at once, '
+                           'try again later')
+            self._waiting += 1
+            try:
+                ahead = self._waiting - 1 + int(self._running)
+                while self._running:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0.0 or not self._condition.wait(remaining):
+                        if self._running:
+                            raise Busy(f'{BUSY_PREFIX} waited {time.monotonic() - arrived:.2f}'
+                                       f' s (the whole {budget:.2f} s time budget) behind '
+                                       f'{ahead} earlier request(s) without starting')
+                self._running = True
+            finally:
+                self._waiting -= 1
+        try:
+            yield max(1e-3, deadline - time.monotonic())
+        finally:
+            with self._condition:
+                self._running = False
+                self._condition.notify_all()
+
+
+def queued_service(queue: RequestQueue, default_budget: Callable[[], float]) -> Callable:
+    """Decorator for a service callback whose request has a ``time_budget`` field (s, 0 =
+    the node's own ``default_budget()``): the callback runs in its turn of ``queue``.
+
+    A request that waited gets the rest of its budget as its ``time_budget``, so the answer
+    comes within the budget it asked for; one refused raises Busy (put guarded_service
+    around this decorator so that it becomes success=false with the message). A budget that
+    is not a positive finite number is passed on unchanged for the core to refuse; the
+    queue then waits at most ``default_budget()``.
+    """
+    def decorate(callback: Callable) -> Callable:
+        @functools.wraps(callback)
+        def wrapper(request, response):
+            requested = float(request.time_budget)
+            valid = math.isfinite(requested) and requested >= 0.0
+            budget = requested if valid and requested > 0.0 else float(default_budget())
+            arrived = time.monotonic()
+            with queue.turn(budget) as remaining:
+                if valid and time.monotonic() - arrived > 0.01:
+                    request.time_budget = float(remaining)
+                return callback(request, response)
+        return wrapper
+    return decorate
+
+
+def _own_threads_busy() -> bool:
+    """True when a non-daemon thread other than this one is alive (work still running)."""
+    current = threading.current_thread()
+    return any(t.is_alive() and not t.daemon and t is not current
+               and t is not threading.main_thread() for t in threading.enumerate()) \
+        and callbacks_in_flight() > 0
+
+
+def spin_node(node_type: Type[Node], args: Optional[list] = None,
+              threads: Optional[int] = None) -> int:
+    """Create ``node_type()``, spin it until SIGINT/SIGTERM or shutdown, clean up; exit code.
+
+    The node spins on a MultiThreadedExecutor (``threads`` workers, default the node class's
+    ``EXECUTOR_THREADS`` or 4), so the main thread only waits and reacts to signals within
+    SPIN_PERIOD even while a callback computes. On SIGINT or SIGTERM (also a second one):
+    the node's ``request_shutdown()`` is called if it has one, the executor keeps spinning
+    until its ``shutdown_ready()`` says so or SHUTDOWN_GRACE s have passed (an executive
+    sends its running goal a result), then the node is destroyed and 0 returned, with no
+    traceback. A callback still computing then (a long plan) is not waited for: the process
+    ends with ``os._exit``. Invalid parameters at start-up (a ValueError) print their message
+    and return 1.
+    """
+    stop = threading.Event()
+    signals_received = []
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    count = threads or getattr(node_type, 'EXECUTOR_THREADS', 4)
+    executor = MultiThreadedExecutor(num_threads=max(2, int(count)))
+
+    def on_signal(signum, _frame) -> None:
+        # only a flag: the main thread notices it within SPIN_PERIOD (no rclpy call here,
+        # the handler may run while the main thread holds an executor lock)
+        signals_received.append(signum)
+        stop.set()
+
+    previous = {number: signal.signal(number, on_signal)
+                for number in (signal.SIGINT, signal.SIGTERM)}
     node = None
-    executor = executor_factory() if executor_factory is not None else None
+    code = 0
     try:
-        node = node_type()
-        if executor is None:
-            rclpy.spin(node)
-        else:
+        try:
+            node = node_type()
+        except ValueError as error:  # invalid parameters at start-up
+            print(f'[{node_type.__name__}] cannot start: {error}', flush=True)
+            code = 1
+        if node is not None:
             executor.add_node(node)
-            executor.spin()
+            _spin_until(executor, node, lambda: stop.is_set() or not rclpy.ok())
+            if stop.is_set():
+                name = signal.Signals(signals_received[0]).name
+                node.get_logger().info(f'{name} received: shutting down')
+                request_shutdown = getattr(node, 'request_shutdown', None)
+                if request_shutdown is not None:
+                    request_shutdown()
+                ready = getattr(node, 'shutdown_ready', lambda: True)
+                deadline = time.monotonic() + SHUTDOWN_GRACE
+                _spin_until(executor, node,
+                            lambda: ready() or time.monotonic() > deadline or not rclpy.ok())
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as error:  # invalid parameters at start-up
-        print(f'[{node_type.__name__}] cannot start: {error}', flush=True)
-        return 1
     finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
+        try:
+            executor.shutdown(timeout_sec=0.0)
+            if node is not None:
+                node.destroy_node()
+        except Exception as error:  # cleanup must not turn a clean stop into a traceback
+            print(f'[{node_type.__name__}] error while shutting down: {error!r}', flush=True)
         rclpy.try_shutdown()
-    return 0
+        for number, handler in previous.items():
+            signal.signal(number, handler if handler is not None else signal.SIG_DFL)
+    if _own_threads_busy():
+        # a callback is still computing (e.g. a plan): do not wait for it at exit
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
+def _spin_until(executor, node: Node, done: Callable[[], bool]) -> None:
+    """Spin ``executor`` until ``done()``; an exception escaping a callback is logged."""
+    while not done():
+        try:
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            raise
+        except Exception as error:  # keep serving: a callback failed without a guard
+            node.get_logger().error(f'callback failed: {error!r}\n' + traceback.format_exc())

@@ -34,21 +34,30 @@ class SettingsError(ValueError):
     """A parameter value that is missing, of the wrong type or out of its range."""
 
 
+FIXED_REASON = 'the node builds its core from it once, at start-up'
+
+
 def setting(description: str, low: Optional[float] = None, high: Optional[float] = None,
-            choices: Optional[Sequence[str]] = None, size: Optional[int] = None) -> Any:
+            choices: Optional[Sequence[str]] = None, size: Optional[int] = None,
+            dynamic: bool = False, fixed_reason: str = '') -> Any:
     """Declare a settings field: a description with units, an inclusive range or choices.
 
     For sequence fields the range applies to every element, and ``size`` (if given) is the
-    number of elements the list must have.
+    number of elements the list must have. ``dynamic``: the running node may take a new
+    value (``ros2 param set``), validated like the start-up value; otherwise the value is
+    fixed at start-up and a change is refused with ``fixed_reason`` (default FIXED_REASON)
+    as the reason.
     """
     return dataclasses.field(metadata={'description': description, 'low': low, 'high': high,
                                        'choices': tuple(choices) if choices else None,
-                                       'size': size})
+                                       'size': size, 'dynamic': bool(dynamic),
+                                       'fixed_reason': fixed_reason or FIXED_REASON})
 
 
 def field_specs(settings_type: type) -> Dict[str, dict]:
     """name -> {'type': scalar type, 'sequence': bool, 'description', 'low', 'high',
-    'choices', 'size'} for every field of a settings dataclass."""
+    'choices', 'size', 'dynamic', 'fixed_reason'} for every field of a settings
+    dataclass."""
     hints = typing.get_type_hints(settings_type)
     specs = {}
     for spec_field in dataclasses.fields(settings_type):
@@ -61,7 +70,8 @@ def field_specs(settings_type: type) -> Dict[str, dict]:
             element, sequence = hint, False
         if element not in SCALAR_TYPES:
             raise TypeError(f'{settings_type.__name__}.{spec_field.name}: unsupported type {hint}')
-        specs[spec_field.name] = dict(spec_field.metadata, type=element, sequence=sequence)
+        specs[spec_field.name] = dict({'dynamic': False, 'fixed_reason': FIXED_REASON},
+                                      **spec_field.metadata, type=element, sequence=sequence)
         specs[spec_field.name].setdefault('size', None)
     return specs
 
@@ -127,6 +137,12 @@ def settings_from_mapping(settings_type: Type[T], values: Mapping[str, Any]) -> 
     if callable(check):
         check()
     return settings
+
+
+def settings_values(settings: Any) -> Dict[str, Any]:
+    """name -> value of every field of a settings object (sequences as tuples)."""
+    return {spec_field.name: getattr(settings, spec_field.name)
+            for spec_field in dataclasses.fields(settings)}
 
 
 def config_directory() -> Path:

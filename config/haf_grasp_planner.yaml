@@ -40,3 +40,4 @@ haf_grasp_planner:
     max_grid_cells: 1000000
     basket_point_spacing: 0.005     # m
     marker_grasps: 5                # top grasps shown as arrows on ~/markers
+    request_queue_length: 3         # requests waiting behind the one planned; more: busy

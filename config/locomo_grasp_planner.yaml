@@ -37,3 +37,4 @@ locomo_grasp_planner:
     min_neighbours: 5
     complete_hidden_walls: true
     wall_min_step: 0.01
+    request_queue_length: 3         # requests waiting behind the one planned; more: busy

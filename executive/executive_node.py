@@ -14,7 +14,16 @@ stages into service calls:
 A service that is not there or does not answer in time becomes the loop's
 PlannerUnavailable / DriverFailure / PerceptionFailure: the goal reports it in feedback,
 falls back to the other planner when allowed, and aborts with a clear message when the
-driver is gone. The node keeps serving goals either way.
+driver is gone. A planner that refuses a request as busy counts as unavailable for that plan.
+The node keeps serving goals either way.
+
+Goals are checked when they arrive: an unknown planner or fallback value, or a time limit
+that is negative, NaN or infinite, is rejected with the reason logged; a goal that arrives
+while a run is in progress or the node is shutting down is rejected too. Feedback comes per
+grasp attempt (``attempt`` 1, 2, ...) and per event (``event`` set, ``event_number`` 1, 2,
+... and ``attempt`` 0). On SIGINT/SIGTERM a running goal is aborted with a result (the
+stage under way is given up) before the node exits. The limits and search settings marked
+dynamic can change at run time; they apply from the next goal.
 """
 from __future__ import annotations
 
@@ -26,7 +35,6 @@ from typing import Dict, List, Optional
 import numpy as np
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
@@ -39,7 +47,7 @@ from bin_picking.executive.records import format_summary_text, write_summary
 from bin_picking.executive.settings import ExecutiveSettings, NODE_NAME
 from bin_picking.grasp import GraspCandidate
 from bin_picking.hand_geometry import hand_profile
-from bin_picking.node_support import spin_node
+from bin_picking.node_support import BUSY_PREFIX, counted_work, spin_node
 from bin_picking.outcomes import GraspOutcome, GraspPhase
 from bin_picking.ros_conversions import basket_to_msg, cloud_to_xyz, make_header
 from bin_picking.ros_conversions import matrix_to_pose, matrix_to_pose_stamped
@@ -53,6 +61,11 @@ WORLD_FRAME = 'world'
 VANISH_POLL = 0.25     # s between checks that a called service is still in the graph
 VANISH_GRACE = 1.0     # s a service may be missing from the graph before a call is given up
 KNOWN_DOWN_WAIT = 0.3  # s to wait for a service that was absent at its last call
+RESULT_FLUSH = 0.2     # s between a goal's end and the node's exit (the result is on its way)
+
+
+class ShuttingDown(StageError):
+    """The executive received SIGINT/SIGTERM: the stage under way is given up."""
 
 
 @dataclass
@@ -66,10 +79,12 @@ class ServiceCaller:
     """Blocking service calls from an action thread, with an availability wait and a
     reply timeout; failures raise the given StageError type with a sentence."""
 
-    def __init__(self, node: Node, service_type, name: str, group) -> None:
+    def __init__(self, node: Node, service_type, name: str, group,
+                 stopping: Optional[threading.Event] = None) -> None:
         self.name = name
         self.client = node.create_client(service_type, name, callback_group=group)
         self.known_down = False     # absent at the last call: do not wait long again
+        self.stopping = stopping or threading.Event()   # set: give up at once (shutdown)
 
     def call(self, request, timeout: float, wait: float, error_type=StageError):
         """The response, or ``error_type`` when the service is absent or silent.
@@ -79,9 +94,13 @@ class ServiceCaller:
         """
         if self.known_down:
             wait = min(wait, KNOWN_DOWN_WAIT)
-        if not self.client.wait_for_service(timeout_sec=wait):
-            self.known_down = True
-            raise error_type(f'{self.name} is not available (waited {wait:.1f} s)')
+        waited_until = time.monotonic() + wait
+        while not self.client.wait_for_service(
+                timeout_sec=min(VANISH_POLL, max(0.0, waited_until - time.monotonic()))):
+            self._check_stopping()
+            if time.monotonic() >= waited_until:
+                self.known_down = True
+                raise error_type(f'{self.name} is not available (waited {wait:.1f} s)')
         self.known_down = False
         future = self.client.call_async(request)
         done = threading.Event()
@@ -89,6 +108,9 @@ class ServiceCaller:
         deadline = time.monotonic() + timeout
         gone_since = None
         while not done.wait(min(VANISH_POLL, max(0.0, deadline - time.monotonic()))):
+            if self.stopping.is_set():
+                self.client.remove_pending_request(future)
+                self._check_stopping()
             now = time.monotonic()
             if now >= deadline:
                 self.client.remove_pending_request(future)
@@ -109,22 +131,36 @@ class ServiceCaller:
             raise error_type(f'{self.name} returned no response')
         return response
 
+    def _check_stopping(self) -> None:
+        if self.stopping.is_set():
+            raise ShuttingDown(f'the executive is shutting down (SIGINT/SIGTERM): gave up '
+                               f'waiting for {self.name}')
+
 
 class ExecutiveNode(Node):
     """Serves ``~/empty_basket``; one goal at a time."""
 
+    EXECUTOR_THREADS = 4
+
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        self.settings: ExecutiveSettings = declare_settings(self, ExecutiveSettings)
+        self.settings: ExecutiveSettings = declare_settings(self, ExecutiveSettings,
+                                                            on_change=self._take_settings)
         self.hand = hand_profile(self.settings.hand_profile)
         group = ReentrantCallbackGroup()
         s = self.settings
-        self.capture = ServiceCaller(self, Capture, s.capture_service, group)
-        self.execute_grasp = ServiceCaller(self, ExecuteGrasp, s.execute_service, group)
-        self.detect = ServiceCaller(self, DetectBasket, s.detect_basket_service, group)
-        self.planners = {'haf': ServiceCaller(self, PlanGrasps, s.haf_service, group),
-                         'locomo': ServiceCaller(self, PlanGrasps, s.locomo_service, group)}
-        self.scene_state = ServiceCaller(self, SceneState, s.scene_state_service, group) \
+        self._stopping = threading.Event()
+        self._goal_ended = 0.0      # time.monotonic() when the last goal returned its result
+
+        def caller(service_type, name: str) -> ServiceCaller:
+            return ServiceCaller(self, service_type, name, group, self._stopping)
+
+        self.capture = caller(Capture, s.capture_service)
+        self.execute_grasp = caller(ExecuteGrasp, s.execute_service)
+        self.detect = caller(DetectBasket, s.detect_basket_service)
+        self.planners = {'haf': caller(PlanGrasps, s.haf_service),
+                         'locomo': caller(PlanGrasps, s.locomo_service)}
+        self.scene_state = caller(SceneState, s.scene_state_service) \
             if s.scene_state_service else None
         self._busy = threading.Lock()
         self._action = ActionServer(self, EmptyBasket, '~/empty_basket',
@@ -135,10 +171,46 @@ class ExecutiveNode(Node):
         self.get_logger().info(f'ready: action {self.get_fully_qualified_name()}/empty_basket, '
                                f'default planner {s.planner}')
 
+    # --- parameters and shutdown ---------------------------------------------------------
+    def _take_settings(self, settings: ExecutiveSettings) -> None:
+        """Run-time parameter change (dynamic fields only): used from the next goal."""
+        self.settings = settings
+
+    def request_shutdown(self) -> None:
+        """SIGINT/SIGTERM (called by spin_node): refuse new goals, give up the running
+        goal's stage under way so that the goal is aborted with a result."""
+        self._stopping.set()
+
+    def shutdown_ready(self) -> bool:
+        """No goal running, and the last result had RESULT_FLUSH s to leave."""
+        return not self._busy.locked() and time.monotonic() - self._goal_ended > RESULT_FLUSH
+
     # --- action plumbing ------------------------------------------------------------------
+    def _request_of(self, goal) -> RunRequest:
+        """The goal validated against the settings; ValueError says what is wrong."""
+        fallback = {EmptyBasket.Goal.FALLBACK_PARAMETER: None,
+                    EmptyBasket.Goal.FALLBACK_ALLOW: True,
+                    EmptyBasket.Goal.FALLBACK_FORBID: False}
+        if goal.fallback not in fallback:
+            raise ValueError(f'unknown fallback value {goal.fallback}: use 0 (the parameter), '
+                             '1 (allow) or 2 (forbid)')
+        return RunRequest.from_goal(
+            self.settings, planner=goal.planner, allow_fallback=fallback[goal.fallback],
+            max_attempts=goal.max_attempts,
+            max_consecutive_failures=goal.max_consecutive_failures,
+            time_limit=goal.time_limit)
+
     def _on_goal(self, goal) -> GoalResponse:
+        if self._stopping.is_set():
+            self.get_logger().warning('goal rejected: the executive is shutting down')
+            return GoalResponse.REJECT
         if self._busy.locked():
-            self.get_logger().warning('refusing a goal: a run is in progress')
+            self.get_logger().warning('goal rejected: a run is in progress')
+            return GoalResponse.REJECT
+        try:
+            self._request_of(goal)
+        except ValueError as error:
+            self.get_logger().warning(f'goal rejected: {error}')
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
@@ -149,19 +221,17 @@ class ExecutiveNode(Node):
             result.stop_reason, result.message = 'error', 'another run is in progress'
             return result
         try:
-            return self._run_locked(goal_handle, result)
+            with counted_work():
+                return self._run_locked(goal_handle, result)
         finally:
+            self._goal_ended = time.monotonic()
             self._busy.release()
 
     def _run_locked(self, goal_handle, result: EmptyBasket.Result) -> EmptyBasket.Result:
         goal = goal_handle.request
         try:
-            request = RunRequest.from_goal(
-                self.settings, planner=goal.planner, allow_fallback=goal.allow_fallback,
-                max_attempts=goal.max_attempts,
-                max_consecutive_failures=goal.max_consecutive_failures,
-                time_limit=goal.time_limit)
-        except ValueError as error:
+            request = self._request_of(goal)
+        except ValueError as error:   # the settings changed since the goal was accepted
             goal_handle.abort()
             result.stop_reason, result.message = 'error', f'invalid goal: {error}'
             self.get_logger().warning(result.message)
@@ -170,23 +240,37 @@ class ExecutiveNode(Node):
         log = AttemptLog.new_run(directory)
         self.get_logger().info(f'run started: planner {request.planner}, log {log.path}')
 
+        events = [0]
+
         def feedback(values: Dict) -> None:
+            event = str(values.get('event', ''))
+            done = int(values['attempt'])
+            if event:
+                events[0] += 1
             message = EmptyBasket.Feedback(
-                attempt=int(values['attempt']), planner=str(values['planner']),
-                score=float(values['score']), outcome=str(values['outcome']),
+                attempt=0 if event else done, event=event,
+                event_number=events[0] if event else 0, attempts_done=done,
+                planner=str(values['planner']), score=float(values['score']),
+                outcome='' if event else str(values['outcome']),
                 reason=str(values['reason']), object_name=str(values['object_name']),
                 objects_seen_left=int(max(0, values['objects_seen_left'])),
                 elapsed=float(values['elapsed']))
             goal_handle.publish_feedback(message)
-            self.get_logger().info(
-                f'attempt {message.attempt} [{message.planner or "-"}] {message.outcome}: '
-                f'{message.reason} (objects seen left {message.objects_seen_left})')
+            if event:
+                self.get_logger().info(
+                    f'event {message.event_number} {event} [{message.planner or "-"}]: '
+                    f'{message.reason} (after {done} attempts)')
+            else:
+                self.get_logger().info(
+                    f'attempt {message.attempt} [{message.planner or "-"}] {message.outcome}: '
+                    f'{message.reason} (objects seen left {message.objects_seen_left})')
 
         reachable = self._reachable if self.settings.check_reachability else None
         loop = EmptyBasketLoop(
             self.settings, self._perceive, self._plan,
             feasibility_from_settings(self.settings, self.hand, reachable), self._execute, log,
-            feedback=feedback, should_stop=lambda: goal_handle.is_cancel_requested,
+            feedback=feedback,
+            should_stop=lambda: goal_handle.is_cancel_requested or self._stopping.is_set(),
             identify=self._identify if self.scene_state else None,
             truth=self._truth if self.scene_state else None)
         try:
@@ -208,7 +292,13 @@ class ExecutiveNode(Node):
         result.first_try_successes = int(summary.first_try_successes)
         result.log_file = run.log_file
         result.total_time = float(summary.total_time)
-        if run.stop_reason == 'canceled' and goal_handle.is_cancel_requested:
+        if self._stopping.is_set() and not goal_handle.is_cancel_requested:
+            if run.stop_reason in ('canceled', 'error'):
+                result.stop_reason = 'error'
+                result.message = ('aborted: the executive is shutting down (SIGINT/SIGTERM); '
+                                  + run.message)
+            goal_handle.abort()
+        elif run.stop_reason == 'canceled' and goal_handle.is_cancel_requested:
             goal_handle.canceled()
         elif run.stop_reason == 'error':
             goal_handle.abort()
@@ -265,6 +355,9 @@ class ExecutiveNode(Node):
         request.max_grasps = int(s.max_grasps)
         response = self.planners[planner].call(request, s.planner_timeout, s.service_wait,
                                                PlannerUnavailable)
+        if not response.success and response.message.startswith(BUSY_PREFIX):
+            raise PlannerUnavailable(f'{self.planners[planner].name} refused the request: '
+                                     f'{response.message}')
         if not response.success:
             return PlanResult(planner, [], float(response.planning_time), response.message)
         grasps: List[GraspCandidate] = []
@@ -351,8 +444,7 @@ class ExecutiveNode(Node):
 
 def main(args: Optional[list] = None) -> int:
     """Entry point ``executive``: spin the node on a multi-threaded executor."""
-    return spin_node(ExecutiveNode, args,
-                     executor_factory=lambda: MultiThreadedExecutor(num_threads=4))
+    return spin_node(ExecutiveNode, args)
 
 
 if __name__ == '__main__':

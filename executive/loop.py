@@ -230,7 +230,7 @@ class EmptyBasketLoop:
         self.log.write(record)
         self._feedback(dict(attempt=self._attempt, planner=planner, score=0.0, outcome=kind,
                             reason=reason, object_name='', objects_seen_left=self._objects_seen,
-                            elapsed=record['elapsed']))
+                            elapsed=record['elapsed'], event=kind))
 
     def _plan_all(self, request: RunRequest, perception: Perception
                   ) -> Tuple[List[GraspCandidate], List[PlanResult], float]:

@@ -153,16 +153,23 @@ def run(args: argparse.Namespace, client: GoalClient) -> int:
             return 2
         _print(f'[send_goal] scene reset (seed {args.seed}): {len(reply.object_names)} objects '
                f'settled in {reply.settle_time:.2f} s: {", ".join(reply.object_names)}')
-    goal = EmptyBasket.Goal(planner=args.planner, allow_fallback=not args.no_fallback,
+    fallback = (EmptyBasket.Goal.FALLBACK_FORBID if args.no_fallback
+                else EmptyBasket.Goal.FALLBACK_PARAMETER)
+    goal = EmptyBasket.Goal(planner=args.planner, fallback=fallback,
                             max_attempts=max(0, args.max_attempts),
                             max_consecutive_failures=max(0, args.max_consecutive_failures),
                             time_limit=max(0.0, args.time_limit))
 
     def on_feedback(message) -> None:
         f = message.feedback
-        _print(f'[feedback] attempt {f.attempt} planner {f.planner or "-"} score {f.score:.3f} '
-               f'{f.outcome}: {f.reason} | object {f.object_name or "?"} | objects seen left '
-               f'{f.objects_seen_left} | {f.elapsed:.1f} s')
+        if f.event:
+            _print(f'[feedback] event {f.event_number} {f.event} planner {f.planner or "-"}: '
+                   f'{f.reason} | after {f.attempts_done} attempts | objects seen left '
+                   f'{f.objects_seen_left} | {f.elapsed:.1f} s')
+        else:
+            _print(f'[feedback] attempt {f.attempt} planner {f.planner or "-"} score '
+                   f'{f.score:.3f} {f.outcome}: {f.reason} | object {f.object_name or "?"} | '
+                   f'objects seen left {f.objects_seen_left} | {f.elapsed:.1f} s')
 
     send = client.action.send_goal_async(goal, feedback_callback=on_feedback)
     while not send.done():

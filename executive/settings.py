@@ -13,6 +13,8 @@ from bin_picking.settings import load_settings, setting
 
 NODE_NAME = 'executive'
 PLANNERS = ('haf', 'locomo', 'both')
+CLIENTS = 'the node creates its service clients at start-up'
+HAND = 'the hand geometry of the checks is built at start-up and must be the driver\'s'
 
 
 @dataclass(frozen=True)
@@ -21,13 +23,14 @@ class ExecutiveSettings:
 
     # --- which planner, limits of a run --------------------------------------------------
     planner: str = setting('default planner when the goal leaves it empty: haf, locomo or '
-                           'both (merged and re-ranked)', choices=PLANNERS)
+                           'both (merged and re-ranked)', choices=PLANNERS, dynamic=True)
     allow_fallback: bool = setting('default for goals: use the other planner when the chosen '
-                                   'one is down or times out')
-    max_attempts: int = setting('grasp executions per run before giving up', 1, 10000)
+                                   'one is down or times out', dynamic=True)
+    max_attempts: int = setting('grasp executions per run before giving up', 1, 10000,
+                                dynamic=True)
     max_consecutive_failures: int = setting('failed executions in a row before giving up',
-                                            1, 10000)
-    time_limit: float = setting('wall time of a run before giving up, s', 1.0, 1e6)
+                                            1, 10000, dynamic=True)
+    time_limit: float = setting('wall time of a run before giving up, s', 1.0, 1e6, dynamic=True)
     # --- emptiness -------------------------------------------------------------------------
     empty_height: float = setting('object points count only above this height over the '
                                   'basket floor (or table), m', 0.0, 0.2)
@@ -39,28 +42,38 @@ class ExecutiveSettings:
                                    'seen, m', 0.002, 0.05)
     cluster_min_points: int = setting('smallest point cluster counted as an object', 1, 100000)
     # --- services --------------------------------------------------------------------------
-    capture_service: str = setting('Capture service of the robot driver')
-    execute_service: str = setting('ExecuteGrasp service of the robot driver')
+    capture_service: str = setting('Capture service of the robot driver', fixed_reason=CLIENTS)
+    execute_service: str = setting('ExecuteGrasp service of the robot driver',
+                                   fixed_reason=CLIENTS)
     scene_state_service: str = setting('SceneState service of the driver (ground truth, used '
-                                       'only to name objects in the records); empty = unused')
-    detect_basket_service: str = setting('DetectBasket service of the basket detector')
-    haf_service: str = setting('PlanGrasps service of the HAF planner')
-    locomo_service: str = setting('PlanGrasps service of the LoCoMo planner')
-    service_wait: float = setting('how long to wait for a service to appear, s', 0.1, 600.0)
-    driver_timeout: float = setting('reply timeout of capture and scene state, s', 0.5, 600.0)
-    execute_timeout: float = setting('reply timeout of one grasp execution, s', 1.0, 600.0)
-    detect_timeout: float = setting('reply timeout of the basket detector, s', 0.5, 600.0)
-    planner_timeout: float = setting('reply timeout of a planner, s', 0.01, 600.0)
+                                       'only to name objects in the records); empty = unused',
+                                       fixed_reason=CLIENTS)
+    detect_basket_service: str = setting('DetectBasket service of the basket detector',
+                                         fixed_reason=CLIENTS)
+    haf_service: str = setting('PlanGrasps service of the HAF planner', fixed_reason=CLIENTS)
+    locomo_service: str = setting('PlanGrasps service of the LoCoMo planner', fixed_reason=CLIENTS)
+    service_wait: float = setting('how long to wait for a service to appear, s', 0.1, 600.0,
+                                  dynamic=True)
+    driver_timeout: float = setting('reply timeout of capture and scene state, s', 0.5, 600.0,
+                                    dynamic=True)
+    execute_timeout: float = setting('reply timeout of one grasp execution, s', 1.0, 600.0,
+                                     dynamic=True)
+    detect_timeout: float = setting('reply timeout of the basket detector, s', 0.5, 600.0,
+                                    dynamic=True)
+    planner_timeout: float = setting('reply timeout of a planner, s', 0.01, 600.0, dynamic=True)
     # --- planning request ------------------------------------------------------------------
-    max_grasps: int = setting('grasps asked of each planner (0 = its own setting)', 0, 1000)
+    max_grasps: int = setting('grasps asked of each planner (0 = its own setting)', 0, 1000,
+                              dynamic=True)
     max_tilt: float = setting('largest approach tilt from straight down asked of the '
-                              'planners, rad (negative = their own setting)', -1.0, 1.6)
+                              'planners, rad (negative = their own setting)', -1.0, 1.6,
+                              dynamic=True)
     replan_captures: int = setting('fresh captures (and plans) before giving up when the '
-                                   'planners return nothing feasible', 0, 100)
-    max_candidates: int = setting('hypotheses checked for feasibility per plan', 1, 1000)
+                                   'planners return nothing feasible', 0, 100, dynamic=True)
+    max_candidates: int = setting('hypotheses checked for feasibility per plan', 1, 1000,
+                                  dynamic=True)
     # --- feasibility -----------------------------------------------------------------------
     hand_profile: str = setting('hand geometry profile (bin_picking.hand_geometry); must be '
-                                'the driver\'s', choices=('pg70', 'sensorhand'))
+                                'the driver\'s', choices=('pg70', 'sensorhand'), fixed_reason=HAND)
     pre_grasp_distance: float = setting('straight approach from the pre-grasp pose, m',
                                         0.0, 0.5)
     path_step: float = setting('0: check the exact volume swept along the approach (fast); '

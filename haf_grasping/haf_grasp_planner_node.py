@@ -20,6 +20,7 @@ from typing import List
 
 import numpy as np
 from geometry_msgs.msg import Point
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
@@ -27,7 +28,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from bin_picking.grasp import PlanningError
 from bin_picking.haf_grasping.planner import (NEIGHBOUR_WEIGHT_SUM, HafPlanner, HafSettings,
                                               NODE_NAME, PlanRequest, PlanResult)
-from bin_picking.node_support import guarded_service, spin_node
+from bin_picking.node_support import LATCHED_QOS, SERVICE_QOS, RequestQueue
+from bin_picking.node_support import guarded_service, queued_service, spin_node
 from bin_picking.ros_conversions import (cloud_to_xyz, grasp_to_msg, msg_to_basket,
                                          pose_to_matrix, vector3_to_array)
 from bin_picking.ros_parameters import declare_settings
@@ -36,20 +38,40 @@ BAR_LENGTH = 0.05  # m, bar of a vertex whose neighbours all are grasps (eq. 6 m
 
 
 class HafGraspPlannerNode(Node):
-    """The HAF planner as a service (see the module docstring)."""
+    """The HAF planner as a service (see the module docstring).
+
+    One request is planned at a time; up to ``request_queue_length`` wait behind it, more
+    are refused as busy at once, and a waiting request whose time budget runs out is refused
+    then (``bin_picking.node_support.RequestQueue``). The service runs in a reentrant group
+    on a multi-threaded executor, so refusals and parameter changes are answered during a
+    plan. Search settings marked dynamic change at run time (``ros2 param set``).
+    """
+
+    EXECUTOR_THREADS = 12   # 1 planning + at most 8 waiting + refusals, parameter services
 
     def __init__(self, **node_options) -> None:
         super().__init__(NODE_NAME, **node_options)
-        self.settings = declare_settings(self, HafSettings)
+        self.settings = declare_settings(self, HafSettings, on_change=self._take_settings)
         self.planner = HafPlanner(self.settings)
-        self.marker_publisher = self.create_publisher(MarkerArray, '~/markers', 1)
-        callback = guarded_service(self, 'plan_grasps')(self.plan_grasps)
+        self.requests = RequestQueue(self.settings.request_queue_length)
+        self.marker_publisher = self.create_publisher(MarkerArray, '~/markers', LATCHED_QOS)
+        callback = guarded_service(self, 'plan_grasps')(queued_service(
+            self.requests, lambda: self.settings.time_budget)(self.plan_grasps))
         from bin_picking_interfaces.srv import PlanGrasps
-        self.service = self.create_service(PlanGrasps, '~/plan_grasps', callback)
+        self.service = self.create_service(PlanGrasps, '~/plan_grasps', callback,
+                                           qos_profile=SERVICE_QOS,
+                                           callback_group=ReentrantCallbackGroup())
         self.get_logger().info(
             f'HAF planner ready: hand {self.planner.hand.name}, model with '
             f'{len(self.planner.model.support_vectors)} support vectors, '
             f'{self.settings.roll_count} rolls x tilts {list(self.settings.tilts_deg)} deg')
+
+    def _take_settings(self, settings: HafSettings) -> None:
+        """Run-time parameter change: a planner with the new settings (same model and hand);
+        a plan under way finishes with the old one. ValueError refuses the change."""
+        planner = HafPlanner(settings, model=self.planner.model, hand=self.planner.hand)
+        self.settings, self.planner = settings, planner
+        self.requests.queue_length = settings.request_queue_length
 
     def plan_grasps(self, request, response):
         """PlanGrasps callback: cloud + region -> ranked grasps (frame of the cloud)."""
@@ -74,8 +96,14 @@ class HafGraspPlannerNode(Node):
         response.success = bool(result.grasps)
         response.message = result.message
         self.marker_publisher.publish(self.markers(result, header))
-        log = self.get_logger().info if result.grasps else self.get_logger().warning
-        log(f'plan_grasps: {result.message} in {time.perf_counter() - started:.3f} s')
+        # one call site per severity: rclpy refuses a severity change at one call site
+        # ("Logger severity cannot be changed between calls."), which once turned every
+        # reply after a no-grasp one into a refusal
+        summary = f'plan_grasps: {result.message} in {time.perf_counter() - started:.3f} s'
+        if result.grasps:
+            self.get_logger().info(summary)
+        else:
+            self.get_logger().warning(summary)
         return response
 
     def markers(self, result: PlanResult, header) -> MarkerArray:

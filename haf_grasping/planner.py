@@ -75,12 +75,14 @@ class HafSettings:
                                        '(window = 1.4 openings)', 0.02, 0.5)
     fill_radius: int = setting('cells: unknown cells enclosed by data within this distance '
                                'take the lower bounding height, others the support', 0, 10)
-    roll_count: int = setting('number of hand rolls searched', 1, 72)
-    roll_range_deg: float = setting('deg, rolls spread evenly over [0, range)', 1.0, 360.0)
+    roll_count: int = setting('number of hand rolls searched', 1, 72, dynamic=True)
+    roll_range_deg: float = setting('deg, rolls spread evenly over [0, range)', 1.0, 360.0,
+                                    dynamic=True)
     tilts_deg: List[float] = setting('deg, tilts of the approach about the closing axis '
-                                     '(0 = along the request\'s approach vector)', -80.0, 80.0)
+                                     '(0 = along the request\'s approach vector)', -80.0, 80.0,
+                                     dynamic=True)
     max_tilt_deg: float = setting('deg, tilts beyond this are skipped (request may lower it)',
-                                  0.0, 80.0)
+                                  0.0, 80.0, dynamic=True)
     default_region_size: List[float] = setting('m, x y z of the search region when the '
                                                'request gives 0 (0 = the cloud\'s extent)',
                                                0.0, 5.0)
@@ -89,13 +91,13 @@ class HafSettings:
                                'a basket)', -10.0, 10.0)
     support_from_lowest_point: bool = setting('true: the support is the lowest point of the '
                                               'search region (clouds that include the floor)')
-    min_points: int = setting('fewest cloud points in the search region', 1, 100000)
+    min_points: int = setting('fewest cloud points in the search region', 1, 100000, dynamic=True)
     min_object_height: float = setting('m, a grasp centre needs this much above the support',
-                                       0.0, 0.2)
+                                       0.0, 0.2, dynamic=True)
     prefilter_feasible: bool = setting('classify only vertices where the hand can go down '
                                        '(HafGeometry.feasible_windows)')
     svm_threshold: float = setting('SVM decision value above which a vertex is a grasp',
-                                   -10.0, 10.0)
+                                   -10.0, 10.0, dynamic=True)
     svm_precision: str = setting('BLAS precision of the SVM decision function',
                                  choices=('float32', 'float64'))
     blas_threads: int = setting('BLAS threads while planning (0 = the library default); '
@@ -107,19 +109,26 @@ class HafSettings:
                                      0.0, 0.1)
     closing_margin: float = setting('m, added to the measured object width when closing',
                                     0.0, 0.02)
-    tilt_penalty: float = setting('score subtracted per rad of tilt', 0.0, 10.0)
+    tilt_penalty: float = setting('score subtracted per rad of tilt', 0.0, 10.0, dynamic=True)
     width_bonus: float = setting('score added x (1 - closed width / opening): prefer grasps '
-                                 'closing across the narrow side', 0.0, 10.0)
+                                 'closing across the narrow side', 0.0, 10.0, dynamic=True)
     nms_distance: float = setting('m, grasps closer than this to a better one are dropped',
-                                  0.0, 0.2)
-    nms_angle_deg: float = setting('deg, ... if their orientations differ by less', 0.0, 180.0)
-    max_grasps: int = setting('grasps returned at most', 1, 1000)
-    max_refined: int = setting('candidates turned into poses at most (best first)', 1, 100000)
-    time_budget: float = setting('s, stop starting new roll/tilt grids after this', 0.05, 600.0)
+                                  0.0, 0.2, dynamic=True)
+    nms_angle_deg: float = setting('deg, ... if their orientations differ by less', 0.0, 180.0,
+                                   dynamic=True)
+    max_grasps: int = setting('grasps returned at most', 1, 1000, dynamic=True)
+    max_refined: int = setting('candidates turned into poses at most (best first)', 1, 100000,
+                               dynamic=True)
+    time_budget: float = setting('s, stop starting new roll/tilt grids after this', 0.05, 600.0,
+                                 dynamic=True)
     max_grid_cells: int = setting('largest height grid (cells) per roll', 100, 10000000)
     basket_point_spacing: float = setting('m, spacing of obstacle points on basket walls',
                                           0.002, 0.05)
-    marker_grasps: int = setting('top grasps drawn as arrows on the node\'s ~/markers', 0, 100)
+    marker_grasps: int = setting('top grasps drawn as arrows on the node\'s ~/markers', 0, 100,
+                                 dynamic=True)
+    request_queue_length: int = setting('plan_grasps requests that may wait behind the one being '
+                                        'planned; more are refused as busy at once', 0, 8,
+                                        dynamic=True)
 
 
 def load_haf_settings(**overrides) -> HafSettings:

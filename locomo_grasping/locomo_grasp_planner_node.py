@@ -19,13 +19,15 @@ from typing import List
 
 import numpy as np
 from geometry_msgs.msg import Point
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from bin_picking.grasp import PlanningError
 from bin_picking.hand_geometry import OrientedBox
-from bin_picking.node_support import guarded_service, spin_node
+from bin_picking.node_support import LATCHED_QOS, SERVICE_QOS, RequestQueue
+from bin_picking.node_support import guarded_service, queued_service, spin_node
 from bin_picking.ros_conversions import (cloud_to_xyz, grasp_to_msg, matrix_to_pose,
                                          msg_to_basket, pose_to_matrix, vector3_to_array)
 from bin_picking.ros_parameters import declare_settings
@@ -75,20 +77,40 @@ def request_from_msg(request) -> tuple:
 
 
 class LocomoGraspPlannerNode(Node):
-    """The LoCoMo planner as a service (see the module docstring)."""
+    """The LoCoMo planner as a service (see the module docstring).
+
+    One request is planned at a time; up to ``request_queue_length`` wait behind it, more
+    are refused as busy at once, and a waiting request whose time budget runs out is refused
+    then (``bin_picking.node_support.RequestQueue``). The service runs in a reentrant group
+    on a multi-threaded executor, so refusals and parameter changes are answered during a
+    plan. Search settings marked dynamic change at run time (``ros2 param set``).
+    """
+
+    EXECUTOR_THREADS = 12   # 1 planning + at most 8 waiting + refusals, parameter services
 
     def __init__(self, **node_options) -> None:
         super().__init__(NODE_NAME, **node_options)
-        self.settings = declare_settings(self, LocomoSettings)
+        self.settings = declare_settings(self, LocomoSettings, on_change=self._take_settings)
         self.planner = LocomoPlanner(self.settings)
-        self.marker_publisher = self.create_publisher(MarkerArray, '~/markers', 1)
-        callback = guarded_service(self, 'plan_grasps')(self.plan_grasps)
+        self.requests = RequestQueue(self.settings.request_queue_length)
+        self.marker_publisher = self.create_publisher(MarkerArray, '~/markers', LATCHED_QOS)
+        callback = guarded_service(self, 'plan_grasps')(queued_service(
+            self.requests, lambda: self.settings.time_budget)(self.plan_grasps))
         from bin_picking_interfaces.srv import PlanGrasps
-        self.service = self.create_service(PlanGrasps, '~/plan_grasps', callback)
+        self.service = self.create_service(PlanGrasps, '~/plan_grasps', callback,
+                                           qos_profile=SERVICE_QOS,
+                                           callback_group=ReentrantCallbackGroup())
         self.get_logger().info(
             f'LoCoMo planner ready: hand {self.planner.hand.name}, rho '
             f'{self.settings.rho * 1000:.0f} mm, {self.settings.finger_angles} finger poses '
             f'per point, friction angle {np.degrees(self.settings.friction_angle):.0f} deg')
+
+    def _take_settings(self, settings: LocomoSettings) -> None:
+        """Run-time parameter change: a planner with the new settings (same hand); a plan
+        under way finishes with the old one. ValueError refuses the change."""
+        planner = LocomoPlanner(settings, hand=self.planner.hand)
+        self.settings, self.planner = settings, planner
+        self.requests.queue_length = settings.request_queue_length
 
     def plan_grasps(self, request, response):
         """PlanGrasps callback: cloud + region -> ranked grasps (frame of the cloud)."""

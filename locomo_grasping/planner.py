@@ -93,16 +93,16 @@ class LocomoSettings:
     friction_angle: float = setting('rad, half angle of the friction cone the contact '
                                     'normals must lie in', 0.0, 1.5)
     min_finger_probability: float = setting('C_i below which a finger pose is not paired',
-                                            0.0, 1.0)
+                                            0.0, 1.0, dynamic=True)
     finger_weights: Tuple[float, ...] = setting('w_i of eq. 6 (two values, summing to 1)',
                                                 0.0, 1.0)
     tilt_exponent: float = setting('k = cos(tilt)^tilt_exponent in eq. 6 (0: the paper\'s '
-                                   'pure ranking)', 0.0, 20.0)
+                                   'pure ranking)', 0.0, 20.0, dynamic=True)
     antipodal_exponent: float = setting('k also has (cos a_1 cos a_2)^antipodal_exponent, a_i '
                                         'the angle between contact normal and closing axis',
-                                        0.0, 20.0)
+                                        0.0, 20.0, dynamic=True)
     max_tilt: float = setting('rad, largest angle between approach and the requested '
-                              'direction when the request does not say', 0.0, 3.1416)
+                              'direction when the request does not say', 0.0, 3.1416, dynamic=True)
     finger_clearance: float = setting('m, added on each side of the contact width to get '
                                       'the opening before closing', 0.0, 0.03)
     min_grasp_width: float = setting('m, smallest contact width considered', 0.0, 0.1)
@@ -117,13 +117,14 @@ class LocomoSettings:
                                     'axes are one (the best is kept; 0: keep all)', 0.0, 0.05)
     threads: int = setting('threads for the collision checks (2 on a 2-core machine)', 1, 64)
     num_hypotheses: int = setting('collision-free hypotheses to rank before stopping',
-                                  1, 100000)
-    max_grasps: int = setting('grasps returned when the request does not say', 1, 1000)
+                                  1, 100000, dynamic=True)
+    max_grasps: int = setting('grasps returned when the request does not say', 1, 1000,
+                              dynamic=True)
     nms_distance: float = setting('m, returned grasps closer than this (TCP) with a similar '
-                                  'approach are suppressed (0: off)', 0.0, 0.2)
+                                  'approach are suppressed (0: off)', 0.0, 0.2, dynamic=True)
     time_budget: float = setting('s, planning time when the request does not say: past it '
                                  'the collision checks stop once a grasp is found', 0.01,
-                                 600.0)
+                                 600.0, dynamic=True)
     viewpoint: Tuple[float, ...] = setting('m, camera position normals face (x, y, z)',
                                            -100.0, 100.0)
     viewpoint_relative: bool = setting('viewpoint is an offset from the cloud centroid')
@@ -136,6 +137,9 @@ class LocomoSettings:
                                           'observed tops (single views; needs z up)')
     wall_min_step: float = setting('m, height step between neighbouring cells that makes a '
                                    'hidden wall', 0.001, 0.5)
+    request_queue_length: int = setting('plan_grasps requests that may wait behind the one being '
+                                        'planned; more are refused as busy at once', 0, 8,
+                                        dynamic=True)
 
 
 def default_settings(**overrides) -> LocomoSettings:

@@ -7,6 +7,15 @@ Services (all in the node's namespace):
 - ``~/execute_grasp`` (ExecuteGrasp): pre-grasp, approach, close, lift, hold, verdict;
 - ``~/scene_state`` (SceneState): ground truth, for evaluation only.
 
+Topics: ``~/points`` and ``~/camera_info`` (the last capture) and ``~/camera_pose``
+(PoseStamped, world frame: the primary camera's optical frame, published at start and after
+every reset) are transient-local, so a viewer started later gets the current state. Where
+``tf2_ros`` imports (a ROS install), the same pose is also the static transform
+``world`` -> ``camera_optical_frame``.
+
+A default-constructed request means the driver's parameters (``ResetScene{}``: a scene of
+the configured object count and set, seed 0).
+
 Thin node: parameters come from ``config/robot_driver.yaml`` through ``declare_settings``;
 all the work happens in :mod:`bin_picking.robot_driver.sim_cell`. Bad requests are answered
 with ``success=false`` and a message; the scene is left as it was.
@@ -16,11 +25,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
-from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, PointCloud2
 
-from bin_picking.node_support import guarded_service, spin_node
+from bin_picking.node_support import LATCHED_QOS, SERVICE_QOS, guarded_service, spin_node
 from bin_picking.ros_conversions import basket_to_msg, make_header, matrix_to_pose
 from bin_picking.ros_conversions import matrix_to_pose_stamped, msg_to_basket, pose_to_matrix
 from bin_picking.ros_conversions import xyz_to_cloud
@@ -55,17 +64,25 @@ class RobotDriverNode(Node):
         self.settings: CellSettings = declare_settings(self, CellSettings)
         self.cell = SimCell(self.settings)
         names = self.cell.reset(seed=0)
-        latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
-                             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-        self.points_publisher = self.create_publisher(PointCloud2, '~/points', latched)
-        self.info_publisher = self.create_publisher(CameraInfo, '~/camera_info', latched)
+        self.points_publisher = self.create_publisher(PointCloud2, '~/points', LATCHED_QOS)
+        self.info_publisher = self.create_publisher(CameraInfo, '~/camera_info', LATCHED_QOS)
+        self.camera_pose_publisher = self.create_publisher(PoseStamped, '~/camera_pose',
+                                                           LATCHED_QOS)
+        self.static_broadcaster = _static_broadcaster(self)
+        self._publish_camera_pose()
+        # all services in the node's default (mutually exclusive) group: one at a time,
+        # the simulation is not thread-safe
         self.create_service(ResetScene, '~/reset_scene',
-                            guarded_service(self, 'reset_scene')(self.reset_scene))
-        self.create_service(Capture, '~/capture', guarded_service(self, 'capture')(self.capture))
+                            guarded_service(self, 'reset_scene')(self.reset_scene),
+                            qos_profile=SERVICE_QOS)
+        self.create_service(Capture, '~/capture', guarded_service(self, 'capture')(self.capture),
+                            qos_profile=SERVICE_QOS)
         self.create_service(ExecuteGrasp, '~/execute_grasp',
-                            guarded_service(self, 'execute_grasp')(self.execute_grasp))
+                            guarded_service(self, 'execute_grasp')(self.execute_grasp),
+                            qos_profile=SERVICE_QOS)
         self.create_service(SceneState, '~/scene_state',
-                            guarded_service(self, 'scene_state')(self.scene_state))
+                            guarded_service(self, 'scene_state')(self.scene_state),
+                            qos_profile=SERVICE_QOS)
         mode = 'floating hand' if self.settings.floating_hand else 'KUKA iiwa'
         self.get_logger().info(
             f'simulated cell ready ({mode}, {self.cell.hand.name} hand, '
@@ -74,15 +91,29 @@ class RobotDriverNode(Node):
     def _header(self, frame_id: str = ''):
         return make_header(frame_id or self.settings.frame_id, self.get_clock().now().to_msg())
 
+    def _publish_camera_pose(self) -> None:
+        """The primary camera's optical frame in the world frame: ``~/camera_pose`` and, with
+        tf2_ros, the static transform world -> camera_optical_frame."""
+        pose = self.cell.camera_specs()[0].pose
+        message = matrix_to_pose_stamped(pose, self._header())
+        self.camera_pose_publisher.publish(message)
+        if self.static_broadcaster is not None:
+            from geometry_msgs.msg import TransformStamped
+            transform = TransformStamped(header=message.header, child_frame_id=OPTICAL_FRAME)
+            position = message.pose.position
+            transform.transform.translation.x = position.x
+            transform.transform.translation.y = position.y
+            transform.transform.translation.z = position.z
+            transform.transform.rotation = message.pose.orientation
+            self.static_broadcaster.sendTransform(transform)
+
     # --- services ------------------------------------------------------------------------
     def reset_scene(self, request: ResetScene.Request, response: ResetScene.Response
                     ) -> ResetScene.Response:
         """New scene: ``table_top`` true forces the table-top mode; false keeps the
-        parameter. Negative object_count / empty strings mean the parameters' values."""
-        if request.object_count == 0:
-            raise ValueError('object_count 0: a scene needs at least one object '
-                             '(negative = the driver parameter)')
-        count = None if request.object_count < 0 else int(request.object_count)
+        parameter. object_count 0 or negative and empty strings mean the parameters' values,
+        so ``ResetScene{}`` is a scene as configured (seed 0)."""
+        count = None if request.object_count <= 0 else int(request.object_count)
         basket = msg_to_basket(request.basket) if request.override_basket else None
         if basket is not None and request.basket.header.frame_id not in (
                 '', self.settings.frame_id):
@@ -98,6 +129,7 @@ class RobotDriverNode(Node):
                                 camera_pose=camera_pose)
         response.settle_time = time.perf_counter() - started
         response.object_names = names
+        self._publish_camera_pose()
         response.success = True
         where = 'on the table' if self.cell.basket is None else 'in the basket'
         response.message = (f'{self.cell.last_reset.describe(where)}; settled in '
@@ -166,6 +198,16 @@ class RobotDriverNode(Node):
         """Close the simulation, then the node."""
         self.cell.close()
         super().destroy_node()
+
+
+def _static_broadcaster(node: Node):
+    """A tf2_ros StaticTransformBroadcaster where tf2_ros imports (a ROS install), else None
+    (the PyPI wheels have no tf2_ros; ``~/camera_pose`` carries the same pose)."""
+    try:
+        from tf2_ros.static_transform_broadcaster import StaticTransformBroadcaster
+    except ImportError:
+        return None
+    return StaticTransformBroadcaster(node)
 
 
 def main(args=None) -> int:

@@ -24,6 +24,7 @@ from conftest import call_service
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 CONFIG = Path(sys.prefix) / 'share' / 'bin_picking' / 'config'
+ALLOW, FORBID = 1, 2     # EmptyBasket.Goal.FALLBACK_ALLOW, FALLBACK_FORBID (checked below)
 
 
 def node_args(name: str, *parameters: str) -> List[str]:
@@ -105,6 +106,7 @@ def test_planner_down_or_timing_out(start_node, client_node, ros_executor, tmp_p
     from action_msgs.msg import GoalStatus
 
     from bin_picking_interfaces.action import EmptyBasket
+    assert (ALLOW, FORBID) == (EmptyBasket.Goal.FALLBACK_ALLOW, EmptyBasket.Goal.FALLBACK_FORBID)
     start_node('robot_driver', node_args('robot_driver'))
     start_node('basket_detector', node_args('basket_detector'))
     start_node('locomo_grasp_planner', node_args('locomo_grasp_planner'))
@@ -113,12 +115,16 @@ def test_planner_down_or_timing_out(start_node, client_node, ros_executor, tmp_p
 
     status, result, feedback = run_goal(
         client_node, ros_executor,
-        EmptyBasket.Goal(planner='haf', allow_fallback=True, max_attempts=1), timeout=240.0)
+        EmptyBasket.Goal(planner='haf', fallback=ALLOW, max_attempts=1), timeout=240.0)
     assert status == GoalStatus.STATUS_SUCCEEDED, result.message
-    down = [f for f in feedback if f.outcome == 'planner_unavailable']
+    down = [f for f in feedback if f.event == 'planner_unavailable']
     assert down and 'haf' in down[0].reason and 'not available' in down[0].reason
-    attempts = [f for f in feedback if f.attempt >= 1 and f.outcome not in
-                ('planner_unavailable', 'planner_fallback', 'no_feasible_grasp')]
+    events = [f for f in feedback if f.event]
+    assert [f.event_number for f in events] == list(range(1, len(events) + 1))
+    assert all(f.attempt == 0 and f.outcome == '' for f in events)
+    assert any(f.event == 'planner_fallback' for f in events)
+    attempts = [f for f in feedback if not f.event]
+    assert all(f.attempt >= 1 for f in attempts)
     assert result.grasp_attempts == len(attempts) <= 1
     assert all(f.planner == 'locomo' for f in attempts)
     assert result.stop_reason in ('max_attempts', 'emptied', 'no_grasps'), result.message
@@ -127,7 +133,7 @@ def test_planner_down_or_timing_out(start_node, client_node, ros_executor, tmp_p
 
     status, result, feedback = run_goal(
         client_node, ros_executor,
-        EmptyBasket.Goal(planner='haf', allow_fallback=False, max_attempts=1), timeout=120.0)
+        EmptyBasket.Goal(planner='haf', fallback=FORBID, max_attempts=1), timeout=120.0)
     assert status == GoalStatus.STATUS_ABORTED
     assert result.stop_reason == 'error' and 'haf' in result.message
     assert 'fallback is not allowed' in result.message
@@ -141,12 +147,12 @@ def test_planner_down_or_timing_out(start_node, client_node, ros_executor, tmp_p
 
     def cancel_at_first_feedback(feedback):
         if not handles:
-            handles.append(feedback.attempt)
+            handles.append(feedback.attempts_done)
             for goal_handle in list(client_node.goal_handles):
                 goal_handle.cancel_goal_async()
 
     status, result, feedback = run_goal(
-        client_node, ros_executor, EmptyBasket.Goal(planner='locomo', allow_fallback=False),
+        client_node, ros_executor, EmptyBasket.Goal(planner='locomo', fallback=FORBID),
         timeout=240.0, on_feedback=cancel_at_first_feedback)
     assert handles, f'no feedback before the run ended: {result.message}'
     assert status == GoalStatus.STATUS_CANCELED, result.message
@@ -159,11 +165,11 @@ def test_planner_down_or_timing_out(start_node, client_node, ros_executor, tmp_p
     start_node('executive', executive_args(tmp_path, 'planner_timeout:=0.01'))
     status, result, feedback = run_goal(
         client_node, ros_executor,
-        EmptyBasket.Goal(planner='locomo', allow_fallback=False, max_attempts=1),
+        EmptyBasket.Goal(planner='locomo', fallback=FORBID, max_attempts=1),
         timeout=120.0)
     assert status == GoalStatus.STATUS_ABORTED
     assert 'did not answer within' in result.message and 'locomo' in result.message
-    timed_out = [f for f in feedback if f.outcome == 'planner_unavailable']
+    timed_out = [f for f in feedback if f.event == 'planner_unavailable']
     assert timed_out and 'did not answer within' in timed_out[0].reason
 
 
@@ -188,12 +194,12 @@ def test_driver_dying_mid_run_aborts_with_the_log_intact(start_node, client_node
         # again): either way mid-run, whatever the planner makes of the scene
         if not killed_after:
             killed_after.append(time.monotonic())
-            attempts_before_kill.append(feedback.attempt)
+            attempts_before_kill.append(feedback.attempts_done)
             os.killpg(driver.process.pid, signal.SIGKILL)
 
     started = time.monotonic()
     status, result, feedback = run_goal(
-        client_node, ros_executor, EmptyBasket.Goal(planner='locomo', allow_fallback=True),
+        client_node, ros_executor, EmptyBasket.Goal(planner='locomo', fallback=ALLOW),
         timeout=300.0, on_feedback=kill_driver_at_first_feedback)
     assert killed_after, f'the run ended before any feedback: {result.message}'
     assert status == GoalStatus.STATUS_ABORTED

@@ -155,7 +155,6 @@ def test_bad_grasp_requests_are_refused_and_the_node_keeps_serving(driver, ros_e
 
 
 @pytest.mark.parametrize('fields, message', [
-    (dict(object_count=0), 'at least one object'),
     (dict(object_set='/no/such/folder'), 'unknown object set'),
     (dict(camera_profile='realsense'), 'unknown camera profile'),
 ])
