@@ -18,6 +18,7 @@ from typing import Callable, Iterator, Optional, Type
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -39,7 +40,8 @@ LATCHED_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=1,
 # as the executive tell "busy, try later or elsewhere" from "nothing to grasp".
 BUSY_PREFIX = 'busy:'
 
-SHUTDOWN_GRACE = 1.2   # s after SIGINT/SIGTERM for running work to end (an executive's result)
+SHUTDOWN_GRACE = 1.0   # s after SIGINT/SIGTERM for running work to end (an executive's result)
+EXIT_DEADLINE = 1.5    # s after SIGINT/SIGTERM at most until the process ends
 SPIN_PERIOD = 0.1      # s, longest wait of the main thread between signal checks
 
 _in_flight_lock = threading.Lock()
@@ -107,10 +109,12 @@ class Busy(ValueError):
 class RequestQueue:
     """One request at a time through a slow core, at most ``queue_length`` waiting behind it.
 
-    A request that finds the queue full is refused at once; a queued request that cannot
-    start before its deadline (its time budget) is refused then. Either way the caller gets
-    an answer in time instead of a request lost or answered after the caller gave up.
-    Thread-safe: service callbacks run in a reentrant group on a multi-threaded executor.
+    A request that finds the queue full is refused at once. A waiting request is refused as
+    soon as what is left of its time budget is less than a plan takes (the running average
+    of the last turns), so that a request that is served is served within its budget and
+    one that cannot be is told so in time, instead of being lost or answered after its
+    caller gave up. Thread-safe: service callbacks run in a reentrant callback group on a
+    multi-threaded executor.
     """
 
     def __init__(self, queue_length: int) -> None:
@@ -118,6 +122,7 @@ class RequestQueue:
         self._condition = threading.Condition()
         self._running = False
         self._waiting = 0
+        self.typical = 0.0     # s, running average of a turn's duration (0: none yet)
 
     def state(self) -> tuple:
         """(running: bool, waiting: int) right now."""
@@ -128,7 +133,8 @@ class RequestQueue:
     def turn(self, budget: float) -> Iterator[float]:
         """Wait for this request's turn; yield the seconds left of ``budget`` (s, > 0).
 
-        Raises Busy when the queue is full or the turn does not come within ``budget``.
+        Raises Busy when the queue is full, or when the turn has not come while enough of
+        ``budget`` was left for a typical plan.
         """
         arrived = time.monotonic()
         deadline = arrived + budget
@@ -141,19 +147,26 @@ class RequestQueue:
             try:
                 ahead = self._waiting - 1 + int(self._running)
                 while self._running:
-                    remaining = deadline - time.monotonic()
+                    latest_start = deadline - self.typical
+                    remaining = latest_start - time.monotonic()
                     if remaining <= 0.0 or not self._condition.wait(remaining):
                         if self._running:
-                            raise Busy(f'{BUSY_PREFIX} waited {time.monotonic() - arrived:.2f}'
-                                       f' s (the whole {budget:.2f} s time budget) behind '
-                                       f'{ahead} earlier request(s) without starting')
+                            raise Busy(
+                                f'{BUSY_PREFIX} waited {time.monotonic() - arrived:.2f} s behind '
+                                f'{ahead} earlier request(s); a plan takes about '
+                                f'{self.typical:.2f} s, more than is left of the '
+                                f'{budget:.2f} s time budget')
                 self._running = True
             finally:
                 self._waiting -= 1
+        started = time.monotonic()
         try:
-            yield max(1e-3, deadline - time.monotonic())
+            yield max(1e-3, deadline - started)
         finally:
             with self._condition:
+                duration = time.monotonic() - started
+                self.typical = duration if self.typical == 0.0 \
+                    else 0.5 * (self.typical + duration)
                 self._running = False
                 self._condition.notify_all()
 
@@ -183,51 +196,47 @@ def queued_service(queue: RequestQueue, default_budget: Callable[[], float]) -> 
     return decorate
 
 
-def _own_threads_busy() -> bool:
-    """True when a non-daemon thread other than this one is alive (work still running)."""
-    current = threading.current_thread()
-    return any(t.is_alive() and not t.daemon and t is not current
-               and t is not threading.main_thread() for t in threading.enumerate()) \
-        and callbacks_in_flight() > 0
-
-
 def spin_node(node_type: Type[Node], args: Optional[list] = None,
               threads: Optional[int] = None) -> int:
     """Create ``node_type()``, spin it until SIGINT/SIGTERM or shutdown, clean up; exit code.
 
-    The node spins on a MultiThreadedExecutor (``threads`` workers, default the node class's
-    ``EXECUTOR_THREADS`` or 4), so the main thread only waits and reacts to signals within
-    SPIN_PERIOD even while a callback computes. On SIGINT or SIGTERM (also a second one):
-    the node's ``request_shutdown()`` is called if it has one, the executor keeps spinning
-    until its ``shutdown_ready()`` says so or SHUTDOWN_GRACE s have passed (an executive
-    sends its running goal a result), then the node is destroyed and 0 returned, with no
-    traceback. A callback still computing then (a long plan) is not waited for: the process
-    ends with ``os._exit``. Invalid parameters at start-up (a ValueError) print their message
-    and return 1.
+    The node is created, spun and destroyed in one thread of its own ("node thread"), so
+    the main thread only waits and handles SIGINT and SIGTERM at once, whatever a callback
+    is doing. ``threads`` (default: the node class's ``EXECUTOR_THREADS``, else 4) workers
+    of a MultiThreadedExecutor run the callbacks; 1 means a SingleThreadedExecutor in the
+    node thread itself (a node whose library is bound to the thread that created it, like
+    pybullet's renderer).
+
+    On SIGINT or SIGTERM (also repeated): the node's ``request_shutdown()`` is called if it
+    has one, the executor keeps spinning until its ``shutdown_ready()`` says so or
+    SHUTDOWN_GRACE s have passed (an executive sends its running goal a result), then the
+    node is destroyed and 0 returned, with no traceback. Work still running then (a long
+    plan or motion) is not waited for: the process ends with ``os._exit(0)`` within
+    EXIT_DEADLINE s of the signal. Invalid parameters at start-up (a ValueError) print their
+    message and return 1.
     """
     stop = threading.Event()
-    signals_received = []
+    signals_received: list = []
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    count = threads or getattr(node_type, 'EXECUTOR_THREADS', 4)
-    executor = MultiThreadedExecutor(num_threads=max(2, int(count)))
+    count = int(threads or getattr(node_type, 'EXECUTOR_THREADS', 4))
+    outcome = {'code': 0}
 
     def on_signal(signum, _frame) -> None:
-        # only a flag: the main thread notices it within SPIN_PERIOD (no rclpy call here,
-        # the handler may run while the main thread holds an executor lock)
+        # only flags: the node thread notices within SPIN_PERIOD
         signals_received.append(signum)
         stop.set()
 
-    previous = {number: signal.signal(number, on_signal)
-                for number in (signal.SIGINT, signal.SIGTERM)}
-    node = None
-    code = 0
-    try:
+    def node_thread() -> None:
+        executor = SingleThreadedExecutor() if count <= 1 \
+            else MultiThreadedExecutor(num_threads=count)
+        node = None
         try:
-            node = node_type()
-        except ValueError as error:  # invalid parameters at start-up
-            print(f'[{node_type.__name__}] cannot start: {error}', flush=True)
-            code = 1
-        if node is not None:
+            try:
+                node = node_type()
+            except ValueError as error:  # invalid parameters at start-up
+                print(f'[{node_type.__name__}] cannot start: {error}', flush=True)
+                outcome['code'] = 1
+                return
             executor.add_node(node)
             _spin_until(executor, node, lambda: stop.is_set() or not rclpy.ok())
             if stop.is_set():
@@ -240,24 +249,48 @@ def spin_node(node_type: Type[Node], args: Optional[list] = None,
                 deadline = time.monotonic() + SHUTDOWN_GRACE
                 _spin_until(executor, node,
                             lambda: ready() or time.monotonic() > deadline or not rclpy.ok())
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        try:
-            executor.shutdown(timeout_sec=0.0)
-            if node is not None:
-                node.destroy_node()
-        except Exception as error:  # cleanup must not turn a clean stop into a traceback
-            print(f'[{node_type.__name__}] error while shutting down: {error!r}', flush=True)
-        rclpy.try_shutdown()
-        for number, handler in previous.items():
-            signal.signal(number, handler if handler is not None else signal.SIG_DFL)
-    if _own_threads_busy():
-        # a callback is still computing (e.g. a plan): do not wait for it at exit
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            if stop.is_set() and callbacks_in_flight() > 0:
+                # a callback still computing would meet destroyed handles: leave the node
+                # as it is, the process ends with os._exit
+                return
+            try:
+                executor.shutdown(timeout_sec=0.0)
+                if node is not None:
+                    node.destroy_node()
+            except Exception as error:  # cleanup must not turn a clean stop into a traceback
+                print(f'[{node_type.__name__}] error while shutting down: {error!r}',
+                      flush=True)
+
+    previous = {number: signal.signal(number, on_signal)
+                for number in (signal.SIGINT, signal.SIGTERM)}
+    worker = threading.Thread(target=node_thread, name='node', daemon=True)
+    worker.start()
+    while worker.is_alive() and not stop.is_set():
+        worker.join(SPIN_PERIOD)
+    if stop.is_set():
+        worker.join(max(0.0, EXIT_DEADLINE - SPIN_PERIOD))
+    if worker.is_alive() or callbacks_in_flight() > 0:
+        # a callback is still computing (a plan, a motion): do not wait for it
         sys.stdout.flush()
         sys.stderr.flush()
-        os._exit(code)
-    return code
+        _flush_c_streams()
+        os._exit(outcome['code'])
+    rclpy.try_shutdown()
+    for number, handler in previous.items():
+        signal.signal(number, handler if handler is not None else signal.SIG_DFL)
+    return outcome['code']
+
+
+def _flush_c_streams() -> None:
+    """fflush(NULL): the ROS console output is C stdio, which os._exit does not flush."""
+    try:
+        import ctypes
+        ctypes.CDLL(None).fflush(None)
+    except Exception:  # no libc symbol: nothing more to flush
+        pass
 
 
 def _spin_until(executor, node: Node, done: Callable[[], bool]) -> None:

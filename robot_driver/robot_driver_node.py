@@ -59,6 +59,10 @@ def camera_info_of(capture: CaptureResult, header) -> CameraInfo:
 class RobotDriverNode(Node):
     """The simulated cell as a ROS 2 node (see the module docstring)."""
 
+    # one thread creates the cell and runs every callback: pybullet's EGL renderer is bound
+    # to the thread that created it (a capture from another thread hangs)
+    EXECUTOR_THREADS = 1
+
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
         self.settings: CellSettings = declare_settings(self, CellSettings)
@@ -70,8 +74,6 @@ class RobotDriverNode(Node):
                                                            LATCHED_QOS)
         self.static_broadcaster = _static_broadcaster(self)
         self._publish_camera_pose()
-        # all services in the node's default (mutually exclusive) group: one at a time,
-        # the simulation is not thread-safe
         self.create_service(ResetScene, '~/reset_scene',
                             guarded_service(self, 'reset_scene')(self.reset_scene),
                             qos_profile=SERVICE_QOS)

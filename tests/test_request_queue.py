@@ -68,5 +68,30 @@ def test_a_request_whose_budget_runs_out_while_waiting_is_refused_then():
     assert 'time budget' in str(refused.value) and '1 earlier request' in str(refused.value)
     release.set()
     thread.join(5.0)
+    assert queue.typical > 0.25                # the first turn took that long
     with queue.turn(0.3) as left:              # free again: starts at once
         assert left > 0.25
+
+
+def test_a_waiting_request_with_less_budget_than_a_plan_takes_is_refused_at_once():
+    queue = RequestQueue(queue_length=3)
+    queue.typical = 2.0                        # plans have been taking 2 s
+    release = threading.Event()
+    started = threading.Event()
+
+    def first():
+        with queue.turn(5.0):
+            started.set()
+            release.wait(5.0)
+
+    thread = threading.Thread(target=first)
+    thread.start()
+    assert started.wait(5.0)
+    before = time.monotonic()
+    with pytest.raises(Busy) as refused:
+        with queue.turn(1.5):
+            pass
+    assert time.monotonic() - before < 0.1
+    assert 'a plan takes about 2.00 s' in str(refused.value)
+    release.set()
+    thread.join(5.0)
