@@ -110,7 +110,7 @@ def assert_clean_exit(process, started: float, signal_name: str) -> None:
 
 
 def test_haf_keeps_planning_after_a_reply_without_grasps(start_node, client_node,
-                                                          ros_executor):
+                                                         ros_executor):
     from bin_picking_interfaces.srv import PlanGrasps
     start_node('haf_grasp_planner', node_args('haf_grasp_planner'))
     name = '/haf_grasp_planner/plan_grasps'
@@ -170,9 +170,9 @@ def test_concurrent_requests_are_all_answered_within_their_budget(planner, start
             if took > budget + slack}
     assert not late, f'answered after the {budget} s budget (+{slack} s): {late}; ' + \
         ', '.join(f'{took:.2f} s' for took, _ in sorted(answered.values(), key=lambda a: a[0]))
+    times = sorted(took for took, _ in answered.values())
     print(f'{planner}: {len(served)} served, {len(busy)} busy; answered after '
-          + ', '.join(f'{took:.2f}' for took, _ in sorted(answered.values(),
-                                                         key=lambda a: a[0])) + ' s')
+          + ', '.join(f'{took:.2f}' for took in times) + ' s')
     after = call_service(client_node, ros_executor, PlanGrasps, name, good_request(planner))
     assert after.success, after.message
 
@@ -203,7 +203,7 @@ def _send_goal(node, executor, goal, timeout: float = 30.0):
 
 
 def test_sigint_ends_every_node_cleanly_also_mid_plan_and_mid_goal(start_node, client_node,
-                                                                  ros_executor, tmp_path):
+                                                                   ros_executor, tmp_path):
     from action_msgs.msg import GoalStatus
 
     from bin_picking_interfaces.action import EmptyBasket
