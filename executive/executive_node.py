@@ -27,6 +27,7 @@ dynamic can change at run time; they apply from the next goal.
 """
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -191,6 +192,9 @@ class ExecutiveNode(Node):
         fallback = {EmptyBasket.Goal.FALLBACK_PARAMETER: None,
                     EmptyBasket.Goal.FALLBACK_ALLOW: True,
                     EmptyBasket.Goal.FALLBACK_FORBID: False}
+        if not math.isfinite(goal.time_limit) or goal.time_limit < 0.0:
+            raise ValueError(f'time_limit {goal.time_limit} s must be a finite number >= 0 '
+                             '(0 = the executive\'s parameter)')
         if goal.fallback not in fallback:
             raise ValueError(f'unknown fallback value {goal.fallback}: use 0 (the parameter), '
                              '1 (allow) or 2 (forbid)')

@@ -24,7 +24,7 @@ CONFIG = Path(sys.prefix) / 'share' / 'bin_picking' / 'config'
 NODES = ('robot_driver', 'basket_detector', 'haf_grasp_planner', 'locomo_grasp_planner',
          'executive')
 # items of issue 12 whose fix is not on main yet: their cases are skipped, not weakened
-PENDING = {'12.1', '12.3', '12.4', '12.5', '12.6', '12.7', '12.11'}
+PENDING = {'12.4', '12.5', '12.6', '12.7'}
 CASES = {case.name: case for case in default_cases()}
 
 

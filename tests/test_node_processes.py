@@ -321,7 +321,7 @@ def test_default_requests_mean_the_parameters_and_invalid_goals_are_rejected(
         assert not handle.accepted, goal
     output = executive.output()
     assert "goal rejected: unknown planner 'foo'" in output, output
-    assert output.count('goal rejected: limits must be') == 3, output
+    assert output.count('goal rejected: time_limit') == 3, output
     assert 'goal rejected: unknown fallback value 7' in output, output
 
     # {} is the executive's parameters: accepted and run (canceled here)

@@ -85,7 +85,9 @@ def run_graph_scene(client, spec, time_limit: float) -> Tuple[Optional[object], 
     if not reset.success:
         return None, f'reset_scene refused: {reset.message}'
     reset_s = time.perf_counter() - started
-    goal = EmptyBasket.Goal(planner=spec.planner, allow_fallback=spec.allow_fallback,
+    fallback = EmptyBasket.Goal.FALLBACK_ALLOW if spec.allow_fallback \
+        else EmptyBasket.Goal.FALLBACK_FORBID
+    goal = EmptyBasket.Goal(planner=spec.planner, fallback=fallback,
                             max_attempts=spec.max_attempts,
                             max_consecutive_failures=spec.max_consecutive_failures,
                             time_limit=time_limit)

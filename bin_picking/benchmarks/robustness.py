@@ -496,7 +496,7 @@ def _driver_cases() -> List[HostileCase]:
 def goal(**fields):
     """EmptyBasket goal (planner locomo, one attempt) with ``fields`` overridden."""
     from bin_picking_interfaces.action import EmptyBasket
-    values = dict(planner='locomo', allow_fallback=False, max_attempts=1)
+    values = dict(planner='locomo', fallback=EmptyBasket.Goal.FALLBACK_FORBID, max_attempts=1)
     values.update(fields)
     return EmptyBasket.Goal(**values)
 
