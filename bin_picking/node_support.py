@@ -151,11 +151,14 @@ class RequestQueue:
                     remaining = latest_start - time.monotonic()
                     if remaining <= 0.0 or not self._condition.wait(remaining):
                         if self._running:
-                            raise Busy(
-                                f'{BUSY_PREFIX} waited {time.monotonic() - arrived:.2f} s behind '
-                                f'{ahead} earlier request(s); a plan takes about '
-                                f'{self.typical:.2f} s, more than is left of the '
-                                f'{budget:.2f} s time budget')
+                            waited = f'{BUSY_PREFIX} waited {time.monotonic() - arrived:.2f} s ' \
+                                f'behind {ahead} earlier request(s)'
+                            if self.typical > 0.0:
+                                raise Busy(f'{waited}; a plan takes about {self.typical:.2f} '
+                                           f's, more than is left of the {budget:.2f} s time '
+                                           'budget')
+                            raise Busy(f'{waited} without starting: its {budget:.2f} s time '
+                                       'budget is used up')
                 self._running = True
             finally:
                 self._waiting -= 1
