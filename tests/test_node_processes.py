@@ -232,14 +232,29 @@ def test_sigint_ends_every_node_cleanly_also_mid_plan_and_mid_goal(start_node, c
     assert_clean_exit(processes['executive'], started, 'SIGINT')
     assert Path(result.result.log_file).is_file()
 
-    # the HAF planner mid-plan: a large cloud keeps it busy for a while
-    client = client_node.create_client(PlanGrasps, '/haf_grasp_planner/plan_grasps')
-    assert client.wait_for_service(timeout_sec=10.0)
-    big = box_scene((0.06, 0.13, 0.08), floor_half=0.3, spacing=0.002)
-    client.call_async(plan_request(big, budget=30.0, region=0.6))
-    for _ in range(10):
-        ros_executor.spin_once(timeout_sec=0.05)
+    # the HAF planner mid-plan: 72 rolls x 3 tilts (set at run time) keep it busy for
+    # seconds; with no queue, a second request is refused as busy: the first is planning
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    integer = ParameterType.PARAMETER_INTEGER
+    changed = call_service(client_node, ros_executor, SetParameters,
+                           '/haf_grasp_planner/set_parameters', SetParameters.Request(
+                               parameters=[ParameterMsg(name=name, value=ParameterValue(
+                                   type=integer, integer_value=value)) for name, value in
+                                   (('roll_count', 72), ('request_queue_length', 0))]))
+    assert all(r.successful for r in changed.results), [r.reason for r in changed.results]
+    slow = plan_request(box_scene((0.06, 0.13, 0.08), floor_half=0.12, spacing=0.006),
+                        budget=30.0)
+    slow.max_tilt = math.radians(40)
+    planning = client_node.create_client(PlanGrasps, '/haf_grasp_planner/plan_grasps')
+    assert planning.wait_for_service(timeout_sec=10.0)
+    first = planning.call_async(slow)
     time.sleep(0.5)
+    second = call_service(client_node, ros_executor, PlanGrasps,
+                          '/haf_grasp_planner/plan_grasps', slow)
+    assert not second.success and second.message.startswith('busy:'), second.message
+    assert not first.done()
     started = time.monotonic()
     for name in NODES[:4]:                # what Ctrl-C to a launch's process group does
         os.killpg(processes[name].process.pid, signal.SIGINT)
