@@ -18,16 +18,26 @@ from bin_picking.planner_node import GraspPlannerNode
 
 
 class HafGraspPlannerNode(GraspPlannerNode):
-    """The HAF planner as a service (see the module docstring)."""
+    """The HAF planner as a service (see the module docstring and GraspPlannerNode)."""
+
+    haf_weight_sum = NEIGHBOUR_WEIGHT_SUM
 
     def __init__(self, **node_options) -> None:
-        super().__init__(NODE_NAME, HafSettings, HafPlanner, **node_options)
-        self.marker_grasps = self.settings.marker_grasps
-        self.haf_weight_sum = NEIGHBOUR_WEIGHT_SUM
+        super().__init__(NODE_NAME, HafSettings, **node_options)
         self.get_logger().info(
             f'HAF planner ready: hand {self.planner.hand.name}, model with '
             f'{len(self.planner.model.support_vectors)} support vectors, '
             f'{self.settings.roll_count} rolls x tilts {list(self.settings.tilts_deg)} deg')
+
+    def make_core(self, settings: HafSettings, previous) -> HafPlanner:
+        """A HAF core; on a parameter change the trained model and hand are kept."""
+        if previous is None:
+            return HafPlanner(settings)
+        return HafPlanner(settings, model=previous.model, hand=previous.hand)
+
+    def marker_grasps(self) -> int:
+        """The ``marker_grasps`` parameter."""
+        return self.settings.marker_grasps
 
 
 def main(args=None) -> int:

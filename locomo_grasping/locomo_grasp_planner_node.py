@@ -20,14 +20,18 @@ from bin_picking.planner_node import GraspPlannerNode
 
 
 class LocomoGraspPlannerNode(GraspPlannerNode):
-    """The LoCoMo planner as a service (see the module docstring)."""
+    """The LoCoMo planner as a service (see the module docstring and GraspPlannerNode)."""
 
     def __init__(self, **node_options) -> None:
-        super().__init__(NODE_NAME, LocomoSettings, LocomoPlanner, **node_options)
+        super().__init__(NODE_NAME, LocomoSettings, **node_options)
         self.get_logger().info(
             f'LoCoMo planner ready: hand {self.planner.hand.name}, rho '
             f'{self.settings.rho * 1000:.0f} mm, {self.settings.finger_angles} finger poses '
             f'per point, friction angle {np.degrees(self.settings.friction_angle):.0f} deg')
+
+    def make_core(self, settings: LocomoSettings, previous) -> LocomoPlanner:
+        """A LoCoMo core; on a parameter change the hand is kept."""
+        return LocomoPlanner(settings, hand=None if previous is None else previous.hand)
 
 
 def main(args=None) -> int:
