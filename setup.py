@@ -19,6 +19,10 @@ NODES = {
     'locomo_grasp_planner': 'bin_picking.locomo_grasping.locomo_grasp_planner_node:main',
     'executive': 'bin_picking.executive.executive_node:main',
 }
+# other programs installed beside the nodes (lib/bin_picking), e.g. for the launch file
+PROGRAMS = {
+    'empty_basket_client': 'bin_picking.executive.send_goal:main',
+}
 SUBPACKAGES = ['haf_grasping', 'locomo_grasping', 'basket_detector', 'executive',
                'robot_driver']
 
@@ -33,7 +37,7 @@ def _write_launchers() -> list:
     out_dir = os.path.join(here, 'build', 'launchers')
     os.makedirs(out_dir, exist_ok=True)
     paths = []
-    for name, target in NODES.items():
+    for name, target in {**NODES, **PROGRAMS}.items():
         module, function = target.split(':')
         path = os.path.join(out_dir, name)
         with open(path, 'w') as launcher:
@@ -67,6 +71,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + package_name + '/scripts', sorted(glob('scripts/*.sh'))),
+        ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
         ('lib/' + package_name, _write_launchers()),
     ],
     install_requires=['setuptools'],
@@ -78,7 +83,8 @@ setup(
     license='BSD-3-Clause',
     tests_require=['pytest'],
     entry_points={
-        'console_scripts': [f'{name} = {target}' for name, target in NODES.items()]
+        'console_scripts': [f'{name} = {target}'
+                            for name, target in {**NODES, **PROGRAMS}.items()]
         + ['bin-picking = bin_picking.cli:main'],
     },
 )

@@ -91,7 +91,8 @@ class BasketDetectorNode(Node):
 
     def __init__(self, **node_options) -> None:
         super().__init__(NODE_NAME, **node_options)
-        self.settings: BasketDetectorSettings = declare_settings(self, BasketDetectorSettings)
+        self.settings: BasketDetectorSettings = declare_settings(
+            self, BasketDetectorSettings, NODE_NAME)
         # transient local: a viewer started later sees the last detection
         self.object_publisher = self.create_publisher(PointCloud2, '~/objects', LATCHED_QOS)
         self.marker_publisher = self.create_publisher(MarkerArray, '~/basket_markers',

@@ -1,7 +1,8 @@
 """Declare a settings dataclass as ROS 2 parameters and read it back validated.
 
 Every field becomes one parameter with its description and range; the default comes from the
-node's ``config/<node>.yaml``; values given with ``--params-file`` or ``-p`` override it. The
+executable's ``config/<node>.yaml`` (found by its default node name, whatever the node is
+renamed to at run time); values given with ``--params-file`` or ``-p`` override it. The
 node validates them once at start-up into a frozen settings object.
 
 At run time (``ros2 param set``), a field declared ``setting(..., dynamic=True)`` may change:
@@ -64,18 +65,21 @@ def _descriptor(name: str, spec: dict) -> ParameterDescriptor:
     return descriptor
 
 
-def declare_settings(node: Node, settings_type: Type[T],
-                     config_file: Optional[str] = None,
+def declare_settings(node: Node, settings_type: Type[T], config_name: str,
                      on_change: Optional[Callable[[T], None]] = None) -> T:
     """Declare every field of ``settings_type`` on ``node`` and return the validated settings.
 
-    Defaults: ``config/<config_file or node name>.yaml``. Raises SettingsError (a ValueError)
-    with a message naming the parameter when a value is missing, mistyped or out of range.
+    Defaults: the ``<config_name>: ros__parameters:`` section of ``config/<config_name>.yaml``.
+    ``config_name`` is the executable's default node name, never the run-time name, so a node
+    renamed with ``-r __node:=other`` or started in a namespace keeps its defaults (its own
+    ``--params-file`` and ``-p`` values still override them). Raises SettingsError (a
+    ValueError) with a message naming the parameter when a value is missing, mistyped or out
+    of range.
     Names given at start-up (``-p``, a params file) that are not fields are warned about.
     ``on_change(new_settings)`` is called for every accepted run-time change of dynamic
     fields; without it every run-time change is refused.
     """
-    defaults = default_values(node.get_name(), config_file)
+    defaults = default_values(config_name)
     specs = field_specs(settings_type)
     values = {}
     for name, spec in specs.items():

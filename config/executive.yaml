@@ -48,3 +48,4 @@ executive:
     failure_retry_angle: 0.5         # rad: same roll/approach + planner = near-identical retry
     failure_recent_attempts: 3       # failures of the last 3 attempts order the next (0 = off)
     log_directory: ''
+    record_file: ''                # FILE.mcap: record each run (see executive/recorder.py)

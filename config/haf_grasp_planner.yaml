@@ -4,7 +4,7 @@
 haf_grasp_planner:
   ros__parameters:
     # hand: the HAF window (14 x 14 cells) spans 1.4 hand openings
-    hand_profile: sensorhand        # sensorhand (HAF paper) or pg70
+    hand_profile: pg70              # pg70 or sensorhand (HAF paper); one hand per cell: the driver's
     hand_opening: 0.0               # m, 0 = the hand's stroke
     model_path: ''                  # '' = haf_grasping/data/haf_model.npz (shipped)
     grid_resolution: 0.01           # m per cell for a hand of reference_opening (1 cm: original)

@@ -45,12 +45,14 @@ from bin_picking.executive.loop import Perception, PerceptionFailure, PlannerUna
 from bin_picking.executive.loop import PlanResult, RunRequest, StageError
 from bin_picking.executive.records import AttemptLog, default_log_directory
 from bin_picking.executive.records import format_summary_text, write_summary
+from bin_picking.executive.recorder import ExecutiveRecording
 from bin_picking.executive.settings import ExecutiveSettings, NODE_NAME
 from bin_picking.grasp import GraspCandidate
+from bin_picking.hand_check import driver_node_of_service, HandCheck
 from bin_picking.hand_geometry import hand_profile
 from bin_picking.node_support import BUSY_PREFIX, counted_work, spin_node
 from bin_picking.outcomes import GraspOutcome, GraspPhase
-from bin_picking.ros_conversions import basket_to_msg, cloud_to_xyz, make_header
+from bin_picking.ros_conversions import basket_to_msg, cloud_to_xyz, grasp_to_msg, make_header
 from bin_picking.ros_conversions import matrix_to_pose, matrix_to_pose_stamped
 from bin_picking.ros_conversions import msg_to_basket, msg_to_grasp, pose_to_matrix
 from bin_picking.ros_parameters import declare_settings
@@ -145,8 +147,10 @@ class ExecutiveNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        self.settings: ExecutiveSettings = declare_settings(self, ExecutiveSettings,
+        self.settings: ExecutiveSettings = declare_settings(self, ExecutiveSettings, NODE_NAME,
                                                             on_change=self._take_settings)
+        self.hand_check = HandCheck(self, self.settings.hand_profile,
+                                    driver_node_of_service(self.settings.capture_service))
         self.hand = hand_profile(self.settings.hand_profile)
         group = ReentrantCallbackGroup()
         s = self.settings
@@ -163,6 +167,9 @@ class ExecutiveNode(Node):
                          'locomo': caller(PlanGrasps, s.locomo_service)}
         self.scene_state = caller(SceneState, s.scene_state_service) \
             if s.scene_state_service else None
+        self.recording = ExecutiveRecording(
+            self, s.record_file, {'haf': s.haf_service, 'locomo': s.locomo_service},
+            s.detect_basket_service, group)
         self._busy = threading.Lock()
         self._action = ActionServer(self, EmptyBasket, '~/empty_basket',
                                     execute_callback=self._run_goal,
@@ -242,7 +249,9 @@ class ExecutiveNode(Node):
             return result
         directory = default_log_directory(self.settings.log_directory)
         log = AttemptLog.new_run(directory)
-        self.get_logger().info(f'run started: planner {request.planner}, log {log.path}')
+        recording = self.recording.start_run()
+        self.get_logger().info(f'run started: planner {request.planner}, log {log.path}'
+                               + (f', recording {recording}' if recording else ''))
 
         events = [0]
 
@@ -260,6 +269,7 @@ class ExecutiveNode(Node):
                 objects_seen_left=int(max(0, values['objects_seen_left'])),
                 elapsed=float(values['elapsed']))
             goal_handle.publish_feedback(message)
+            self.recording.attempt(message)
             if event:
                 self.get_logger().info(
                     f'event {message.event_number} {event} [{message.planner or "-"}]: '
@@ -279,6 +289,9 @@ class ExecutiveNode(Node):
             truth=self._truth if self.scene_state else None)
         try:
             run = loop.run(request)
+        except BaseException:
+            self.recording.end_run()
+            raise
         finally:
             log.close()
         summary = run.summary
@@ -296,6 +309,10 @@ class ExecutiveNode(Node):
         result.first_try_successes = int(summary.first_try_successes)
         result.log_file = run.log_file
         result.total_time = float(summary.total_time)
+        if recording:
+            counts = self.recording.end_run(result)
+            self.get_logger().info(f'recorded {sum(counts.values())} messages on '
+                                   f'{len(counts)} topics into {recording}')
         if self._stopping.is_set() and not goal_handle.is_cancel_requested:
             if run.stop_reason in ('canceled', 'error'):
                 result.stop_reason = 'error'
@@ -324,6 +341,7 @@ class ExecutiveNode(Node):
         if not detection.success:
             raise PerceptionFailure(f'basket detection failed: {detection.message}')
         detected = time.perf_counter()
+        self.recording.perception(capture, detection)
         try:
             basket = msg_to_basket(detection.basket) if detection.basket_found else None
             points = cloud_to_xyz(detection.object_cloud)
@@ -359,6 +377,7 @@ class ExecutiveNode(Node):
         request.max_grasps = int(s.max_grasps)
         response = self.planners[planner].call(request, s.planner_timeout, s.service_wait,
                                                PlannerUnavailable)
+        self.recording.plan(response)
         if not response.success and response.message.startswith(BUSY_PREFIX):
             raise PlannerUnavailable(f'{self.planners[planner].name} refused the request: '
                                      f'{response.message}')
@@ -398,9 +417,11 @@ class ExecutiveNode(Node):
         opening = grasp.opening_width if grasp.opening_width > 0 else self.hand.max_opening
         opening = min(float(opening), self.hand.max_opening)
         started = time.perf_counter()
-        response = self.execute_grasp.call(
-            self._grasp_request(grasp.pose, opening, grasp.pre_grasp_distance, False),
-            s.execute_timeout, s.service_wait, DriverFailure)
+        request = self._grasp_request(grasp.pose, opening, grasp.pre_grasp_distance, False)
+        self.recording.executed(grasp_to_msg(grasp, make_header(WORLD_FRAME)),
+                                request.grasp_pose)
+        response = self.execute_grasp.call(request, s.execute_timeout, s.service_wait,
+                                           DriverFailure)
         duration = float(response.execution_time) or time.perf_counter() - started
         try:
             outcome = GraspOutcome(response.outcome or GraspOutcome.INVALID_REQUEST)

@@ -117,6 +117,10 @@ class ExecutiveSettings:
     # --- records ---------------------------------------------------------------------------
     log_directory: str = setting('folder for the JSON Lines attempt logs and summaries; empty '
                                  '= $ROS_LOG_DIR/bin_picking_runs (or ~/.ros/log/...)')
+    record_file: str = setting('record every run as ROS 2 messages into this MCAP file '
+                               '(clouds, basket, planned and executed grasps, markers, '
+                               'attempts; a later run of the node writes <stem>_2.mcap, ...); '
+                               'empty = no recording')
 
 
 def load_executive_settings(**overrides: Any) -> ExecutiveSettings:

@@ -28,6 +28,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from bin_picking.grasp import PlanningError
 from bin_picking.haf_grasping.planner import (NEIGHBOUR_WEIGHT_SUM, HafPlanner, HafSettings,
                                               NODE_NAME, PlanRequest, PlanResult)
+from bin_picking.hand_check import HandCheck
 from bin_picking.node_support import LATCHED_QOS, SERVICE_QOS, RequestQueue
 from bin_picking.node_support import guarded_service, queued_service, spin_node
 from bin_picking.ros_conversions import (cloud_to_xyz, grasp_to_msg, msg_to_basket,
@@ -51,7 +52,9 @@ class HafGraspPlannerNode(Node):
 
     def __init__(self, **node_options) -> None:
         super().__init__(NODE_NAME, **node_options)
-        self.settings = declare_settings(self, HafSettings, on_change=self._take_settings)
+        self.settings = declare_settings(self, HafSettings, NODE_NAME,
+                                         on_change=self._take_settings)
+        self.hand_check = HandCheck(self, self.settings.hand_profile)
         self.planner = HafPlanner(self.settings)
         self.requests = RequestQueue(self.settings.request_queue_length)
         self.marker_publisher = self.create_publisher(MarkerArray, '~/markers', LATCHED_QOS)

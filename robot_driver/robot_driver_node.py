@@ -65,7 +65,7 @@ class RobotDriverNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        self.settings: CellSettings = declare_settings(self, CellSettings)
+        self.settings: CellSettings = declare_settings(self, CellSettings, NODE_NAME)
         self.cell = SimCell(self.settings)
         names = self.cell.reset(seed=0)
         self.points_publisher = self.create_publisher(PointCloud2, '~/points', LATCHED_QOS)

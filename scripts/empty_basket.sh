@@ -5,14 +5,21 @@
 # send the EmptyBasket goal, print the summary (HAF paper Tables II and III), and stop every
 # process group on exit, on error and on Ctrl-C.
 #
-# Usage: empty_basket.sh [--planner haf|locomo|both] [--objects N] [--object-set SET]
-#                        [--seed N] [--gui] [--no-fallback] [--max-attempts N]
-#                        [--time-limit S] [--wait S] [--run-dir DIR] [--help]
+# Usage: empty_basket.sh [--planner haf|locomo|both] [--hand pg70|sensorhand]
+#                        [--camera kinect|ensenso] [--objects N] [--object-set SET]
+#                        [--seed N] [--record FILE.mcap] [--gui] [--no-fallback]
+#                        [--max-attempts N] [--time-limit S] [--wait S] [--run-dir DIR]
+# --hand is the one hand of the whole cell (driver, both planners, executive); --record
+# writes every cloud, basket, grasp, marker and attempt of the run into one MCAP file.
+# The launch file launch/empty_basket.launch.py starts the same nodes with the same files.
 # Exit code: that of the goal client (0 emptied, 1 not emptied, 2 aborted, 3 graph not up).
 # Environment: ROS_DOMAIN_ID (a free one is picked when unset), BIN_PICKING_VENV.
 set -euo pipefail
 
 planner=locomo
+hand=pg70
+camera=kinect
+record=''
 objects=-1
 object_set=''
 seed=0
@@ -23,7 +30,7 @@ time_limit=0
 wait_s=180
 run_dir=''
 
-usage() { sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'; }
 while [ $# -gt 0 ]; do
   case "$1" in
     --gui|--no-fallback|-h|--help) ;;
@@ -31,6 +38,9 @@ while [ $# -gt 0 ]; do
   esac
   case "$1" in
     --planner) planner="$2"; shift 2 ;;
+    --hand) hand="$2"; shift 2 ;;
+    --camera) camera="$2"; shift 2 ;;
+    --record) record="$2"; shift 2 ;;
     --objects) objects="$2"; shift 2 ;;
     --object-set) object_set="$2"; shift 2 ;;
     --seed) seed="$2"; shift 2 ;;
@@ -47,6 +57,16 @@ done
 case "$planner" in haf|locomo|both) ;; *)
   echo "empty_basket.sh: --planner must be haf, locomo or both, got '$planner'" >&2; exit 2 ;;
 esac
+case "$hand" in pg70|sensorhand) ;; *)
+  echo "empty_basket.sh: --hand must be pg70 or sensorhand, got '$hand'" >&2; exit 2 ;;
+esac
+case "$camera" in kinect|ensenso) ;; *)
+  echo "empty_basket.sh: --camera must be kinect or ensenso, got '$camera'" >&2; exit 2 ;;
+esac
+if [ -n "$record" ]; then
+  mkdir -p "$(dirname "$record")"
+  record="$(cd "$(dirname "$record")" && pwd)/$(basename "$record")"
+fi
 
 say() { echo "[empty_basket] $*" >&2; }
 
@@ -68,11 +88,9 @@ lib="$prefix/lib/bin_picking"
 config="$prefix/share/bin_picking/config"
 [ -x "$lib/executive" ] || { say "no bin_picking executables in $lib"; exit 3; }
 
-export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST   # kept only with a profile of your own
 unset ROS_LOCALHOST_ONLY
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
-# UDP only: no Fast DDS shared-memory segments to leave behind in /dev/shm
-export FASTDDS_BUILTIN_TRANSPORTS=UDPv4
 # the source folders must not shadow the installed package
 export PYTHONSAFEPATH=1
 
@@ -99,12 +117,17 @@ run_dir="${run_dir:-${HOME}/.ros/bin_picking_runs/${stamp}_$$}"
 mkdir -p "$run_dir"
 run_dir="$(cd "$run_dir" && pwd)"
 export ROS_LOG_DIR="$run_dir/ros_log"
-# a short DDS lease: a node that crashes leaves the graph after 3 s, not 20 s
+# Fast DDS profile of every process: UDP on 127.0.0.1 only (no shared memory, nothing in
+# /dev/shm) and a short lease (a node that crashes leaves the graph after 3 s, not 20 s).
+# rmw_fastrtps adds shared memory under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, so the
+# profile does the localhost-only part itself (see bin_picking/executive/dds_profile.py).
 if [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ]; then
   "$python" -m bin_picking.executive.dds_profile "$run_dir/fastdds_profile.xml" >/dev/null
   export FASTRTPS_DEFAULT_PROFILES_FILE="$run_dir/fastdds_profile.xml"
+  export FASTDDS_DEFAULT_PROFILES_FILE="$FASTRTPS_DEFAULT_PROFILES_FILE"
+  export ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET
 fi
-say "run folder $run_dir, ROS_DOMAIN_ID $ROS_DOMAIN_ID, planner $planner"
+say "run folder $run_dir, ROS_DOMAIN_ID $ROS_DOMAIN_ID, planner $planner, hand $hand"
 
 # --- process groups and their cleanup --------------------------------------------------------
 declare -A group_of=()
@@ -152,11 +175,14 @@ start_node() {  # start_node <executable> [ros args...]: own session, own log, p
   say "started $name (process group ${group_of[$name]}, log $run_dir/$name.log)"
 }
 
-start_node robot_driver -p "gui:=$gui"
+# the same nodes, files and overrides as launch/empty_basket.launch.py
+start_node robot_driver -p "gui:=$gui" -p "hand_profile:=$hand" -p "camera_profile:=$camera"
 start_node basket_detector
-start_node haf_grasp_planner
-start_node locomo_grasp_planner
-start_node executive -p "log_directory:=$run_dir"
+start_node haf_grasp_planner -p "hand_profile:=$hand"
+start_node locomo_grasp_planner -p "hand_profile:=$hand"
+executive_args=(-p "log_directory:=$run_dir" -p "hand_profile:=$hand")
+[ -z "$record" ] || executive_args+=(-p "record_file:=$record")
+start_node executive "${executive_args[@]}"
 
 optional=''
 case "$planner" in

@@ -1,8 +1,8 @@
 """Test isolation for bin_picking.
 
-Every pytest run gets its own ROS_DOMAIN_ID, localhost-only discovery, UDP-only Fast DDS
-transport (no /dev/shm segments left behind) and a temporary ROS_LOG_DIR, set before any
-rclpy.init. Fixtures give in-process ROS tests their own Context and executor, and start
+Every pytest run gets its own ROS_DOMAIN_ID, localhost-only UDP-only Fast DDS transport
+(the start script's profile: no /dev/shm segments) and a temporary ROS_LOG_DIR, set before
+any rclpy.init. Fixtures give in-process ROS tests their own Context and executor, and start
 node executables as separate processes that are always killed (whole process group).
 """
 from __future__ import annotations
@@ -28,12 +28,15 @@ SHARED_PCD_DIR = next((folder for folder in (REPO.parent / 'shared' / 'data' / '
 _LOG_DIR = tempfile.mkdtemp(prefix='bin_picking_ros_log_')
 os.environ['ROS_DOMAIN_ID'] = os.environ.get('BIN_PICKING_TEST_DOMAIN_ID',
                                              str(1 + os.getpid() % 100))
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_LOCALHOST_ONLY', None)
-os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
 os.environ['ROS_LOG_DIR'] = _LOG_DIR
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+# the start script's Fast DDS profile: UDP on 127.0.0.1 only (no /dev/shm segments; under
+# ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps would add shared memory), 3 s lease
+from bin_picking.executive.dds_profile import profile_environment, write_profile  # noqa: E402
+DDS_PROFILE = write_profile(Path(_LOG_DIR) / 'fastdds_profile.xml')
+os.environ.update(profile_environment(DDS_PROFILE))
 
 
 _SHM = Path('/dev/shm')

@@ -24,7 +24,9 @@ def model() -> HafModel:
 @pytest.fixture(scope='module')
 def planner(model) -> HafPlanner:
     # no time budget cut on a loaded test machine: the searched grids are asserted below
-    return HafPlanner(load_haf_settings(time_budget=600.0), model=model)
+    # the HAF paper's hand (the cell's default hand is the PG70)
+    return HafPlanner(load_haf_settings(time_budget=600.0, hand_profile='sensorhand'),
+                      model=model)
 
 
 def box_scene(size, centre_xy=(0.0, 0.0), yaw=0.0, floor_half=0.2, spacing=0.003,

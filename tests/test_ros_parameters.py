@@ -35,7 +35,7 @@ def _node(context, arguments=None):
 def test_defaults_come_from_the_yaml_file(ros_context, config_dir):
     from bin_picking.ros_parameters import declare_settings
     node = _node(ros_context)
-    settings = declare_settings(node, _PlannerSettings)
+    settings = declare_settings(node, _PlannerSettings, 'test_planner')
     assert settings == _PlannerSettings(0.01, 12, (0.0, 0.35), 'sensorhand')
     descriptor = node.describe_parameter('resolution')
     assert descriptor.description == 'height grid cell size [m]'
@@ -53,10 +53,10 @@ def test_empty_list_default_and_override(ros_context, config_dir, tmp_path):
         'test_planner:\n  ros__parameters:\n    resolution: 0.01\n    rolls: 12\n'
         '    tilts: []\n    hand: pg70\n')
     node = _node(ros_context)
-    assert declare_settings(node, _PlannerSettings).tilts == ()
+    assert declare_settings(node, _PlannerSettings, 'test_planner').tilts == ()
     node.destroy_node()
     node = _node(ros_context, ['--ros-args', '-p', 'tilts:=[0.2, 0.4]'])
-    assert declare_settings(node, _PlannerSettings).tilts == (0.2, 0.4)
+    assert declare_settings(node, _PlannerSettings, 'test_planner').tilts == (0.2, 0.4)
     node.destroy_node()
 
 
@@ -65,7 +65,7 @@ def test_params_file_overrides_defaults(ros_context, config_dir, tmp_path):
     params = tmp_path / 'override.yaml'
     params.write_text('test_planner:\n  ros__parameters:\n    rolls: 6\n    hand: pg70\n')
     node = _node(ros_context, ['--ros-args', '--params-file', str(params)])
-    settings = declare_settings(node, _PlannerSettings)
+    settings = declare_settings(node, _PlannerSettings, 'test_planner')
     assert (settings.rolls, settings.hand, settings.resolution) == (6, 'pg70', 0.01)
     node.destroy_node()
 
@@ -78,7 +78,7 @@ def test_invalid_values_are_refused_with_the_parameter_named(ros_context, config
     from bin_picking.ros_parameters import declare_settings
     node = _node(ros_context, ['--ros-args', '-p', override])
     with pytest.raises(SettingsError, match=message):
-        declare_settings(node, _PlannerSettings)
+        declare_settings(node, _PlannerSettings, 'test_planner')
     node.destroy_node()
 
 
@@ -94,7 +94,7 @@ def test_run_time_changes_are_validated_into_new_settings(ros_context, config_di
             raise ValueError('13 rolls do not suit this planner')
         taken.append(settings)
 
-    first = declare_settings(node, _PlannerSettings, on_change=take)
+    first = declare_settings(node, _PlannerSettings, 'test_planner', on_change=take)
     result = node.set_parameters([Parameter('rolls', value=6)])[0]
     assert result.successful, result.reason
     assert taken[-1] == _PlannerSettings(0.01, 6, (0.0, 0.35), 'sensorhand')
@@ -121,7 +121,7 @@ def test_without_on_change_every_run_time_change_is_refused(ros_context, config_
 
     from bin_picking.ros_parameters import declare_settings
     node = _node(ros_context)
-    declare_settings(node, _PlannerSettings)
+    declare_settings(node, _PlannerSettings, 'test_planner')
     result = node.set_parameters([Parameter('rolls', value=6)])[0]
     assert not result.successful and 'only at start-up' in result.reason
     node.destroy_node()
@@ -131,6 +131,6 @@ def test_unknown_start_up_names_are_warned_about(ros_context, config_dir):
     from bin_picking.ros_parameters import warn_unknown_overrides
     from bin_picking.ros_parameters import declare_settings
     node = _node(ros_context, ['--ros-args', '-p', 'rols:=3', '-p', 'rolls:=4'])
-    assert declare_settings(node, _PlannerSettings).rolls == 4
+    assert declare_settings(node, _PlannerSettings, 'test_planner').rolls == 4
     assert warn_unknown_overrides(node, ['resolution', 'rolls', 'tilts', 'hand']) == ['rols']
     node.destroy_node()

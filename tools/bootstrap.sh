@@ -90,7 +90,7 @@ from bin_picking_interfaces.action import EmptyBasket" \
 fi
 
 # 4. bin_picking -------------------------------------------------------------------------------
-pkg_hash="$(hash_of setup.py setup.cfg package.xml resource config scripts bin_picking \
+pkg_hash="$(hash_of setup.py setup.cfg package.xml resource config scripts launch bin_picking \
   haf_grasping locomo_grasping basket_detector executive robot_driver)"
 if ! stamp_ok package "$pkg_hash"; then
   say "installing bin_picking into the venv"
