@@ -2,7 +2,13 @@
 
 The folders at the repository root are installed as sub-packages of ``bin_picking``
 (``bin_picking.haf_grasping``, ``bin_picking.robot_driver``, ...), so nothing with a generic
-name lands at the top of site-packages.
+name lands at the top of site-packages. They are reached through the relative symbolic links
+``bin_picking/<sub> -> ../<sub>``, so the layout is the plain one (no ``package_dir``):
+``colcon build --symlink-install`` (``setup.py develop`` in colcon's build folder, which
+links ``bin_picking/`` only) then imports every sub-package from the source tree, and
+``pip install .`` copies the files behind the links. A ``package_dir`` mapping here made
+colcon refuse the symlink install ("package_dir contains a mapping from 'bin_picking' to
+'bin_picking' which is also a key"), and colcon does not link remapped folders.
 """
 import os
 from glob import glob
@@ -57,14 +63,11 @@ def _write_launchers() -> list:
 packages = [package_name] + [f'{package_name}.{sub}' for sub in SUBPACKAGES]
 # sub-packages that live inside bin_picking/ itself
 packages += [f'{package_name}.benchmarks']
-package_dir = {package_name: package_name}
-package_dir.update({f'{package_name}.{sub}': sub for sub in SUBPACKAGES})
 
 setup(
     name=package_name,
     version='0.1.0',
     packages=packages,
-    package_dir=package_dir,
     package_data={f'{package_name}.haf_grasping': ['data/*.npz', 'data/*.json']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),

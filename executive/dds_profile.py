@@ -11,6 +11,11 @@ itself (an interface allow-list of 127.0.0.1, unicast discovery locators on 127.
 alone. A tool started with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (e.g. ``ros2 node
 list``) still finds these nodes: it sends its discovery to 127.0.0.1.
 
+Socket buffers of 4 MB (the kernel caps them at net.core.rmem_max / wmem_max): with the
+default 208 kB a 4.2 MB cloud sent as 64 kB fragments overflows the receiving socket when
+the machine is loaded, and the lost fragments are repaired only at the reliable writer's
+heartbeats.
+
 Lease: with Fast DDS's default (20 s) a node killed with SIGKILL still looks alive to the
 others for about 20 s: the executive's call to a dead driver would hang that long. Measured
 here with a 3 s lease: a killed node's services vanish after 3.0 s instead of 20.0 s.
@@ -28,6 +33,7 @@ from pathlib import Path
 DEFAULT_LEASE = 3.0       # s: a participant silent this long is gone
 ANNOUNCE_FRACTION = 1.0 / 3.0
 MAX_PARTICIPANTS = 32     # participants per host reached by the unicast discovery
+SOCKET_BUFFER = 4194304   # bytes: a whole 300k-point cloud (4.2 MB) fits in the socket
 LOCALHOST = '127.0.0.1'
 
 
@@ -50,6 +56,8 @@ def profile_xml(lease: float = DEFAULT_LEASE) -> str:
       <type>UDPv4</type>
       <interfaceWhiteList><address>{LOCALHOST}</address></interfaceWhiteList>
       <maxInitialPeersRange>{MAX_PARTICIPANTS}</maxInitialPeersRange>
+      <sendBufferSize>{SOCKET_BUFFER}</sendBufferSize>
+      <receiveBufferSize>{SOCKET_BUFFER}</receiveBufferSize>
     </transport_descriptor>
   </transport_descriptors>
   <participant profile_name="bin_picking_udp_localhost" is_default_profile="true">
