@@ -13,8 +13,9 @@ camera, object_set, objects, seed, send_goal, record (an .mcap file), gui, fallb
 run_dir. The hand is one choice for the whole graph: driver, both planners and the
 executive get the same ``hand_profile``.
 
-Every node gets the project's Fast DDS profile (UDP only, no shared memory in /dev/shm, a
-3 s participant lease) unless FASTRTPS_DEFAULT_PROFILES_FILE is already set.
+Every node gets the start script's Fast DDS profile (UDP on 127.0.0.1 only, no shared memory
+in /dev/shm, a 3 s participant lease; ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET so that
+rmw_fastrtps keeps the profile's transports) unless FASTRTPS_DEFAULT_PROFILES_FILE is set.
 """
 import os
 import tempfile
@@ -67,10 +68,11 @@ def _graph(context):
     run_dir = _value(context, 'run_dir')
     actions = []
     if not os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
-        from bin_picking.executive.dds_profile import write_profile
+        from bin_picking.executive.dds_profile import profile_environment, write_profile
         profile = write_profile(os.path.join(tempfile.mkdtemp(prefix='bin_picking_dds_'),
                                              'fastdds_profile.xml'))
-        actions.append(SetEnvironmentVariable('FASTRTPS_DEFAULT_PROFILES_FILE', str(profile)))
+        actions += [SetEnvironmentVariable(name, value)
+                    for name, value in profile_environment(profile).items()]
 
     def params(node: str, **overrides) -> list:
         return [os.path.join(config, f'{node}.yaml'), overrides] if overrides else \
