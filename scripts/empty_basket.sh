@@ -71,6 +71,7 @@ fi
 say() { echo "[empty_basket] $*" >&2; }
 
 # --- environment: the source tree (bootstrap when needed) or an installed prefix -----------
+own_dds_profile="${FASTRTPS_DEFAULT_PROFILES_FILE:-}"   # a profile of the caller's
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 if [ -f "$here/../tools/bootstrap.sh" ]; then
   repo="$(cd "$here/.." && pwd)"
@@ -88,7 +89,8 @@ lib="$prefix/lib/bin_picking"
 config="$prefix/share/bin_picking/config"
 [ -x "$lib/executive" ] || { say "no bin_picking executables in $lib"; exit 3; }
 
-export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST   # kept only with a profile of your own
+# with a caller's profile, the caller's discovery range (LOCALHOST when unset)
+export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 unset ROS_LOCALHOST_ONLY
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 # the source folders must not shadow the installed package
@@ -121,7 +123,7 @@ export ROS_LOG_DIR="$run_dir/ros_log"
 # /dev/shm) and a short lease (a node that crashes leaves the graph after 3 s, not 20 s).
 # rmw_fastrtps adds shared memory under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, so the
 # profile does the localhost-only part itself (see bin_picking/executive/dds_profile.py).
-if [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ]; then
+if [ -z "$own_dds_profile" ]; then
   "$python" -m bin_picking.executive.dds_profile "$run_dir/fastdds_profile.xml" >/dev/null
   export FASTRTPS_DEFAULT_PROFILES_FILE="$run_dir/fastdds_profile.xml"
   export FASTDDS_DEFAULT_PROFILES_FILE="$FASTRTPS_DEFAULT_PROFILES_FILE"

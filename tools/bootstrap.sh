@@ -100,6 +100,9 @@ if ! stamp_ok package "$pkg_hash"; then
   rm -rf "$repo/build" "$repo/bin_picking.egg-info"
   # launchers run with the venv's interpreter even when the venv is not activated
   sed -i "1s|^#!.*python.*$|#!$py|" "$venv"/lib/bin_picking/*
+  # the Fast DDS profile tools/env.sh points interactive shells at (UDP only, short lease)
+  "$py" -m bin_picking.executive.dds_profile "$venv/share/bin_picking/fastdds_profile.xml" \
+    >/dev/null
   [ -x "$venv/lib/bin_picking/robot_driver" ] \
     || { echo "[bootstrap] bin_picking executables are missing from lib/bin_picking" >&2; exit 1; }
   stamp_set package "$pkg_hash"

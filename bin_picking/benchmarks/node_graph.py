@@ -112,9 +112,12 @@ class NodeGraph:
         if domain_id is not None:
             os.environ['ROS_DOMAIN_ID'] = str(domain_id)
         self.domain_id = int(os.environ['ROS_DOMAIN_ID'])
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         os.environ.pop('ROS_LOCALHOST_ONLY', None)
-        os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
+        if not os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
+            # the start script's profile: UDP on 127.0.0.1 only, nothing in /dev/shm
+            from bin_picking.executive.dds_profile import profile_environment, write_profile
+            os.environ.update(profile_environment(
+                write_profile(self.run_dir / 'fastdds_profile.xml')))
         os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
         os.environ.setdefault('ROS_LOG_DIR', str(self.run_dir / 'ros_log'))
         self.nodes: Dict[str, NodeProcessInfo] = {}
