@@ -40,7 +40,10 @@ class HandCheck:
                  on_result: Optional[Callable[[str], None]] = None) -> None:
         self.node = node
         self.own_hand = own_hand
-        self.driver_node = driver_node.rstrip('/')
+        driver_node = driver_node.rstrip('/')
+        if not driver_node.startswith('/'):   # relative: in this node's namespace
+            driver_node = node.get_namespace().rstrip('/') + '/' + driver_node
+        self.driver_node = driver_node
         self.on_result = on_result
         self.driver_hand: Optional[str] = None
         self.agrees: Optional[bool] = None
