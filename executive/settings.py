@@ -120,7 +120,9 @@ class ExecutiveSettings:
     record_file: str = setting('record every run as ROS 2 messages into this MCAP file '
                                '(clouds, basket, planned and executed grasps, markers, '
                                'attempts; a later run of the node writes <stem>_2.mcap, ...); '
-                               'empty = no recording')
+                               'empty = no recording',
+                               fixed_reason='the recorder subscribes to the marker topics at '
+                                            'start-up')
 
 
 def load_executive_settings(**overrides: Any) -> ExecutiveSettings:
