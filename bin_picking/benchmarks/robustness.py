@@ -776,9 +776,18 @@ def run(args: argparse.Namespace) -> int:
             if missing:
                 print(f'bench robustness: nodes not up: {missing}', file=sys.stderr)
                 return 3
+            client.wait_for_services([(name, _service_type(kind)) for target, (name, kind)
+                                      in SERVICES.items() if NODE_OF_TARGET[target] in nodes],
+                                     60.0)
             context = CorpusContext(client, workspace, graph.output)
-            for case in cases:
-                result = run_case(context, case)
+            # the cheap cases first; each long one from a client of its own (a 36 MB request
+            # that times out must not hold up the requests of the cases after it)
+            for case in sorted(cases, key=lambda c: c.long):
+                if case.long:
+                    with GraphClient('bin_picking_corpus_long_client') as own:
+                        result = run_case(CorpusContext(own, workspace, graph.output), case)
+                else:
+                    result = run_case(context, case)
                 results.append(result)
                 verdict = 'pass' if result.passed else 'FAIL'
                 print(f'{verdict} {result.reply_s:7.2f} s  {case.name}: '
