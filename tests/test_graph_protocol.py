@@ -20,7 +20,9 @@ def test_one_scene_through_the_graph(tmp_path):
                '--max-attempts', '4', '--seed', '3', '--out', str(out)]
     done = subprocess.run(command, capture_output=True, text=True, timeout=400,
                           env=dict(os.environ, PYTHONSAFEPATH='1'))
-    assert done.returncode in (0, 1), done.stdout[-3000:] + done.stderr[-3000:]
+    output = done.stdout[-3000:] + done.stderr[-3000:]
+    assert done.returncode in (0, 1), output
+    assert (out / 'empty-basket-graph_haf.json').is_file(), output
     summary = json.loads((out / 'empty-basket-graph_haf.json').read_text())
     assert summary['through'] == 'ros graph' and summary['runs'] == 1
     assert summary['objects_total'] == 2
