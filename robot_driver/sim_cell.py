@@ -226,13 +226,21 @@ class SimCell(CellWorld):
                              + ('' if self.basket is None else
                                 f'; the basket ({self.basket.inner_length:.3f} x '
                                 f'{self.basket.inner_width:.3f} m) is too small for them'))
-        fell_outside = [self.objects[b] for b in strays]
-        for body in strays:        # the scene holds what is where the reply says it is
-            self.pb.removeBody(body, physicsClientId=self.client)
-            for table in (self.objects, self.removed, self.body_names, self.object_recipes):
-                table.pop(body, None)
-        if strays:
+        fell_outside: List[str] = []
+        for _ in range(3):   # the scene holds what is where the reply says it is
+            fell_outside += [self.objects[b] for b in strays]
+            for body in strays:
+                self.pb.removeBody(body, physicsClientId=self.client)
+                for table in (self.objects, self.removed, self.body_names,
+                              self.object_recipes):
+                    table.pop(body, None)
+            if not strays:
+                break
+            # what leant on a removed object may slide: settle, look again
             self.last_settle_steps += self._settle(s.settle_max_steps)
+            strays = [b for b in sorted(self.objects) if not self.object_in_basket(b)]
+        if not self.objects:
+            raise ValueError(f'none of the {len(chosen)} objects stayed {where}')
         return ResetReport(requested=len(chosen),
                            placed=[self.objects[b] for b in sorted(self.objects)],
                            fell_outside=fell_outside, settle_steps=self.last_settle_steps)

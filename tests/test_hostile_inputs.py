@@ -23,8 +23,11 @@ pytestmark = pytest.mark.ros
 CONFIG = Path(sys.prefix) / 'share' / 'bin_picking' / 'config'
 NODES = ('robot_driver', 'basket_detector', 'haf_grasp_planner', 'locomo_grasp_planner',
          'executive')
-# items of issue 12 whose fix is not on main yet: their cases are skipped, not weakened
-PENDING = {'12.4', '12.5', '12.6', '12.7'}
+# items of issue 12 whose fix is not on main yet, and the nodes they wait for: their cases
+# are skipped, not weakened (the planner side of 12.4-12.7 is the lead's shared PlanGrasps
+# validation)
+PENDING = {'12.4': {'haf', 'locomo'}, '12.5': {'haf', 'locomo'}, '12.6': {'haf', 'locomo'},
+           '12.7': {'haf', 'locomo'}}
 CASES = {case.name: case for case in default_cases()}
 
 
@@ -60,9 +63,8 @@ def corpus(tmp_path_factory):
 def test_hostile_case(corpus, name):
     context, processes = corpus
     case = CASES[name]
-    waiting = {case.issue} & PENDING
-    if waiting:
-        pytest.skip(f'waits for the fix of issue {", ".join(waiting)}')
+    if case.target in PENDING.get(case.issue, ()):
+        pytest.skip(f'waits for the fix of issue {case.issue} ({case.target})')
     started = time.monotonic()
     result = run_case(context, case)
     alive = {n: p.process.poll() is None for n, p in processes.items()}
