@@ -34,7 +34,8 @@ robot_driver:
     removed_objects_position: [0.6, -0.75]   # m, x y where taken objects are put down
 
     # objects
-    object_set: default            # default, random_urdfs, primitives, cube or a folder
+    object_set: default            # default, random_urdfs, primitives, cube, household-train,
+                                   # household-eval (docs/objects.md) or a folder
     object_count: 7
     object_mass: 0.1               # kg, for OBJ files (URDFs keep their own)
     object_mesh_scale: 1.0         # scale of OBJ files

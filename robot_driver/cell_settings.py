@@ -59,7 +59,8 @@ class CellSettings:
     basket_floor_thickness: float = setting('basket floor thickness, m', 0.001, 0.1)
     removed_objects_position: Tuple[float, ...] = setting(
         'x, y on the table where taken objects are put down, m', -3.0, 3.0, size=2)
-    object_set: str = setting('object set: default, random_urdfs, primitives, cube or a folder')
+    object_set: str = setting('object set: default, random_urdfs, primitives, cube, '
+                              'household-train, household-eval (docs/objects.md) or a folder')
     object_count: int = setting('objects dropped into the basket', 1, 60)
     object_mass: float = setting('mass of objects loaded from OBJ files, kg', 0.001, 10.0)
     object_mesh_scale: float = setting('scale of objects loaded from OBJ files', 0.01, 100.0)
