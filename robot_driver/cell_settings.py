@@ -14,7 +14,7 @@ import numpy as np
 
 from bin_picking.basket_model import BasketModel
 from bin_picking.hand_geometry import HandGeometry, hand_profile
-from bin_picking.settings import load_settings, setting
+from bin_picking.settings import load_settings, setting, SettingsError
 from bin_picking.transforms import make_transform, rot_x, rot_y, rot_z
 
 NODE_NAME = 'robot_driver'
@@ -101,6 +101,23 @@ class CellSettings:
                                               1e-5, 0.1)
     reach_orientation_tolerance: float = setting('reached-pose orientation tolerance, rad',
                                                  1e-4, 1.0)
+
+    def check(self) -> None:
+        """Rules across fields: each camera looks at a point other than its position, and
+        the hand overrides make a valid hand (pads no longer than the fingers, ...)."""
+        cameras = [('camera', self.camera_position, self.camera_target)]
+        if self.second_camera:
+            cameras.append(('second_camera', self.second_camera_position,
+                            self.second_camera_target))
+        for name, position, target in cameras:
+            if float(np.linalg.norm(np.subtract(position, target))) < 1e-6:
+                raise SettingsError(f'{name}_position and {name}_target coincide '
+                                    f'({list(position)}): the camera has no direction')
+        try:
+            hand_of(self)
+        except ValueError as error:
+            raise SettingsError(f'the hand_* overrides do not make a valid '
+                                f'{self.hand_profile} hand: {error}') from error
 
 
 def load_cell_settings(**overrides) -> CellSettings:

@@ -99,3 +99,13 @@ def test_execute_grasp_srv_phase_constants_match_the_phase_enum():
     from bin_picking.outcomes import GraspPhase
     constants = _srv_constants(INTERFACES / 'srv' / 'ExecuteGrasp.srv', 'PHASE_')
     assert constants == {f'PHASE_{member.name}': member.value for member in GraspPhase}
+
+
+def test_cell_settings_check_rules_across_fields():
+    from bin_picking.robot_driver.cell_settings import load_cell_settings
+    with pytest.raises(SettingsError, match='camera_position and camera_target coincide'):
+        load_cell_settings(camera_position=[0.6, 0.0, 1.0], camera_target=[0.6, 0.0, 1.0])
+    with pytest.raises(SettingsError, match='valid pg70 hand'):
+        load_cell_settings(hand_pad_length=0.2, hand_finger_length=0.05)
+    load_cell_settings(second_camera=False, second_camera_position=[0.0, 0.0, 0.0],
+                       second_camera_target=[0.0, 0.0, 0.0])
