@@ -2,7 +2,13 @@
 
 The folders at the repository root are installed as sub-packages of ``bin_picking``
 (``bin_picking.haf_grasping``, ``bin_picking.robot_driver``, ...), so nothing with a generic
-name lands at the top of site-packages.
+name lands at the top of site-packages. They are reached through the relative symbolic links
+``bin_picking/<sub> -> ../<sub>``, so the layout is the plain one (no ``package_dir``):
+``colcon build --symlink-install`` (``setup.py develop`` in colcon's build folder, which
+links ``bin_picking/`` only) then imports every sub-package from the source tree, and
+``pip install .`` copies the files behind the links. A ``package_dir`` mapping here made
+colcon refuse the symlink install ("package_dir contains a mapping from 'bin_picking' to
+'bin_picking' which is also a key"), and colcon does not link remapped folders.
 """
 import os
 from glob import glob
@@ -19,6 +25,10 @@ NODES = {
     'locomo_grasp_planner': 'bin_picking.locomo_grasping.locomo_grasp_planner_node:main',
     'executive': 'bin_picking.executive.executive_node:main',
 }
+# other programs installed beside the nodes (lib/bin_picking), e.g. for the launch file
+PROGRAMS = {
+    'empty_basket_client': 'bin_picking.executive.send_goal:main',
+}
 SUBPACKAGES = ['haf_grasping', 'locomo_grasping', 'basket_detector', 'executive',
                'robot_driver']
 
@@ -33,7 +43,7 @@ def _write_launchers() -> list:
     out_dir = os.path.join(here, 'build', 'launchers')
     os.makedirs(out_dir, exist_ok=True)
     paths = []
-    for name, target in NODES.items():
+    for name, target in {**NODES, **PROGRAMS}.items():
         module, function = target.split(':')
         path = os.path.join(out_dir, name)
         with open(path, 'w') as launcher:
@@ -53,20 +63,18 @@ def _write_launchers() -> list:
 packages = [package_name] + [f'{package_name}.{sub}' for sub in SUBPACKAGES]
 # sub-packages that live inside bin_picking/ itself
 packages += [f'{package_name}.benchmarks']
-package_dir = {package_name: package_name}
-package_dir.update({f'{package_name}.{sub}': sub for sub in SUBPACKAGES})
 
 setup(
     name=package_name,
     version='0.1.0',
     packages=packages,
-    package_dir=package_dir,
     package_data={f'{package_name}.haf_grasping': ['data/*.npz', 'data/*.json']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + package_name + '/scripts', sorted(glob('scripts/*.sh'))),
+        ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
         ('lib/' + package_name, _write_launchers()),
     ],
     install_requires=['setuptools'],
@@ -78,7 +86,8 @@ setup(
     license='BSD-3-Clause',
     tests_require=['pytest'],
     entry_points={
-        'console_scripts': [f'{name} = {target}' for name, target in NODES.items()]
+        'console_scripts': [f'{name} = {target}'
+                            for name, target in {**NODES, **PROGRAMS}.items()]
         + ['bin-picking = bin_picking.cli:main'],
     },
 )

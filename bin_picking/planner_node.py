@@ -14,7 +14,9 @@ reason (``guarded_service``). One request is planned at a time; up to
 request whose time budget runs out is refused then (``node_support.RequestQueue``). The
 service runs in a reentrant group on a multi-threaded executor, so refusals and parameter
 changes are answered during a plan; settings marked dynamic change at run time
-(``ros2 param set``) and the core is rebuilt with them. Imports rclpy: node modules only.
+(``ros2 param set``) and the core is rebuilt with them. A hand that disagrees with the
+driver's is reported at start (``bin_picking.hand_check``). Imports rclpy: node modules
+only.
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ from rclpy.node import Node
 from visualization_msgs.msg import MarkerArray
 
 from bin_picking.grasp_markers import plan_markers
+from bin_picking.hand_check import HandCheck
 from bin_picking.node_support import LATCHED_QOS, RequestQueue, SERVICE_QOS
 from bin_picking.node_support import guarded_service, queued_service
 from bin_picking.planning import GraspPlanner, PlanResult
@@ -41,7 +44,10 @@ class GraspPlannerNode(Node):
 
     def __init__(self, node_name: str, settings_type: type, **node_options) -> None:
         super().__init__(node_name, **node_options)
-        self.settings = declare_settings(self, settings_type, on_change=self._take_settings)
+        # defaults from config/<node_name>.yaml whatever the node is renamed to at run time
+        self.settings = declare_settings(self, settings_type, node_name,
+                                         on_change=self._take_settings)
+        self.hand_check = HandCheck(self, self.settings.hand_profile)
         self.planner = self.make_core(self.settings, None)
         self.requests = RequestQueue(self.settings.request_queue_length)
         self.marker_publisher = self.create_publisher(MarkerArray, '~/markers', LATCHED_QOS)

@@ -4,7 +4,7 @@
 haf_grasp_planner:
   ros__parameters:
     # hand: the HAF window (14 x 14 cells) spans 1.4 hand openings
-    hand_profile: sensorhand        # sensorhand (HAF paper) or pg70
+    hand_profile: pg70              # pg70 or sensorhand (HAF paper); one hand per cell: the driver's
     world_frame: world              # clouds in another frame are refused
     hand_opening: 0.0               # m, 0 = the hand's stroke
     model_path: ''                  # '' = haf_grasping/data/haf_model.npz (shipped)

@@ -14,7 +14,7 @@ import numpy as np
 
 from bin_picking.basket_model import BasketModel
 from bin_picking.hand_geometry import HandGeometry, hand_profile
-from bin_picking.settings import load_settings, setting
+from bin_picking.settings import load_settings, setting, SettingsError
 from bin_picking.transforms import make_transform, rot_x, rot_y, rot_z
 
 NODE_NAME = 'robot_driver'
@@ -59,7 +59,8 @@ class CellSettings:
     basket_floor_thickness: float = setting('basket floor thickness, m', 0.001, 0.1)
     removed_objects_position: Tuple[float, ...] = setting(
         'x, y on the table where taken objects are put down, m', -3.0, 3.0, size=2)
-    object_set: str = setting('object set: default, random_urdfs, primitives, cube or a folder')
+    object_set: str = setting('object set: default, random_urdfs, primitives, cube, '
+                              'household-train, household-eval (docs/objects.md) or a folder')
     object_count: int = setting('objects dropped into the basket', 1, 60)
     object_mass: float = setting('mass of objects loaded from OBJ files, kg', 0.001, 10.0)
     object_mesh_scale: float = setting('scale of objects loaded from OBJ files', 0.01, 100.0)
@@ -100,6 +101,23 @@ class CellSettings:
                                               1e-5, 0.1)
     reach_orientation_tolerance: float = setting('reached-pose orientation tolerance, rad',
                                                  1e-4, 1.0)
+
+    def check(self) -> None:
+        """Rules across fields: each camera looks at a point other than its position, and
+        the hand overrides make a valid hand (pads no longer than the fingers, ...)."""
+        cameras = [('camera', self.camera_position, self.camera_target)]
+        if self.second_camera:
+            cameras.append(('second_camera', self.second_camera_position,
+                            self.second_camera_target))
+        for name, position, target in cameras:
+            if float(np.linalg.norm(np.subtract(position, target))) < 1e-6:
+                raise SettingsError(f'{name}_position and {name}_target coincide '
+                                    f'({list(position)}): the camera has no direction')
+        try:
+            hand_of(self)
+        except ValueError as error:
+            raise SettingsError(f'the hand_* overrides do not make a valid '
+                                f'{self.hand_profile} hand: {error}') from error
 
 
 def load_cell_settings(**overrides) -> CellSettings:

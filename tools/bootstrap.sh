@@ -90,7 +90,7 @@ from bin_picking_interfaces.action import EmptyBasket" \
 fi
 
 # 4. bin_picking -------------------------------------------------------------------------------
-pkg_hash="$(hash_of setup.py setup.cfg package.xml resource config scripts bin_picking \
+pkg_hash="$(hash_of setup.py setup.cfg package.xml resource config scripts launch bin_picking \
   haf_grasping locomo_grasping basket_detector executive robot_driver)"
 if ! stamp_ok package "$pkg_hash"; then
   say "installing bin_picking into the venv"
@@ -100,6 +100,9 @@ if ! stamp_ok package "$pkg_hash"; then
   rm -rf "$repo/build" "$repo/bin_picking.egg-info"
   # launchers run with the venv's interpreter even when the venv is not activated
   sed -i "1s|^#!.*python.*$|#!$py|" "$venv"/lib/bin_picking/*
+  # the Fast DDS profile tools/env.sh points interactive shells at (UDP only, short lease)
+  "$py" -m bin_picking.executive.dds_profile "$venv/share/bin_picking/fastdds_profile.xml" \
+    >/dev/null
   [ -x "$venv/lib/bin_picking/robot_driver" ] \
     || { echo "[bootstrap] bin_picking executables are missing from lib/bin_picking" >&2; exit 1; }
   stamp_set package "$pkg_hash"
