@@ -68,7 +68,8 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=packages,
-    package_data={f'{package_name}.haf_grasping': ['data/*.npz', 'data/*.json']},
+    package_data={f'{package_name}.haf_grasping': ['data/*.npz', 'data/*.json'],
+                  package_name: ['data/*.srdf']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),

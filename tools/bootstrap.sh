@@ -52,7 +52,7 @@ if ! stamp_ok pip "$req_hash"; then
   "$py" -m pip install -q --disable-pip-version-check \
     -r "$repo/requirements/base.txt" -c "$repo/requirements/lock.txt" 2>&1 \
     | grep -v '^WARNING: Location' || true
-  "$py" -c "import rclpy, numpy, scipy, sklearn, pybullet, trimesh, fcl, open3d" \
+  "$py" -c "import rclpy, numpy, scipy, sklearn, pybullet, trimesh, fcl, open3d, mplib" \
     || { echo "[bootstrap] the Python packages did not install" >&2; exit 1; }
   # The wheels' CMake files name their build machine's Python include directories.
   py_inc="$("$py" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')"
@@ -61,6 +61,11 @@ if ! stamp_ok pip "$req_hash"; then
     | xargs -r sed -i \
       -e "s#/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include#$np_inc#g" \
       -e "s#/opt/python/cp311-cp311/include/python3.11#$py_inc#g"
+  # numpy's include directory moves between numpy 1 (core) and 2 (_core): point every
+  # generator's export at the numpy installed now (a venv made before a numpy change too)
+  { grep -rlE 'site-packages/numpy/_?core/include' "$venv/share" --include='*.cmake' \
+      2>/dev/null || true; } \
+    | xargs -r sed -i -E "s#[^\";]*/site-packages/numpy/_?core/include#$np_inc#g"
   rm -f "$stamps/interfaces" "$stamps/package"
   stamp_set pip "$req_hash"
 fi
