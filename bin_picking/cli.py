@@ -28,6 +28,7 @@ BENCH_COMMANDS: Dict[str, Tuple[str, str]] = {
                'basket detection accuracy and speed over random scenes'),
     'speed': ('bin_picking.benchmarks.speed', 'planning time per stage against cloud size'),
     'cell': ('bin_picking.robot_driver.benchmark', 'simulated cell: reset, capture, grasp times'),
+    'motion': ('bin_picking.benchmarks.motion', 'arm motion-planning time per pick attempt'),
     'feasibility': ('bin_picking.executive.benchmark',
                     "executive's collision sweeps, variations, failure memory"),
     'empty-basket': ('bin_picking.benchmarks.protocols', "HAF paper's Table II protocol"),
