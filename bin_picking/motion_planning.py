@@ -87,7 +87,7 @@ class MotionSettings:
     obstacle_margin: float = 0.01         # m, clearance of the arm from boxes in joint space
     cloud_resolution: float = 0.01        # m, octree cell of the obstacle cloud
     hand_padding: float = 0.0             # m added to the hand boxes (negative shrinks)
-    drop_off_position: Tuple[float, float, float] = (0.15, -0.55, 0.3)  # TCP, world m
+    drop_off_position: Tuple[float, float, float] = (0.15, -0.55, 0.25)  # TCP, world m
     seed: int = 0                         # OMPL / IK random seed
 
     def __post_init__(self) -> None:

@@ -27,6 +27,7 @@ class GraspOutcome(StrEnum):
     SUCCESS = 'success'                              # one object held after lift and hold
     UNREACHABLE = 'unreachable'                      # no arm motion reaches the grasp
     COLLISION_ON_APPROACH = 'collision_on_approach'  # the hand/arm hit something first
+    COLLISION_IN_TRANSIT = 'collision_in_transit'    # ... on a planned joint-space path
     EMPTY_GRASP = 'empty_grasp'                      # the fingers closed on nothing
     SLIPPED = 'slipped'                              # between the fingers, lost in the lift
     MULTIPLE_OBJECTS = 'multiple_objects'            # more than one object lifted
@@ -49,11 +50,13 @@ REMOVAL_OUTCOMES = frozenset({GraspOutcome.SUCCESS, GraspOutcome.MULTIPLE_OBJECT
 class GraspPhase(StrEnum):
     """The stage of a grasp execution at which its verdict was reached."""
 
-    REACHABILITY = 'reachability'    # arm IK / motion to the pre-grasp pose
+    REACHABILITY = 'reachability'    # arm IK / motion planning of the whole pick
+    TRANSIT = 'transit'              # planned joint-space motion to the pre-grasp pose
     PRE_GRASP = 'pre_grasp'          # the robot placed at the pre-grasp pose
     APPROACH = 'approach'            # straight approach to the grasp pose
     CLOSE = 'close'                  # force-limited closing
     LIFT = 'lift'                    # lift, hold and verdict
+    TRANSFER = 'transfer'            # carrying the held object to the drop-off, release
     VALIDATION = 'validation'        # the request was checked (and refused)
 
 
@@ -72,6 +75,7 @@ _FAILURE_CLASS_OF = {
     GraspOutcome.UNREACHABLE: FailureClass.PATH_PLANNING,
     GraspOutcome.SLIPPED: FailureClass.UNSTABLE_GRASP,
     GraspOutcome.COLLISION_ON_APPROACH: FailureClass.COLLISION,
+    GraspOutcome.COLLISION_IN_TRANSIT: FailureClass.COLLISION,
 }
 
 

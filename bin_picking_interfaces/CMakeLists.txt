@@ -6,6 +6,7 @@ find_package(rosidl_default_generators REQUIRED)
 find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
+find_package(trajectory_msgs REQUIRED)
 find_package(sensor_msgs REQUIRED)
 find_package(action_msgs REQUIRED)
 
@@ -20,7 +21,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/Capture.srv"
   "srv/SceneState.srv"
   "action/EmptyBasket.action"
-  DEPENDENCIES builtin_interfaces std_msgs geometry_msgs sensor_msgs action_msgs
+  DEPENDENCIES builtin_interfaces std_msgs geometry_msgs sensor_msgs action_msgs trajectory_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

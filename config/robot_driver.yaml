@@ -70,3 +70,12 @@ robot_driver:
     hand_drive_force: 300.0        # N, floating-hand constraint strength
     reach_position_tolerance: 0.005    # m, IK / reached pose check
     reach_orientation_tolerance: 0.05  # rad
+
+    # planned arm motion (bin_picking.motion_planning: mplib RRT-Connect + FCL)
+    motion_velocity_scale: 0.5         # of the iiwa 14 rated joint speeds (85-135 deg/s)
+    motion_acceleration_limit: 3.0     # rad/s^2 per joint
+    motion_planning_time: 1.0          # s per joint-space segment
+    motion_obstacle_margin: 0.01       # m, arm links keep this from the basket and table
+    motion_cloud_resolution: 0.01      # m, octree of the objects' surfaces
+    motion_drop_off_position: [0.15, -0.55, 0.25]   # m, TCP where objects are released
+    motion_seed: 0

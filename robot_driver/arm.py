@@ -218,11 +218,15 @@ class IiwaArm:
         self.command(joints)
         self.hand_body.set_tcp_pose(self.tcp_of(joints))
 
-    def command(self, joints: Sequence[float]) -> None:
-        """Joint position servo targets (rad)."""
+    def command(self, joints: Sequence[float],
+                velocities: Optional[Sequence[float]] = None) -> None:
+        """Joint position servo targets (rad) with the target velocities (rad/s, default
+        zero) of a trajectory."""
+        velocities = [0.0] * JOINT_COUNT if velocities is None else velocities
         self.pb.setJointMotorControlArray(
             self.body, list(range(JOINT_COUNT)), self.pb.POSITION_CONTROL,
-            targetPositions=[float(q) for q in joints], forces=self.max_torque,
+            targetPositions=[float(q) for q in joints],
+            targetVelocities=[float(v) for v in velocities], forces=self.max_torque,
             positionGains=[0.6] * JOINT_COUNT, velocityGains=[1.0] * JOINT_COUNT,
             physicsClientId=self.client)
 

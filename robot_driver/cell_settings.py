@@ -101,6 +101,20 @@ class CellSettings:
                                               1e-5, 0.1)
     reach_orientation_tolerance: float = setting('reached-pose orientation tolerance, rad',
                                                  1e-4, 1.0)
+    motion_velocity_scale: float = setting('fraction of the iiwa rated joint speeds used by '
+                                           'planned motion', 0.05, 1.0)
+    motion_acceleration_limit: float = setting('joint acceleration limit of planned motion, '
+                                               'rad/s^2', 0.1, 20.0)
+    motion_planning_time: float = setting('RRT-Connect time limit per joint-space segment, s',
+                                          0.01, 30.0)
+    motion_obstacle_margin: float = setting('clearance of the arm links from boxes in joint '
+                                            'space, m', 0.0, 0.1)
+    motion_cloud_resolution: float = setting('octree cell of the objects as obstacles, m',
+                                             0.002, 0.05)
+    motion_drop_off_position: Tuple[float, ...] = setting(
+        'TCP position where carried objects are released (outside the basket), m', -2.0, 2.0,
+        size=3)
+    motion_seed: int = setting('random seed of the motion planner (IK starts, RRT)', 0, 2 ** 31)
 
     def check(self) -> None:
         """Rules across fields: each camera looks at a point other than its position, and

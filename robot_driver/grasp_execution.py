@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
+from bin_picking.motion_planning import PARK_JOINTS, PlanningError
 from bin_picking.outcomes import GraspOutcome, GraspPhase
+from bin_picking.robot_driver.arm_motion import ExecutedMotion
 from bin_picking.robot_driver.cell_settings import PARK_POSITION
 from bin_picking.transforms import is_rigid_transform, make_transform, rot_x
 
@@ -43,6 +45,10 @@ class GraspExecutionResult:
     touched_objects: List[str] = field(default_factory=list)  # what the fingers closed on,
     #                               or what the hand/arm hit during the approach
     phase: GraspPhase = GraspPhase.LIFT    # where the verdict was reached
+    plan_failure: str = ''          # PlanFailure value when no motion was planned
+    motion_times: Dict[str, float] = field(default_factory=dict)   # plan (s wall), transit,
+    #                               approach, close, lift, transfer (s simulated)
+    executed: Optional[ExecutedMotion] = None   # measured joint positions over the attempt
 
 
 class GraspExecutor:
@@ -68,6 +74,8 @@ class GraspExecutor:
         width = self._validate_width(opening_width)
         distance = self._validate_pre_grasp_distance(pre_grasp_distance)
         s = self.cell.settings
+        if self.cell.arm is not None:
+            return self._execute_with_arm(pose, width, distance, check_only, started)
         pre = pose.copy()
         pre[:3, 3] = pose[:3, 3] - distance * pose[:3, 2]
         lifted = pose.copy()
@@ -85,6 +93,266 @@ class GraspExecutor:
         outcome = self._run_grasp(motion, width)
         outcome.duration = time.perf_counter() - started
         return outcome
+
+    # --- with the arm: planned motion, nothing placed ----------------------------------
+    def _execute_with_arm(self, pose: np.ndarray, width: float, distance: float,
+                          check_only: bool, started: float) -> GraspExecutionResult:
+        """Plan the whole pick in the ground-truth world, then execute it: transit, approach
+        (contact-watched), close, lift, hold, verdict, transfer to the drop-off with the
+        held object, release by opening, return to park (all by the joint servos)."""
+        cell, motion = self.cell, self.cell.motion
+        s = cell.settings
+        clock = time.perf_counter()
+        motion.update_world()
+        drop_off = motion.drop_off_position()
+        plan = motion.planner.plan_pick(pose, width, distance, s.lift_height,
+                                        start=cell.arm.joints(), drop_off=drop_off,
+                                        with_return=False)
+        times = {'plan': time.perf_counter() - clock}
+        if not plan.feasible:
+            return GraspExecutionResult(
+                GraspOutcome.UNREACHABLE, False, [], f'no motion plan ({plan.failure.value}): '
+                f'{plan.reason}', time.perf_counter() - started, phase=GraspPhase.REACHABILITY,
+                plan_failure=plan.failure.value, motion_times=times)
+        if check_only:
+            return GraspExecutionResult(GraspOutcome.SUCCESS, True, [],
+                                        'planned (check only, nothing moved)',
+                                        time.perf_counter() - started,
+                                        phase=GraspPhase.REACHABILITY, motion_times=times)
+        record = ExecutedMotion()
+        self._clock = 0.0
+        result = self._arm_attempt(plan, width, drop_off, record, times)
+        result.duration = time.perf_counter() - started
+        result.simulated_time = self._clock
+        result.motion_times = times
+        result.executed = record
+        return result
+
+    def _follow(self, trajectory, record, watch: bool = True, ignore=frozenset()):
+        outcome = self.cell.motion.follow(trajectory, record, self._clock, watch, ignore)
+        self._clock += outcome.steps * self.cell.settings.time_step
+        return outcome
+
+    def _arm_attempt(self, plan, width: float, drop_off, record: ExecutedMotion,
+                     times: Dict[str, float]) -> GraspExecutionResult:
+        cell = self.cell
+        s, dt = cell.settings, cell.settings.time_step
+        hand = cell.hand_body
+        heights = {b: cell.object_pose(b)[2, 3] for b in cell.objects if not cell.removed[b]}
+        hand.command_opening(width, cell.hand.grip_force)       # opens while moving
+        transit = self._follow(plan.segments['transit'], record)
+        times['transit'] = transit.steps * dt
+        if transit.contact:
+            return self._arm_abort(GraspOutcome.COLLISION_IN_TRANSIT, GraspPhase.TRANSIT,
+                                   f'contact force {transit.force:.1f} N with '
+                                   f'{", ".join(transit.touched)} on the way to the pre-grasp '
+                                   f'pose ({transit.fraction * 100:.0f} % of the path)',
+                                   transit.touched, record)
+        approach_segment = plan.segments['approach']
+        approach = self._follow(approach_segment, record)
+        times['approach'] = approach.steps * dt
+        if approach.contact:
+            start = cell.motion.planner.tcp_pose(approach_segment.positions[0])
+            distance = float(np.linalg.norm(plan.grasp_pose[:3, 3] - start[:3, 3]))
+            return self._arm_abort(GraspOutcome.COLLISION_ON_APPROACH, GraspPhase.APPROACH,
+                                   f'contact force {approach.force:.1f} N with '
+                                   f'{", ".join(approach.touched)} during the approach, '
+                                   f'{(1 - approach.fraction) * distance * 1000:.0f} mm before '
+                                   'the grasp pose', approach.touched, record)
+        reached = hand.tcp_pose()
+        position_error = float(np.linalg.norm(reached[:3, 3] - plan.grasp_pose[:3, 3]))
+        cos = (np.trace(reached[:3, :3].T @ plan.grasp_pose[:3, :3]) - 1.0) / 2.0
+        angle_error = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+        if position_error > s.reach_position_tolerance \
+                or angle_error > s.reach_orientation_tolerance:
+            force, touched = self._contact_force()
+            reason = (f'the hand stopped {position_error * 1000:.1f} mm / '
+                      f'{np.degrees(angle_error):.1f} deg from the grasp pose')
+            if force > 0.5:
+                return self._arm_abort(GraspOutcome.COLLISION_ON_APPROACH, GraspPhase.APPROACH,
+                                       reason + f', pressing on {", ".join(touched)}', touched,
+                                       record)
+            return self._arm_abort(GraspOutcome.UNREACHABLE, GraspPhase.APPROACH, reason, [],
+                                   record)
+        # close with the grip force, the arm holding the grasp pose
+        hand.close()
+        hold_joints = approach_segment.end
+        cell.arm.command(hold_joints)
+        max_close = int(np.ceil(width / 2.0 / cell.hand.closing_speed / dt)) + 60
+        still, steps = 0, 0
+        for step in range(max_close):
+            self._step()
+            steps += 1
+            if np.all(np.abs(hand.finger_velocities()) < 2e-3) and step > 8:
+                still += 1
+                if still >= 6:
+                    break
+            else:
+                still = 0
+        self._record_still(record, steps)
+        times['close'] = steps * dt
+        final_opening = hand.opening()
+        neg, pos = self._finger_contacts()
+        between = neg | pos
+        if not (neg and pos):
+            touching = neg | pos
+            names = ', '.join(cell.objects[b] for b in touching)
+            detail = ('nothing between the fingers' if not touching else
+                      f'only one finger touches {names}')
+            result = self._arm_abort(
+                GraspOutcome.EMPTY_GRASP, GraspPhase.CLOSE,
+                f'the hand closed to {final_opening * 1000:.1f} mm: {detail}',
+                sorted(cell.objects[b] for b in touching), record)
+            result.final_opening = final_opening
+            return result
+        # lift and hold
+        lift = self._follow(plan.segments['lift'], record, watch=False)
+        hold_steps = int(round(s.hold_time / dt))
+        self._step(hold_steps)
+        self._record_still(record, hold_steps)
+        times['lift'] = (lift.steps + hold_steps) * dt
+        threshold = s.held_lift_fraction * s.lift_height
+        rises = {b: cell.object_pose(b)[2, 3] - z for b, z in heights.items()}
+        lifted = sorted(b for b, rise in rises.items() if rise > threshold)
+        result = self._verdict(lifted, rises, between, final_opening)
+        result.final_opening = final_opening
+        result.touched_objects = sorted(cell.objects[b] for b in between)
+        # carry the lifted objects out of the basket and release them
+        clock = self._clock
+        carried = set(lifted) | set(between)
+        transfer_ok = self._transfer(lifted if result.outcome.removes_objects else [],
+                                     plan, drop_off, record, carried)
+        if result.outcome.removes_objects:
+            removed = [b for b in lifted if not cell.object_in_basket(b)]
+            for body in removed:
+                cell.mark_removed(body)
+            result.removed_objects = [cell.objects[b] for b in removed]
+            if not removed:
+                result = GraspExecutionResult(
+                    GraspOutcome.SLIPPED, True, [], f'{", ".join(result.held_objects)} was '
+                    'lifted but fell back into the basket during the transfer', 0.0,
+                    phase=GraspPhase.TRANSFER, final_opening=final_opening,
+                    touched_objects=result.touched_objects)
+        if transfer_ok is not None:
+            result.message += f'; {transfer_ok}'
+        times['transfer'] = self._clock - clock
+        cell.settle(480)
+        return result
+
+    def _verdict(self, lifted, rises, between, final_opening) -> GraspExecutionResult:
+        cell, s = self.cell, self.cell.settings
+        neg, pos = self._finger_contacts()
+        in_hand = self._hand_objects()
+        held = [b for b in lifted if b in in_hand or b in (neg | pos)]
+        names = [cell.objects[b] for b in lifted]
+        rise = max((rises[b] for b in lifted), default=0.0)
+        if not lifted:
+            grasped = ', '.join(cell.objects[b] for b in between)
+            result = GraspExecutionResult(
+                GraspOutcome.SLIPPED, True, [], f'{grasped} was between the fingers but is '
+                f'not held after the lift and {s.hold_time:.1f} s hold', 0.0)
+        elif len(lifted) > 1:
+            result = GraspExecutionResult(
+                GraspOutcome.MULTIPLE_OBJECTS, True, names,
+                f'{len(lifted)} objects were lifted: {", ".join(names)}', 0.0)
+        elif lifted[0] in neg and lifted[0] in pos:
+            result = GraspExecutionResult(
+                GraspOutcome.SUCCESS, True, names, f'{names[0]} held between the fingers at '
+                f'{final_opening * 1000:.1f} mm after lifting {rise * 100:.1f} cm and holding '
+                f'{s.hold_time:.1f} s', 0.0)
+        else:
+            how = 'touches only one finger' if held else 'rose without touching the hand'
+            result = GraspExecutionResult(GraspOutcome.SLIPPED, True, [],
+                                          f'{names[0]} {how} after the lift: not held '
+                                          'between the fingers', 0.0)
+        result.lifted_height = float(rise)
+        return result
+
+    def _transfer(self, held: List[int], plan, drop_off, record: ExecutedMotion,
+                  carried: set) -> Optional[str]:
+        """Carry ``held`` (body ids) to the drop-off, open the hand there, return to park.
+        With nothing held, open the hand and return. Returns a note when the motion had to
+        leave the plan (a contact in transit, a replanned path), else None."""
+        cell, motion = self.cell, self.cell.motion
+        dt = cell.settings.time_step
+        note = None
+        planner = motion.planner
+        if held:
+            motion.update_world(exclude=list(carried))
+            box = motion.held_box(held, cell.hand_body.tcp_pose())
+            if box is not None:
+                planner.attach_held_object(box)
+            try:
+                transfer = planner.plan_joint_path(cell.arm.joints(),
+                                                   [planner.drop_off_joints(drop_off)],
+                                                   'transfer')
+            except PlanningError as error:
+                note = f'transfer replanned without the held object ({error})'
+                planner.detach_held_object()
+                try:
+                    transfer = planner.plan_joint_path(cell.arm.joints(),
+                                                       [planner.drop_off_joints(drop_off)],
+                                                       'transfer', margins=False)
+                except PlanningError:
+                    transfer = plan.segments['transfer']
+            finally:
+                planner.detach_held_object()
+            moved = self._follow(transfer, record, ignore=frozenset(carried))
+            if moved.contact:
+                note = (f'contact force {moved.force:.1f} N with {", ".join(moved.touched)} '
+                        'during the transfer')
+        # release by opening the hand, wait for the object to drop
+        cell.hand_body.command_opening(cell.hand.max_opening, cell.hand.grip_force)
+        release_steps = int(np.ceil(0.6 / dt))
+        self._step(release_steps)
+        self._record_still(record, release_steps)
+        self._return_to_park(record, ignore=frozenset(carried))
+        return note
+
+    def _return_to_park(self, record: ExecutedMotion, ignore=frozenset()) -> None:
+        """Back to the park configuration by a planned path (straight up first when the hand
+        is low); a blocked plan falls back to the straight joint-space line."""
+        cell, motion = self.cell, self.cell.motion
+        planner = motion.planner
+        motion.update_world(exclude=list(ignore))
+        joints = cell.arm.joints()
+        tcp = planner.tcp_pose(joints)
+        if tcp[2, 3] < cell.settings.table_height + 0.2:     # in or near the basket
+            up = tcp.copy()
+            up[2, 3] = tcp[2, 3] + 0.1
+            try:
+                retreat = planner.plan_straight(joints, tcp, up, cell.settings.lift_speed,
+                                                'retreat')
+                self._follow(retreat, record, watch=False)
+                joints = cell.arm.joints()
+            except PlanningError:
+                pass
+        try:
+            back = planner.plan_joint_path(joints, [np.asarray(PARK_JOINTS)], 'return',
+                                           margins=False)
+        except PlanningError:
+            motion.update_world(with_objects=False)    # stuck in the pile: only the boxes
+            back = planner.plan_joint_path(joints, [np.asarray(PARK_JOINTS)], 'return',
+                                           margins=False)
+        self._follow(back, record, watch=False)
+
+    def _arm_abort(self, outcome: GraspOutcome, phase: GraspPhase, reason: str,
+                   touched: List[str], record: ExecutedMotion) -> GraspExecutionResult:
+        """End an attempt early: open the hand, back to park, let the pile settle."""
+        cell = self.cell
+        cell.hand_body.command_opening(cell.hand.max_opening, cell.hand.grip_force)
+        steps = int(np.ceil(0.3 / cell.settings.time_step))
+        self._step(steps)
+        self._record_still(record, steps)
+        self._return_to_park(record)
+        cell.settle(240)
+        return GraspExecutionResult(outcome, True, [], reason, 0.0, touched_objects=list(touched),
+                                    phase=phase)
+
+    def _record_still(self, record: ExecutedMotion, steps: int) -> None:
+        """Account for ``steps`` physics steps with the arm holding still."""
+        self._clock += steps * self.cell.settings.time_step
+        record.add(self._clock, self.cell.arm.joints(), np.zeros(7))
 
     def _validate_width(self, opening_width: float) -> float:
         if isinstance(opening_width, bool) or not isinstance(opening_width,

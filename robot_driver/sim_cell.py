@@ -383,6 +383,23 @@ class SimCell(CellWorld):
         return self.grasping.execute(grasp_pose, opening_width, pre_grasp_distance,
                                      check_only)
 
+    @property
+    def motion(self):
+        """The arm's motion planning and execution (a CellMotion, built on first use and kept
+        across resets); None in floating-hand mode."""
+        if self.arm is None:
+            return None
+        if getattr(self, '_motion', None) is None:
+            from bin_picking.robot_driver.arm_motion import CellMotion
+            self._motion = CellMotion(self)
+        return self._motion
+
+    def mark_removed(self, body: int) -> None:
+        """Count an object that the arm carried out of the basket and released as removed."""
+        if not self.removed.get(body, True):
+            self.removed[body] = True
+            self.removed_count += 1
+
     # --- ground truth ---------------------------------------------------------------------
     def object_in_basket(self, body: int) -> bool:
         """True when the body's centre of mass lies in the basket's inner volume (or, in

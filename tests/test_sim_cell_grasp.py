@@ -70,21 +70,37 @@ def test_cube_with_a_good_pose_succeeds_and_shifted_5cm_is_empty(request, cell_n
     np.testing.assert_allclose(state.objects[0].pose[:3, 3], cube[:3, 3], atol=0.003)
 
 
-def test_fingers_landing_on_the_cube_is_a_collision_on_approach(hand_cell):
-    cube = cube_in_basket_centre(hand_cell)
+@pytest.mark.parametrize('cell_name', ['arm_cell', 'hand_cell'])
+def test_fingers_landing_on_the_cube_is_a_collision_on_approach(request, cell_name):
+    """The arm's planner lets the fingers enter the objects' cloud on the straight approach
+    (they straddle the object there); the physics finds the finger on the cube."""
+    cell = request.getfixturevalue(cell_name)
+    cube = cube_in_basket_centre(cell)
     grasp = top_down_grasp(cube[:3, 3])
     grasp[:3, 3] += 0.05 * grasp[:3, 1]          # along the closing axis: a finger on top
-    outcome = hand_cell.execute_grasp(grasp, 0.068)
+    outcome = cell.execute_grasp(grasp, 0.068)
     assert outcome.outcome == 'collision_on_approach', outcome.message
     assert 'cube_small' in outcome.message and outcome.touched_objects == ['cube_small']
     assert outcome.phase in ('pre_grasp', 'approach')
 
 
-def test_hand_pushed_into_the_basket_floor_is_a_collision(arm_cell):
+def test_hand_pushed_into_the_basket_floor_is_refused_by_the_planner(arm_cell):
     cube_in_basket_centre(arm_cell)
+    before = arm_cell.arm.joints()
     floor = arm_cell.basket.pose[:3, 3]
     corner = floor + arm_cell.basket.pose[:3, :3] @ [0.12, 0.09, 0.0]
     outcome = arm_cell.execute_grasp(top_down_grasp(corner, depth=0.01), 0.05)
+    assert outcome.outcome == 'unreachable', outcome.message
+    assert outcome.plan_failure == 'collision_at_grasp'
+    assert 'basket' in outcome.message
+    np.testing.assert_array_equal(before, arm_cell.arm.joints())
+
+
+def test_hand_pushed_into_the_basket_floor_is_a_collision(hand_cell):
+    cube_in_basket_centre(hand_cell)
+    floor = hand_cell.basket.pose[:3, 3]
+    corner = floor + hand_cell.basket.pose[:3, :3] @ [0.12, 0.09, 0.0]
+    outcome = hand_cell.execute_grasp(top_down_grasp(corner, depth=0.01), 0.05)
     assert outcome.outcome == 'collision_on_approach', outcome.message
     assert 'basket' in outcome.message and 'basket' in outcome.touched_objects
 
@@ -126,10 +142,10 @@ def test_unreachable_pose_and_check_only_move_nothing(arm_cell):
     outcome = arm_cell.execute_grasp(far, 0.05)
     assert outcome.outcome == 'unreachable' and not outcome.reachable
     assert outcome.phase == 'reachability'
-    assert 'inverse kinematics' in outcome.message
+    assert 'inverse kinematics' in outcome.message and outcome.plan_failure == 'no_ik'
     check = arm_cell.execute_grasp(top_down_grasp(cube[:3, 3]), 0.068, check_only=True)
     assert check.reachable and check.outcome == 'success'
-    assert 'check only' in check.message and check.duration < 0.5
+    assert 'check only' in check.message and check.duration < 5.0   # planned, not moved
     after = state_snapshot(arm_cell)
     for (name_a, pose_a), (name_b, pose_b) in zip(before, after):
         assert name_a == name_b
