@@ -16,6 +16,10 @@ every reset) are transient-local, so a viewer started later gets the current sta
 A default-constructed request means the driver's parameters (``ResetScene{}``: a scene of
 the configured object count and set, seed 0).
 
+Topics (latched): ``~/joint_states`` (sensor_msgs/JointState, the arm after every reset and
+grasp execution) and ``~/trajectory`` (trajectory_msgs/JointTrajectory, the motion executed
+by the last grasp: measured joint positions with their times from its start).
+
 Thin node: parameters come from ``config/robot_driver.yaml`` through ``declare_settings``;
 all the work happens in :mod:`bin_picking.robot_driver.sim_cell`. Bad requests are answered
 with ``success=false`` and a message; the scene is left as it was.
@@ -24,11 +28,14 @@ from __future__ import annotations
 
 import time
 
+from builtin_interfaces.msg import Duration
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
-from sensor_msgs.msg import CameraInfo, PointCloud2
+from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from bin_picking.motion_planning import JOINT_NAMES
 from bin_picking.node_support import LATCHED_QOS, SERVICE_QOS, guarded_service, spin_node
 from bin_picking.ros_conversions import basket_to_msg, make_header, matrix_to_pose
 from bin_picking.ros_conversions import matrix_to_pose_stamped, msg_to_basket, pose_to_matrix
@@ -56,6 +63,21 @@ def camera_info_of(capture: CaptureResult, header) -> CameraInfo:
     return info
 
 
+def trajectory_msg(executed, header) -> JointTrajectory:
+    """trajectory_msgs/JointTrajectory of an attempt's ExecutedMotion (measured positions,
+    commanded velocities, time from the attempt's start)."""
+    message = JointTrajectory(header=header, joint_names=list(executed.joint_names))
+    for t, positions, velocities in zip(executed.times, executed.positions,
+                                        executed.velocities):
+        seconds = int(t)
+        message.points.append(JointTrajectoryPoint(
+            positions=[float(v) for v in positions],
+            velocities=[float(v) for v in velocities],
+            time_from_start=Duration(sec=seconds, nanosec=int(round((t - seconds) * 1e9))
+                                     % 1000000000)))
+    return message
+
+
 class RobotDriverNode(Node):
     """The simulated cell as a ROS 2 node (see the module docstring)."""
 
@@ -74,6 +96,11 @@ class RobotDriverNode(Node):
                                                            LATCHED_QOS)
         self.static_broadcaster = _static_broadcaster(self)
         self._publish_camera_pose()
+        self.joint_state_publisher = self.create_publisher(JointState, '~/joint_states',
+                                                           LATCHED_QOS)
+        self.trajectory_publisher = self.create_publisher(JointTrajectory, '~/trajectory',
+                                                          LATCHED_QOS)
+        self.publish_joint_state()
         self.create_service(ResetScene, '~/reset_scene',
                             guarded_service(self, 'reset_scene')(self.reset_scene),
                             qos_profile=SERVICE_QOS)
@@ -89,6 +116,14 @@ class RobotDriverNode(Node):
         self.get_logger().info(
             f'simulated cell ready ({mode}, {self.cell.hand.name} hand, '
             f'{self.settings.camera_profile} camera, {len(names)} objects, seed 0)')
+
+    def publish_joint_state(self) -> None:
+        """Publish the arm's joint positions (nothing in floating-hand mode)."""
+        if self.cell.arm is None:
+            return
+        message = JointState(header=self._header(), name=list(JOINT_NAMES),
+                             position=[float(v) for v in self.cell.arm.joints()])
+        self.joint_state_publisher.publish(message)
 
     def _header(self, frame_id: str = ''):
         return make_header(frame_id or self.settings.frame_id, self.get_clock().now().to_msg())
@@ -137,6 +172,7 @@ class RobotDriverNode(Node):
         response.message = (f'{self.cell.last_reset.describe(where)}; settled in '
                             f'{response.settle_time:.2f} s (seed {request.seed})')
         self.get_logger().info('reset_scene: ' + response.message)
+        self.publish_joint_state()
         return response
 
     def capture(self, request: Capture.Request, response: Capture.Response
@@ -175,6 +211,18 @@ class RobotDriverNode(Node):
         response.phase = str(outcome.phase)
         response.execution_time = float(outcome.duration)
         response.message = outcome.message
+        response.plan_failure = str(outcome.plan_failure)
+        times = outcome.motion_times
+        response.plan_time = float(times.get('plan', 0.0))
+        response.transit_time = float(times.get('transit', 0.0))
+        response.approach_time = float(times.get('approach', 0.0))
+        response.close_time = float(times.get('close', 0.0))
+        response.lift_time = float(times.get('lift', 0.0))
+        response.transfer_time = float(times.get('transfer', 0.0))
+        if outcome.executed is not None and outcome.executed.times:
+            response.trajectory = trajectory_msg(outcome.executed, self._header())
+            self.trajectory_publisher.publish(response.trajectory)
+        self.publish_joint_state()
         self.get_logger().info(f'execute_grasp: {outcome.outcome}: {outcome.message} '
                                f'({outcome.duration:.2f} s)')
         return response

@@ -111,7 +111,14 @@ def test_reset_capture_publish_and_ground_truth(driver, ros_executor):
 
 
 def test_execute_grasp_picks_the_cube(driver, ros_executor):
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
     node, client = driver
+    received = {}
+    client.create_subscription(JointState, '/robot_driver/joint_states',
+                               lambda msg: received.__setitem__('joints', msg), 1)
+    client.create_subscription(JointTrajectory, '/robot_driver/trajectory',
+                               lambda msg: received.__setitem__('trajectory', msg), 1)
     assert reset(client, ros_executor, seed=0, object_count=1, object_set='cube').success
     basket = node.cell.basket.pose
     cube = basket[:3, 3] + basket[:3, 2] * 0.0251
@@ -124,9 +131,22 @@ def test_execute_grasp_picks_the_cube(driver, ros_executor):
     reply = execute(client, ros_executor, grasp_request(cube))
     assert reply.success, reply.message
     assert reply.outcome == 'success' and list(reply.held_objects) == ['cube_small']
-    assert 0.0 < reply.execution_time < 10.0
+    assert 0.0 < reply.execution_time < 120.0
+    assert reply.plan_failure == '' and 0.0 < reply.plan_time < 10.0
+    assert reply.transit_time > 0.5 and reply.approach_time >= 0.7
+    assert reply.close_time > 0.0 and reply.lift_time > 2.0 and reply.transfer_time > 2.0
+    points = reply.trajectory.points
+    assert list(reply.trajectory.joint_names) == [f'lbr_iiwa_joint_{i}' for i in range(1, 8)]
+    assert len(points) > 100 and len(points[0].positions) == 7
+    stamps = [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in points]
+    assert np.all(np.diff(stamps) > 0)
     state = scene(client, ros_executor)
     assert state.objects_in_basket == 0 and state.objects_removed == 1
+    while 'trajectory' not in received or 'joints' not in received:
+        ros_executor.spin_once(timeout_sec=0.1)
+    assert len(received['trajectory'].points) == len(points)
+    assert list(received['joints'].name) == list(reply.trajectory.joint_names)
+    np.testing.assert_allclose(received['joints'].position, 0.0, atol=0.01)   # parked
 
 
 @pytest.mark.parametrize('field, value, message', [
