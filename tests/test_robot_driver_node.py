@@ -61,7 +61,9 @@ def grasp_request(position, quaternion=(0.0, 1.0, 0.0, 0.0), width=0.068, frame=
 
 def execute(client, executor, request):
     from bin_picking_interfaces.srv import ExecuteGrasp
-    return call_service(client, executor, ExecuteGrasp, '/robot_driver/execute_grasp', request)
+    # a whole pick (planned transit, transfer and return) simulates about 17 s
+    return call_service(client, executor, ExecuteGrasp, '/robot_driver/execute_grasp', request,
+                        timeout=180.0)
 
 
 def poses_of(state):
