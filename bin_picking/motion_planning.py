@@ -87,6 +87,8 @@ class MotionSettings:
     obstacle_margin: float = 0.01         # m, clearance of the arm from boxes in joint space
     cloud_resolution: float = 0.01        # m, octree cell of the obstacle cloud
     hand_padding: float = 0.0             # m added to the hand boxes (negative shrinks)
+    straight_cloud_exempt: str = 'fingers'  # hand parts not checked against the cloud on
+    #                                         straight segments: 'fingers' or the whole 'hand'
     drop_off_position: Tuple[float, float, float] = (0.15, -0.55, 0.25)  # TCP, world m
     seed: int = 0                         # OMPL / IK random seed
 
@@ -109,6 +111,9 @@ class MotionSettings:
                              f'{self.obstacle_margin}')
         if not (np.isfinite(self.hand_padding) and abs(self.hand_padding) <= 0.01):
             raise ValueError(f'hand_padding must be within 1 cm, got {self.hand_padding}')
+        if self.straight_cloud_exempt not in ('fingers', 'hand'):
+            raise ValueError(f"straight_cloud_exempt must be 'fingers' or 'hand', got "
+                             f'{self.straight_cloud_exempt!r}')
         drop = np.asarray(self.drop_off_position, dtype=float)
         if drop.shape != (3,) or not np.all(np.isfinite(drop)):
             raise ValueError(f'drop_off_position must be 3 finite numbers, got '
@@ -125,9 +130,9 @@ class MotionSettings:
         return np.full(JOINT_COUNT, self.acceleration_limit)
 
 
-def motion_settings_from(settings, prefix: str = 'motion_') -> MotionSettings:
+def motion_settings_from(settings, prefix: str = 'motion_', **overrides) -> MotionSettings:
     """MotionSettings from a node's settings object: each field ``<prefix><name>`` present
-    on ``settings`` replaces the default (tuples converted)."""
+    on ``settings`` replaces the default (tuples converted), then ``overrides``."""
     values = {}
     for item in fields(MotionSettings):
         name = prefix + item.name
@@ -135,6 +140,7 @@ def motion_settings_from(settings, prefix: str = 'motion_') -> MotionSettings:
             value = getattr(settings, name)
             values[item.name] = tuple(float(v) for v in value) \
                 if isinstance(value, (list, tuple)) else value
+    values.update(overrides)
     return MotionSettings(**values)
 
 
@@ -393,7 +399,10 @@ class ArmMotionPlanner:
         object), checked on joint-space ones."""
         if not self._has_cloud:
             return
-        for box in self.hand.finger_boxes(self.hand.min_opening):
+        exempt = self.hand.collision_boxes(self.hand.min_opening) \
+            if self.settings.straight_cloud_exempt == 'hand' \
+            else self.hand.finger_boxes(self.hand.min_opening)
+        for box in exempt:
             self._acm.set_entry(CLOUD, HAND_PREFIX + box.name, straight)
 
     def _mode(self, straight: bool, margins: bool = True) -> None:

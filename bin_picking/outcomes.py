@@ -99,8 +99,17 @@ class FeasibilityRejection(StrEnum):
     COLLISION_CLOUD = 'collision_cloud'      # ... the observed object cloud
     CLOSES_ON_BASKET = 'closes_on_basket'    # a basket (table) box lies between the pads
     UNREACHABLE = 'unreachable'              # the driver's reachability check said no
+    NO_IK = 'no_ik'                          # motion plan: no arm configuration at the grasp
+    COLLISION_AT_GRASP = 'collision_at_grasp'  # ... every one at the grasp collides
+    NO_PATH = 'no_path'                      # ... no path (transit, approach, lift, transfer)
     INVALID_HYPOTHESIS = 'invalid_hypothesis'  # malformed pose or opening beyond the stroke
     REPEATS_FAILURE = 'repeats_failure'      # the same grasp already failed too often
+
+    @property
+    def is_unreachable(self) -> bool:
+        """True for the rejections of the reachability / motion-planning check."""
+        return self in (FeasibilityRejection.UNREACHABLE, FeasibilityRejection.NO_IK,
+                        FeasibilityRejection.COLLISION_AT_GRASP, FeasibilityRejection.NO_PATH)
 
     @property
     def is_collision(self) -> bool:
@@ -134,7 +143,7 @@ def no_grasp_cause(rejections: Iterable[Iterable[FeasibilityRejection]],
     if not kinds:
         return NoGraspCause.ONLY_REPEATS if blocked else NoGraspCause.INFEASIBLE
     first = kinds[0]
-    if FeasibilityRejection.UNREACHABLE in first:
+    if any(kind.is_unreachable for kind in first):
         return NoGraspCause.UNREACHABLE
     if any(kind.is_collision for kind in first):
         return NoGraspCause.COLLISION

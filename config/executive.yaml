@@ -36,6 +36,12 @@ executive:
     cloud_contact_tolerance: 2
     table_obstacle: false          # true: table-top scenes keep the fingers above the table
     check_reachability: true
+    reachability: plan             # plan: the executive's own motion plan; driver: check_only
+    motion_lift_height: 0.2        # m, the driver's lift_height
+    motion_planning_time: 1.0      # s per joint-space segment
+    motion_obstacle_margin: 0.01   # m, arm links from the basket and table
+    motion_cloud_resolution: 0.01  # m, octree of the observed cloud for the arm
+    motion_drop_off_position: [0.15, -0.55, 0.25]   # m, the driver's drop-off
     perturbation_approach_angle: 0.17453292519943295   # 10 degrees (HAF paper)
     perturbation_roll_angle: 0.1308996938995747        # 7.5 degrees (HAF paper)
     perturbation_steps: 2

@@ -1,4 +1,4 @@
-"""Feasibility of a grasp before it is executed: collisions (python-fcl) and reachability.
+"""Feasibility of a grasp before it is executed: collisions (python-fcl) and the motion plan.
 
 The hand's collision boxes (palm and both fingers, opened to the grasp's width) come from
 ``bin_picking.hand_geometry``, the one source of hand geometry. They are swept along the
@@ -6,10 +6,12 @@ straight approach from the pre-grasp pose to the grasp (each box stretched into 
 sweeps: exact, one query per box) and tested against the basket's floor and walls
 (``BasketModel.boxes()``) and an ``fcl.OcTree`` built from the observed object cloud. A
 few occupied cells may be touched (sensor noise) before a box counts as colliding with the
-cloud. Reachability is asked of a callable (the driver's
-``execute_grasp`` with ``check_only``). In table-top scenes (no basket) the table top below
-the objects is the obstacle instead. When a hypothesis is infeasible its approach and
-roll are varied (see :mod:`perturbation`) before it is dropped. A grasp whose closing volume
+cloud. Reachability is asked of a callable: by default the executive's own motion plan of
+the whole pick in its perceived world (``executive.motion_check``: no IK, collision at the
+grasp or no path), else the driver's ``execute_grasp`` with ``check_only``. In table-top
+scenes (no basket) the table top below the objects is the obstacle instead. When a
+hypothesis is infeasible its approach and roll are varied (see :mod:`perturbation`) before
+it is dropped. A grasp whose closing volume
 (between the pads) holds a basket box would close on the basket: infeasible too.
 
 World frame, metres, radians. No rclpy.
@@ -33,8 +35,9 @@ from bin_picking.outcomes import FeasibilityRejection
 TABLE_SLAB = 0.1          # m, thickness of the table obstacle in table-top scenes
 OPENING_ROUNDING = 0.001   # m: a width this far beyond the stroke is clamped, not refused
 
-# reachable(pose 4x4, opening m, pre-grasp distance m) -> (reachable, message)
-ReachabilityCheck = Callable[[np.ndarray, float, float], Tuple[bool, str]]
+# reachable(pose 4x4, opening m, pre-grasp distance m) -> (reachable, message) or
+# (reachable, message, FeasibilityRejection or None) from the motion-plan check
+ReachabilityCheck = Callable[[np.ndarray, float, float], Tuple]
 
 
 def octree_from_points(points: np.ndarray, resolution: float) -> Optional[fcl.OcTree]:
@@ -311,11 +314,15 @@ class FeasibilityChecker:
                 if reach_checks >= self.max_reachability_checks:
                     break
                 reach_checks += 1
-                ok, message = self.reachable(candidate_pose, opening, distance)
+                answer = self.reachable(candidate_pose, opening, distance)
+                ok, message = answer[0], answer[1]
                 if not ok:
                     last_unreachable = message or 'unreachable'
                     rejections.append(f'unreachable: {last_unreachable}')
-                    kinds.append(FeasibilityRejection.UNREACHABLE)
+                    # a motion-plan check says which kind (no IK, collision, no path)
+                    kind = answer[2] if len(answer) > 2 and answer[2] is not None \
+                        else FeasibilityRejection.UNREACHABLE
+                    kinds.append(kind)
                     continue
             varied = replace(grasp, pose=candidate_pose, pre_grasp_distance=distance,
                              roll=float(grasp.roll + offset[2]),
@@ -374,12 +381,25 @@ class PerceptionFeasibility:
         return self._scene
 
     def __call__(self, grasp: GraspCandidate, perception) -> FeasibilityResult:
+        set_perception = getattr(self.checker.reachable, 'set_perception', None)
+        if set_perception is not None:          # the motion-plan check: the perceived world
+            set_perception(perception)
         return self.checker.check(grasp, self.scene_for(perception))
 
 
 def feasibility_from_settings(settings, hand: HandGeometry,
                               reachable: Optional[ReachabilityCheck]) -> PerceptionFeasibility:
-    """The loop's feasibility check configured from ExecutiveSettings."""
+    """The loop's feasibility check configured from ExecutiveSettings.
+
+    With ``check_reachability`` and ``reachability: plan`` the reachability check is the
+    executive's own motion plan in its perceived world (:mod:`motion_check`) and
+    ``reachable`` (the driver's check) is not used.
+    """
+    if settings.check_reachability and getattr(settings, 'reachability', 'driver') == 'plan':
+        from bin_picking.executive.motion_check import MotionCheck
+        from bin_picking.motion_planning import motion_settings_from
+        motion = motion_settings_from(settings, straight_cloud_exempt='hand')
+        reachable = MotionCheck(hand, motion, settings.motion_lift_height)
     checker = FeasibilityChecker(
         hand, settings.pre_grasp_distance, settings.path_step,
         settings.perturbation_approach_angle, settings.perturbation_roll_angle,

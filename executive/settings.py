@@ -7,7 +7,7 @@ Pure Python (no rclpy): the node declares these fields as ROS parameters with
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Tuple
 
 from bin_picking.settings import load_settings, setting
 
@@ -88,8 +88,21 @@ class ExecutiveSettings:
                                            0, 1000)
     table_obstacle: bool = setting('table-top scenes (no basket): the table top (the '
                                    'detector\'s support height) is an obstacle too')
-    check_reachability: bool = setting('ask the driver (execute_grasp check_only) whether '
-                                       'the arm reaches the grasp')
+    check_reachability: bool = setting('check that the arm reaches the grasp (see '
+                                       'reachability)')
+    reachability: str = setting('plan: the executive plans the whole pick (arm and hand) in '
+                                'its perceived world; driver: ask execute_grasp check_only',
+                                choices=('plan', 'driver'))
+    motion_lift_height: float = setting('lift after closing that the plan checks (the '
+                                        'driver\'s lift_height), m', 0.0, 0.6)
+    motion_planning_time: float = setting('RRT-Connect time limit per joint-space segment of '
+                                          'the check, s', 0.01, 30.0)
+    motion_obstacle_margin: float = setting('clearance of the arm links from the basket and '
+                                            'table in joint space, m', 0.0, 0.1)
+    motion_cloud_resolution: float = setting('octree cell of the observed cloud for the arm, '
+                                             'm', 0.002, 0.05)
+    motion_drop_off_position: Tuple[float, ...] = setting(
+        'TCP position of the release (the driver\'s), m', -2.0, 2.0, size=3)
     perturbation_approach_angle: float = setting('largest change of the approach direction '
                                                  'when a hypothesis is infeasible, rad',
                                                  0.0, 0.8)
