@@ -124,7 +124,10 @@ class SimPipeline:
                                    phase=GraspPhase.VALIDATION)
         return ExecutionResult(outcome.outcome, list(outcome.held_objects), outcome.message,
                                outcome.duration, outcome.reachable,
-                               list(outcome.touched_objects), outcome.phase)
+                               list(outcome.touched_objects), outcome.phase,
+                               simulated_time=float(outcome.simulated_time),
+                               motion_times=dict(outcome.motion_times),
+                               plan_failure=str(outcome.plan_failure))
 
     def identify(self, grasp: GraspCandidate, result: ExecutionResult) -> str:
         """Name of the object still in the basket nearest to the grasp's TCP (ground

@@ -86,6 +86,10 @@ class ExecutionResult:
     touched_objects: List[str] = field(default_factory=list)  # what the fingers closed on,
     #                                         or what the hand/arm hit (when reported)
     phase: Optional[GraspPhase] = None      # where the verdict was reached (when reported)
+    simulated_time: float = 0.0             # s of (simulated) robot time of the attempt
+    motion_times: Dict[str, float] = field(default_factory=dict)  # plan (s wall), transit,
+    #                                         approach, close, lift, transfer (s)
+    plan_failure: str = ''                  # the driver's motion plan failed: no_ik, ...
 
 
 @dataclass
@@ -323,11 +327,13 @@ class EmptyBasketLoop:
             if result.feasible:
                 return result.grasp, result, dict(
                     check_time=self._clock() - started, hypotheses_checked=checked,
-                    hypotheses_blocked=blocked_count)
+                    hypotheses_blocked=blocked_count,
+                    planning_rejections=_planning_rejections(kinds))
             reasons.append(result.reason)
             kinds.append(list(result.rejection_kinds))
         summary = dict(check_time=self._clock() - started, hypotheses_checked=checked,
-                       hypotheses_blocked=blocked_count, rejections=reasons[:10],
+                       hypotheses_blocked=blocked_count,
+                       planning_rejections=_planning_rejections(kinds), rejections=reasons[:10],
                        rejection_kinds=kinds[:10],
                        cause=no_grasp_cause(kinds, blocked_count))
         return None, None, summary
@@ -426,7 +432,10 @@ class EmptyBasketLoop:
                                  plan=plan_time,
                                  planner_core={r.planner: r.planning_time for r in plan_results},
                                  check=check_info['check_time'], execute=result.duration,
-                                 verify=self._clock() - verify_started),
+                                 verify=self._clock() - verify_started,
+                                 simulated=float(result.simulated_time),
+                                 motion=dict(result.motion_times)),
+                    plan_failure=result.plan_failure,
                     outcome=result.outcome, reason=result.message,
                     phase=result.phase, touched_objects=list(result.touched_objects),
                     held_objects=list(result.held_objects), object_name=object_name,
@@ -522,3 +531,9 @@ class EmptyBasketLoop:
             pass
         return RunResult(summary=summary, stop_reason=stop_reason, message=message,
                          log_file=str(self.log.path), no_grasp_cause=cause)
+
+
+def _planning_rejections(kinds: List[List[FeasibilityRejection]]) -> int:
+    """Hypotheses refused by the reachability / motion-plan check: chosen by a planner (in
+    rank order) and collision-free for the hand, but no arm motion was planned for them."""
+    return sum(1 for kind_list in kinds if any(kind.is_unreachable for kind in kind_list))

@@ -78,6 +78,19 @@ def headline_rows(protocol: str, summaries: Sequence[Dict]) -> List[List[str]]:
         each(lambda s: f'{s["mean_planning_s"]:.2f} / {s["median_planning_s"]:.2f} s'),
         {'empty-basket': '2-3 s', 'single-object': '13.5 s (1500 hypotheses)'}.get(
             protocol, ''))
+    if any('picks_per_hour_simulated' in s for s in summaries):
+        add('time per attempt: simulated (robot) / wall',
+            each(lambda s: f'{s.get("simulated_s_per_attempt", 0.0):.1f} / '
+                           f'{s.get("wall_s_per_attempt", 0.0):.1f} s'), '')
+        add('picks per hour of simulated time',
+            each(lambda s: f'{s.get("picks_per_hour_simulated", 0.0):.0f}'), '')
+        add("driver's motion planning per attempt (median / p95)",
+            each(lambda s: f'{s.get("driver_motion_planning_s_median", 0.0):.2f} / '
+                           f'{s.get("driver_motion_planning_s_p95", 0.0):.2f} s'), '')
+        add('grasps chosen but not planned (motion-plan check)',
+            each(lambda s: str(s.get('grasps_not_planned', 0))), '')
+        add('collisions in transit', each(lambda s: str(s.get('collisions_in_transit', 0))),
+            '')
     return rows
 
 

@@ -243,7 +243,12 @@ def _compact_attempt(record: Dict) -> Dict:
                 feasibility=record.get('feasibility', {}).get('reason', ''),
                 reason=record.get('reason', ''),
                 plan_s=float(record.get('timings', {}).get('plan', 0.0)),
-                execute_s=float(record.get('timings', {}).get('execute', 0.0)))
+                execute_s=float(record.get('timings', {}).get('execute', 0.0)),
+                simulated_s=float(record.get('timings', {}).get('simulated', 0.0)),
+                motion_s=dict(record.get('timings', {}).get('motion', {})),
+                plan_failure=str(record.get('plan_failure', '')),
+                planning_rejections=int(record.get('feasibility', {})
+                                        .get('planning_rejections', 0)))
 
 
 # ----------------------------------------------------------------------------------------

@@ -212,8 +212,35 @@ def _family_section(protocol: str, results: Sequence, summary: Dict) -> Dict:
 
 
 # (protocol, scene results, summary so far) -> keys to add; applied in order
+def _motion_section(protocol: str, results: Sequence, summary: Dict) -> Dict:
+    """Planned arm motion (issue 13): time per attempt with the motion, picks per hour of
+    simulated time, and the grasps chosen but not planned (the executive's motion-plan
+    check refused them, or the driver's plan failed) in the path-planning failure class."""
+    attempts = [attempt for result in results for attempt in result.attempts]
+    simulated = [a.get('simulated_s', 0.0) for a in attempts]
+    wall = [a.get('plan_s', 0.0) + a.get('execute_s', 0.0) for a in attempts]
+    motion_plan = [a.get('motion_s', {}).get('plan', 0.0) for a in attempts
+                   if a.get('motion_s', {}).get('plan')]
+    rejected = sum(int(a.get('planning_rejections', 0)) for a in attempts)
+    causes = dict(summary['failure_causes'])
+    causes[str(FailureClass.PATH_PLANNING)] = causes.get(str(FailureClass.PATH_PLANNING), 0) \
+        + rejected
+    total_simulated = float(np.sum(simulated)) if simulated else 0.0
+    in_transit = sum(1 for a in attempts if a['outcome'] == GraspOutcome.COLLISION_IN_TRANSIT)
+    return dict(
+        failure_causes=causes, grasps_not_planned=rejected,
+        collisions_in_transit=in_transit,
+        simulated_s_per_attempt=float(np.mean(simulated)) if simulated else 0.0,
+        wall_s_per_attempt=float(np.mean(wall)) if wall else 0.0,
+        driver_motion_planning_s_median=float(np.median(motion_plan)) if motion_plan else 0.0,
+        driver_motion_planning_s_p95=(float(np.percentile(motion_plan, 95)) if motion_plan
+                                      else 0.0),
+        picks_per_hour_simulated=(summary['objects_removed'] / (total_simulated / 3600.0)
+                                  if total_simulated > 0 else 0.0))
+
+
 SUMMARY_SECTIONS: List[Callable[[str, Sequence, Dict], Dict]] = [
-    _single_object_section, _pile_section, _family_section]
+    _single_object_section, _pile_section, _family_section, _motion_section]
 
 
 def machine_description() -> Dict:
