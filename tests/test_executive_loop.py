@@ -97,8 +97,14 @@ class ToyWorld:
         return ExecutionResult('success', [name], 'lifted', 0.01)
 
 
+def toy_settings(**overrides):
+    """The executive's defaults without the arm's reachability check: the toy world has no
+    arm (its basket reaches to 0.3 m from the arm base, inside the iiwa's smallest reach)."""
+    return load_executive_settings(**dict(dict(check_reachability=False), **overrides))
+
+
 def make_loop(world: ToyWorld, tmp_path, settings=None, **kwargs):
-    settings = settings or load_executive_settings()
+    settings = settings or toy_settings()
     check = feasibility_from_settings(settings, HAND, reachable=None)
     log = AttemptLog.new_run(tmp_path)
     feedback: List[dict] = []
@@ -109,7 +115,7 @@ def make_loop(world: ToyWorld, tmp_path, settings=None, **kwargs):
 
 
 def request(settings=None, **overrides) -> RunRequest:
-    settings = settings or load_executive_settings()
+    settings = settings or toy_settings()
     return RunRequest.from_goal(settings, **overrides)
 
 
@@ -169,7 +175,7 @@ def test_failing_grasp_is_not_repeated(tmp_path):
 
 
 def test_memory_allows_retries_up_to_the_limit(tmp_path):
-    settings = load_executive_settings(max_failures_per_grasp=3)
+    settings = toy_settings(max_failures_per_grasp=3)
     world = ToyWorld(1, seed=3, hard={'obj0': 2})
     loop, _ = make_loop(world, tmp_path, settings=settings)
     result = loop.run(request(settings))
@@ -222,7 +228,7 @@ def test_no_grasps_stops_the_run(tmp_path):
     result = loop.run(request())
     assert result.stop_reason == 'no_grasps' and 'no grasp found' in result.message
     assert result.summary.grasp_attempts == 0
-    settings = load_executive_settings()
+    settings = toy_settings()
     assert world.perceptions == 1 + settings.replan_captures   # fresh captures first
 
 
@@ -322,7 +328,7 @@ def test_both_planners_are_merged_and_re_ranked():
 
 def test_infeasible_hypothesis_is_varied_before_it_is_dropped(tmp_path):
     world = ToyWorld(1, seed=11)
-    settings = load_executive_settings()
+    settings = toy_settings(check_reachability=True, reachability='driver')
     calls = []
 
     def reachable(pose, opening, distance):
@@ -366,7 +372,7 @@ def test_infeasible_hypothesis_is_varied_before_it_is_dropped(tmp_path):
 
 
 def test_bad_goal_values_are_refused():
-    settings = load_executive_settings()
+    settings = toy_settings()
     with pytest.raises(ValueError, match='unknown planner'):
         RunRequest.from_goal(settings, planner='gpd')
     with pytest.raises(ValueError, match='>= 0'):

@@ -80,7 +80,9 @@ class SceneResult:
         """The result without wall-clock quantities: equal for equal seeds and settings."""
         summary = {k: v for k, v in self.summary.items()
                    if k not in ('total_time', 'log_file', 'run', 'message')}
-        attempts = [{k: v for k, v in a.items() if k not in ('plan_s', 'execute_s')}
+        attempts = [{k: v if k != 'motion_s' else {name: t for name, t in v.items()
+                                                   if name != 'plan'}
+                     for k, v in a.items() if k not in ('plan_s', 'execute_s')}
                     for a in self.attempts]
         plan_calls = [{k: v for k, v in c.items() if k != 'seconds'} for c in self.plan_calls]
         return dict(spec=self.spec, objects_placed=self.objects_placed, summary=summary,
