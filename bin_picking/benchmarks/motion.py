@@ -40,6 +40,9 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--no-return', action='store_true',
                         help='plan without the return segment (as the executive checks)')
     parser.add_argument('--json', metavar='FILE', help='write the results to FILE as JSON')
+    parser.add_argument('--trajectory-figure', metavar='PNG',
+                        help='instead: execute one pick of a cube with the arm in the '
+                             'simulated cell and plot its joint positions over time')
 
 
 def default_basket() -> BasketModel:
@@ -114,8 +117,54 @@ def grasp_on(box: OrientedBox, rng: np.random.Generator, max_tilt: float, hand):
     return make_transform(frame, centre), opening
 
 
+def trajectory_figure(path: str, seed: int = 0) -> dict:
+    """Execute one pick of a 5 cm cube in the simulated cell (arm, pg70) and plot the
+    recorded joint positions over simulated time with the segments shaded; returns the
+    outcome's motion times."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from bin_picking.robot_driver.sim_cell import SimCell, load_cell_settings
+    with SimCell(load_cell_settings(floating_hand=False)) as cell:
+        cell.reset(seed=seed, object_count=1, object_set='cube')
+        floor = cell.basket.pose
+        pose = make_transform(floor[:3, :3] @ rot_z(0.3), floor[:3, 3] + floor[:3, 2] * 0.0251)
+        cell.set_object_pose('cube_small', pose)
+        grasp = make_transform(rot_z(0.3 + np.pi / 2) @ rot_y(np.pi), pose[:3, 3])
+        outcome = cell.execute_grasp(grasp, 0.068)
+    executed = outcome.executed
+    times = np.asarray(executed.times)
+    positions = np.degrees(np.asarray(executed.positions))
+    figure, axis = plt.subplots(figsize=(10, 4.5))
+    colours = {'transit': '#dde8f5', 'approach': '#f7e3cf', 'lift': '#e0f0dc',
+               'transfer': '#efdcef', 'retreat': '#f0f0d8', 'return': '#e8e8e8'}
+    for name, start, end in executed.segments:
+        axis.axvspan(start, end, color=colours.get(name, '#f4f4f4'), zorder=0)
+        axis.text((start + end) / 2, 1.0, name, transform=axis.get_xaxis_transform(),
+                  ha='center', va='bottom', fontsize=8)
+    for joint in range(positions.shape[1]):
+        axis.plot(times, positions[:, joint], label=executed.joint_names[joint], lw=1.4)
+    axis.set_xlabel('simulated time since the start of the attempt, s')
+    axis.set_ylabel('joint position, deg')
+    axis.set_title(f'one pick with planned motion: {outcome.outcome} '
+                   f'({outcome.simulated_time:.1f} s simulated, motion planning '
+                   f'{outcome.motion_times.get("plan", 0.0):.2f} s wall)', fontsize=10,
+                   pad=16)
+    axis.legend(fontsize=7, ncol=7, loc='lower center', bbox_to_anchor=(0.5, -0.32))
+    axis.grid(alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return dict(outcome=str(outcome.outcome), motion_times=outcome.motion_times,
+                simulated_time=outcome.simulated_time, samples=len(times))
+
+
 def run(args: argparse.Namespace) -> int:
     """Plan every attempt, print a summary, optionally write JSON."""
+    if args.trajectory_figure:
+        result = trajectory_figure(args.trajectory_figure, args.seed)
+        print(f'wrote {args.trajectory_figure}: {result}')
+        return 0
     from bin_picking.motion_planning import (ArmMotionPlanner, MotionSettings, MotionWorld,
                                              table_slab)
     hand = hand_profile(args.hand)
