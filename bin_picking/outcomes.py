@@ -27,6 +27,7 @@ class GraspOutcome(StrEnum):
     SUCCESS = 'success'                              # one object held after lift and hold
     UNREACHABLE = 'unreachable'                      # no arm motion reaches the grasp
     COLLISION_ON_APPROACH = 'collision_on_approach'  # the hand/arm hit something first
+    COLLISION_IN_TRANSIT = 'collision_in_transit'    # ... on a planned joint-space path
     EMPTY_GRASP = 'empty_grasp'                      # the fingers closed on nothing
     SLIPPED = 'slipped'                              # between the fingers, lost in the lift
     MULTIPLE_OBJECTS = 'multiple_objects'            # more than one object lifted
@@ -49,11 +50,13 @@ REMOVAL_OUTCOMES = frozenset({GraspOutcome.SUCCESS, GraspOutcome.MULTIPLE_OBJECT
 class GraspPhase(StrEnum):
     """The stage of a grasp execution at which its verdict was reached."""
 
-    REACHABILITY = 'reachability'    # arm IK / motion to the pre-grasp pose
+    REACHABILITY = 'reachability'    # arm IK / motion planning of the whole pick
+    TRANSIT = 'transit'              # planned joint-space motion to the pre-grasp pose
     PRE_GRASP = 'pre_grasp'          # the robot placed at the pre-grasp pose
     APPROACH = 'approach'            # straight approach to the grasp pose
     CLOSE = 'close'                  # force-limited closing
     LIFT = 'lift'                    # lift, hold and verdict
+    TRANSFER = 'transfer'            # carrying the held object to the drop-off, release
     VALIDATION = 'validation'        # the request was checked (and refused)
 
 
@@ -72,6 +75,7 @@ _FAILURE_CLASS_OF = {
     GraspOutcome.UNREACHABLE: FailureClass.PATH_PLANNING,
     GraspOutcome.SLIPPED: FailureClass.UNSTABLE_GRASP,
     GraspOutcome.COLLISION_ON_APPROACH: FailureClass.COLLISION,
+    GraspOutcome.COLLISION_IN_TRANSIT: FailureClass.COLLISION,
 }
 
 
@@ -95,8 +99,17 @@ class FeasibilityRejection(StrEnum):
     COLLISION_CLOUD = 'collision_cloud'      # ... the observed object cloud
     CLOSES_ON_BASKET = 'closes_on_basket'    # a basket (table) box lies between the pads
     UNREACHABLE = 'unreachable'              # the driver's reachability check said no
+    NO_IK = 'no_ik'                          # motion plan: no arm configuration at the grasp
+    COLLISION_AT_GRASP = 'collision_at_grasp'  # ... every one at the grasp collides
+    NO_PATH = 'no_path'                      # ... no path (transit, approach, lift, transfer)
     INVALID_HYPOTHESIS = 'invalid_hypothesis'  # malformed pose or opening beyond the stroke
     REPEATS_FAILURE = 'repeats_failure'      # the same grasp already failed too often
+
+    @property
+    def is_unreachable(self) -> bool:
+        """True for the rejections of the reachability / motion-planning check."""
+        return self in (FeasibilityRejection.UNREACHABLE, FeasibilityRejection.NO_IK,
+                        FeasibilityRejection.COLLISION_AT_GRASP, FeasibilityRejection.NO_PATH)
 
     @property
     def is_collision(self) -> bool:
@@ -130,7 +143,7 @@ def no_grasp_cause(rejections: Iterable[Iterable[FeasibilityRejection]],
     if not kinds:
         return NoGraspCause.ONLY_REPEATS if blocked else NoGraspCause.INFEASIBLE
     first = kinds[0]
-    if FeasibilityRejection.UNREACHABLE in first:
+    if any(kind.is_unreachable for kind in first):
         return NoGraspCause.UNREACHABLE
     if any(kind.is_collision for kind in first):
         return NoGraspCause.COLLISION
