@@ -40,6 +40,7 @@ DEFAULT_APPROACH = (0.0, 0.0, -1.0)     # straight down in a z-up frame
 MAX_POINTS = 400_000                    # larger clouds are sub-sampled (seeded) to this many
 MAX_INPUT_POINTS = 20_000_000           # larger clouds are refused
 MAX_CLOUD_EXTENT = 10.0                 # m; a cloud spanning more is refused (mm units?)
+MIN_CLOUD_EXTENT = 1e-3                 # m; a cloud spanning less is refused (identical points)
 MAX_BASKET_EXTENT = 3.0                 # m; largest basket side or wall height accepted
 MAX_TIME_BUDGET = 600.0                 # s
 UNBOUNDED_HEIGHT = MAX_CLOUD_EXTENT      # m, region height that crops nothing in practice
@@ -209,11 +210,9 @@ def validate_request(request: PlanRequest, hand: HandGeometry,
     finite = np.isfinite(points).all(axis=1)
     if not finite.all():
         points = points[finite]
-    if len(points):
-        extent = float(np.max(points.max(axis=0) - points.min(axis=0)))
-        if not math.isfinite(extent) or extent > MAX_CLOUD_EXTENT:
-            raise PlanningError(f'the cloud spans {extent:.4g} m; at most {MAX_CLOUD_EXTENT} m '
-                                'is accepted (is it in millimetres? clouds are in metres)')
+    problem = cloud_extent_problem(points)
+    if problem:
+        raise PlanningError(problem)
     if len(points) > MAX_POINTS:
         keep = np.random.default_rng(0).choice(len(points), MAX_POINTS, replace=False)
         points = points[np.sort(keep)]
@@ -279,6 +278,24 @@ def validate_request(request: PlanRequest, hand: HandGeometry,
     return replace(request, points=points, approach=approach, max_tilt=max_tilt,
                    opening=opening, time_budget=budget, max_grasps=max_grasps,
                    viewpoint=viewpoint)
+
+
+def cloud_extent_problem(points: np.ndarray) -> str:
+    """Why the finite (N, 3) ``points`` (m) cannot be a cloud of objects, or '' when they
+    can: wider than MAX_CLOUD_EXTENT (millimetres, garbage values) or, with two points or
+    more, narrower than MIN_CLOUD_EXTENT (identical points, micrometres)."""
+    if len(points) < 2:
+        return ''
+    extent = float(max(np.ptp(points[:, axis]) for axis in range(3)))
+    if not math.isfinite(extent) or extent > MAX_CLOUD_EXTENT:
+        return (f'the cloud\'s extent is {extent:.4g} m, larger than the {MAX_CLOUD_EXTENT:g} m '
+                'accepted: is it in millimetres, or are its values garbage? Clouds are in '
+                'metres')
+    if extent < MIN_CLOUD_EXTENT:
+        return (f'the cloud\'s extent is only {extent:.3g} m: its {len(points)} points are '
+                'identical or at a tiny scale (micrometres?); clouds are in metres and need '
+                f'at least {MIN_CLOUD_EXTENT * 1000:g} mm of extent')
+    return ''
 
 
 def _check_basket(basket: BasketModel) -> None:

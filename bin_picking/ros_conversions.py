@@ -13,6 +13,7 @@ Imports message types, never rclpy: usable and testable without a running ROS gr
 from __future__ import annotations
 
 import array
+import copy
 from typing import Dict, Iterable, Mapping, Optional, Sequence, Tuple
 
 from builtin_interfaces.msg import Time
@@ -367,11 +368,23 @@ def plan_request_from_msg(request):
     shared by all planners are ``bin_picking.planning.validate_request``.
     """
     from bin_picking.grasp import PlanningError
-    from bin_picking.planning import PlanRequest, region_from_pose_and_size
+    from bin_picking.planning import cloud_extent_problem, PlanRequest
+    from bin_picking.planning import region_from_pose_and_size
     try:
         points = cloud_to_xyz(request.cloud, skip_nans=True, dtype=np.float64)
     except ValueError as error:
         raise PlanningError(f'the cloud is malformed: {error}') from error
+    problem = cloud_extent_problem(points[np.isfinite(points).all(axis=1)])
+    if problem:
+        flipped = copy.copy(request.cloud)
+        flipped.is_bigendian = not request.cloud.is_bigendian
+        other = cloud_to_xyz(flipped, skip_nans=True, dtype=np.float64)
+        other = other[np.isfinite(other).all(axis=1)]
+        if len(other) and not cloud_extent_problem(other):
+            raise PlanningError(
+                f'{problem}; read as {"little" if request.cloud.is_bigendian else "big"}-'
+                f'endian the same bytes are a plausible cloud: is_bigendian = '
+                f'{request.cloud.is_bigendian} looks wrong')
     size = vector3_to_array(request.search_region_size)
     region = None
     if np.any(size != 0):

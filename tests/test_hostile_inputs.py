@@ -24,10 +24,8 @@ CONFIG = Path(sys.prefix) / 'share' / 'bin_picking' / 'config'
 NODES = ('robot_driver', 'basket_detector', 'haf_grasp_planner', 'locomo_grasp_planner',
          'executive')
 # items of issue 12 whose fix is not on main yet, and the nodes they wait for: their cases
-# are skipped, not weakened (the planner side of 12.4-12.7 is the lead's shared PlanGrasps
-# validation)
-PENDING = {'12.4': {'haf', 'locomo'}, '12.5': {'haf', 'locomo'}, '12.6': {'haf', 'locomo'},
-           '12.7': {'haf', 'locomo'}}
+# are skipped, never weakened. Every fix has landed: nothing is pending.
+PENDING: dict = {}
 CASES = {case.name: case for case in default_cases()}
 
 

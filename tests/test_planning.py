@@ -136,3 +136,24 @@ def test_plan_grasps_message_conversion_refuses_bad_fields():
     with pytest.raises(PlanningError, match="'camera'"):
         validate_request(converted, PG70)
     assert math.isclose(converted.basket.wall_height, 0.05)
+
+
+@pytest.mark.parametrize('points, words', [
+    (np.tile([[0.1, 0.0, 0.05]], (500, 1)), 'identical'),
+    (box_on_floor() * 1e-6, 'micrometres'),
+    (np.random.default_rng(4).choice([-3e38, 3e38], size=(200, 3)), 'garbage'),
+])
+def test_degenerate_clouds_are_refused_with_what_is_wrong(points, words):
+    with pytest.raises(PlanningError, match=words):
+        validate_request(PlanRequest(points), PG70)
+
+
+def test_a_wrong_byte_order_flag_is_named():
+    pytest.importorskip('bin_picking_interfaces')
+    from bin_picking_interfaces.srv import PlanGrasps
+    from bin_picking.ros_conversions import make_header, plan_request_from_msg, xyz_to_cloud
+    request = PlanGrasps.Request(cloud=xyz_to_cloud(box_on_floor().astype(np.float32),
+                                                    make_header('world')))
+    request.cloud.is_bigendian = True
+    with pytest.raises(PlanningError, match='is_bigendian = True looks wrong'):
+        plan_request_from_msg(request)
