@@ -274,7 +274,7 @@ class ArmMotionPlanner:
         self.srdf = srdf or SRDF_FILE
         if not os.path.isfile(self.srdf):
             raise FileNotFoundError(f'the iiwa SRDF {self.srdf} is missing (package data)')
-        mplib.pymp.set_global_seed(int(self.settings.seed))
+        mplib.pymp.set_global_seed(int(self.settings.seed) + 1)   # OMPL refuses seed 0
         self._planner = mplib.Planner(
             arm_urdf_path(), MOVE_LINK, srdf=self.srdf,
             joint_vel_limits=self.settings.velocity_limits,
@@ -439,6 +439,10 @@ class ArmMotionPlanner:
         return sorted({f'{r.link_name1 or r.object_name1}-{r.link_name2 or r.object_name2}'
                        for r in results})
 
+    def _colliding_free_mode(self, joints: np.ndarray) -> bool:
+        self._mode(straight=False)
+        return self._colliding(joints)
+
     def _colliding(self, joints: np.ndarray) -> bool:
         self._world.set_qpos_all(np.asarray(joints, dtype=float))
         return bool(self._world.is_state_colliding())
@@ -591,8 +595,22 @@ class ArmMotionPlanner:
         return top_down_pose(self.settings.drop_off_position if position is None
                              else position)
 
-    def drop_off_joints(self, position: Optional[Sequence[float]] = None) -> np.ndarray:
-        """(7,) configuration at the drop-off pose (cached for the default position)."""
+    def drop_off_joints(self, position: Optional[Sequence[float]] = None,
+                        near: Optional[Sequence[float]] = None) -> np.ndarray:
+        """(7,) configuration at the drop-off pose (top-down at ``position``, m; None = the
+        settings'). With ``near`` (7,) rad: the hand keeps the yaw it has there and the
+        solution is sought from ``near`` first (a short transfer); else the default pose's
+        solution from the rest pose (cached for the default position)."""
+        if near is not None:
+            near = np.asarray(near, dtype=float)
+            tcp = self.tcp_pose(near)
+            yaw = float(np.arctan2(tcp[1, 0], tcp[0, 0]))
+            centre = self.settings.drop_off_position if position is None else position
+            pose = top_down_pose(centre, yaw)       # x axis along the hand's current one
+            for candidate in (pose, flipped_about_approach(pose)):
+                joints = self._ik(candidate, near)
+                if joints is not None and not self._colliding_free_mode(joints):
+                    return joints
         if position is None and self._drop_off_joints is not None:
             return self._drop_off_joints.copy()
         pose = self.drop_off_pose(position)
@@ -702,7 +720,7 @@ class ArmMotionPlanner:
         stage_times['transit'] = stage_times.get('transit', 0.0) + time.perf_counter() - clock
         segments = {'transit': transit, 'approach': approach, 'lift': lift}
         clock = time.perf_counter()
-        drop_joints = self.drop_off_joints(drop_off)
+        drop_joints = self.drop_off_joints(drop_off, near=lift.end)
         segments['transfer'] = self.plan_joint_path(lift.end, [drop_joints], 'transfer')
         stage_times['transfer'] = stage_times.get('transfer', 0.0) \
             + time.perf_counter() - clock

@@ -283,15 +283,17 @@ class GraspExecutor:
             if box is not None:
                 planner.attach_held_object(box)
             try:
-                transfer = planner.plan_joint_path(cell.arm.joints(),
-                                                   [planner.drop_off_joints(drop_off)],
+                drop_joints = planner.drop_off_joints(drop_off, near=cell.arm.joints())
+            except PlanningError:
+                drop_joints = plan.segments['transfer'].end
+            try:
+                transfer = planner.plan_joint_path(cell.arm.joints(), [drop_joints],
                                                    'transfer')
             except PlanningError as error:
                 note = f'transfer replanned without the held object ({error})'
                 planner.detach_held_object()
                 try:
-                    transfer = planner.plan_joint_path(cell.arm.joints(),
-                                                       [planner.drop_off_joints(drop_off)],
+                    transfer = planner.plan_joint_path(cell.arm.joints(), [drop_joints],
                                                        'transfer', margins=False)
                 except PlanningError:
                     transfer = plan.segments['transfer']
