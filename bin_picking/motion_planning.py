@@ -598,15 +598,20 @@ class ArmMotionPlanner:
     def drop_off_joints(self, position: Optional[Sequence[float]] = None,
                         near: Optional[Sequence[float]] = None) -> np.ndarray:
         """(7,) configuration at the drop-off pose (top-down at ``position``, m; None = the
-        settings'). With ``near`` (7,) rad: the hand keeps the yaw it has there and the
-        solution is sought from ``near`` first (a short transfer); else the default pose's
+        settings'). With ``near`` (7,) rad: the hand's yaw turns with the arm's swing about
+        the base and the solution is sought from ``near`` first (a short transfer); else the
+        default pose's
         solution from the rest pose (cached for the default position)."""
         if near is not None:
             near = np.asarray(near, dtype=float)
             tcp = self.tcp_pose(near)
-            yaw = float(np.arctan2(tcp[1, 0], tcp[0, 0]))
-            centre = self.settings.drop_off_position if position is None else position
-            pose = top_down_pose(centre, yaw)       # x axis along the hand's current one
+            centre = np.asarray(self.settings.drop_off_position if position is None
+                                else position, dtype=float)
+            # the hand's yaw turned with the arm's swing about the base (joint 7 stays)
+            swing = float(np.arctan2(centre[1], centre[0])
+                          - np.arctan2(tcp[1, 3], tcp[0, 3]))
+            yaw = float(np.arctan2(tcp[1, 0], tcp[0, 0])) + swing
+            pose = top_down_pose(centre, yaw)
             for candidate in (pose, flipped_about_approach(pose)):
                 joints = self._ik(candidate, near)
                 if joints is not None and not self._colliding_free_mode(joints):
