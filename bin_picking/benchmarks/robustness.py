@@ -321,12 +321,16 @@ def _planner_cases(planner: str) -> List[HostileCase]:
         HostileCase(f'{p}/basket_wall_1e6', p, '12.4', 'basket wall height 1e6 m',
                     lambda c: plan_request(has_basket=True, basket=basket_msg(wall_height=1e6)),
                     10.0, (r'basket|wall', r'wall|height|size|large|limit|bound|range')),
+        HostileCase(f'{p}/concurrent_16', p, '12.3', '16 clients at once, 2 s budget each: '
+                    'each served or refused as busy within its budget (+3 s)',
+                    lambda c: plan_request(time_budget=2.0), 5.0, (r'busy',),
+                    expect_success=None, long=True, concurrent=16),
         HostileCase(f'{p}/points_3M_budget_3s', p, '12.4', '3 million points against a 3 s '
                     'time budget: answered within the budget (+2 s for the transport)',
                     lambda c: plan_request(big_pile(3_000_000), time_budget=3.0), 5.0,
                     expect_success=None, long=True),
-        HostileCase(f'{p}/concurrent_16', p, '12.3', '16 clients at once, 2 s budget each: '
-                    'each served or refused as busy within its budget (+3 s)',
+        HostileCase(f'{p}/concurrent_16_after_3M', p, '12.3', 'the same 16 clients right '
+                    'after the 3M-point request: none lost',
                     lambda c: plan_request(time_budget=2.0), 5.0, (r'busy',),
                     expect_success=None, long=True, concurrent=16),
     ]
