@@ -55,7 +55,7 @@ FORBIDDEN = (r'internal error', r'Traceback', r'\b\w+Error\(', r'Logger severity
 IDENTICAL = (r'identical|same point|distinct|no extent|zero extent|degenerate|single point|'
              r'spread|all (the )?points|too few')
 TOO_SMALL = r'small|tiny|extent|scale|micro|µm|units|spread|too few|size'
-TOO_LARGE = r'large|extent|range|bound|outside|units|huge|far|limit|size'
+TOO_LARGE = r'large|extent|range|bound|outside|units|huge|far|limit|size|spans|millimet'
 BYTE_ORDER = r'big.?endian|byte order|endian|' + TOO_LARGE
 GOOD_FOLLOW_UP_BOUND = 60.0   # s, the good request after a case (a loaded 2-core machine)
 
