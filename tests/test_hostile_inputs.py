@@ -28,6 +28,8 @@ NODES = ('robot_driver', 'basket_detector', 'haf_grasp_planner', 'locomo_grasp_p
 # validation)
 PENDING = {'12.4': {'haf', 'locomo'}, '12.5': {'haf', 'locomo'}, '12.6': {'haf', 'locomo'},
            '12.7': {'haf', 'locomo'}}
+# single cases still failing once their item landed: name -> what they wait for
+PENDING_CASES: dict = {}
 CASES = {case.name: case for case in default_cases()}
 
 
@@ -65,6 +67,8 @@ def test_hostile_case(corpus, name):
     case = CASES[name]
     if case.target in PENDING.get(case.issue, ()):
         pytest.skip(f'waits for the fix of issue {case.issue} ({case.target})')
+    if name in PENDING_CASES:
+        pytest.skip(f'waits for {PENDING_CASES[name]}')
     started = time.monotonic()
     result = run_case(context, case)
     alive = {n: p.process.poll() is None for n, p in processes.items()}
