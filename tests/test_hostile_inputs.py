@@ -26,6 +26,8 @@ NODES = ('robot_driver', 'basket_detector', 'haf_grasp_planner', 'locomo_grasp_p
 # items of issue 12 whose fix is not on main yet, and the nodes they wait for: their cases
 # are skipped, never weakened. Every fix has landed: nothing is pending.
 PENDING: dict = {}
+# single cases still failing once their item landed: name -> what they wait for
+PENDING_CASES: dict = {}
 CASES = {case.name: case for case in default_cases()}
 
 
@@ -63,6 +65,8 @@ def test_hostile_case(corpus, name):
     case = CASES[name]
     if case.target in PENDING.get(case.issue, ()):
         pytest.skip(f'waits for the fix of issue {case.issue} ({case.target})')
+    if name in PENDING_CASES:
+        pytest.skip(f'waits for {PENDING_CASES[name]}')
     started = time.monotonic()
     result = run_case(context, case)
     alive = {n: p.process.poll() is None for n, p in processes.items()}
