@@ -92,13 +92,16 @@ class SimPipeline:
                           viewpoint=capture.camera_pose[:3, 3].copy())
 
     def plan(self, planner: str, perception: Perception) -> PlanResult:
-        """The named planner's grasps on the perception's object cloud. A PlanningError
-        (input the planner cannot work with) becomes an empty result with its message;
-        a planner not given to this pipeline is PlannerUnavailable."""
+        """The named planner's grasps on the perception's object cloud: the request the
+        executive makes (:func:`bin_picking.planning.object_request`; ``max_grasps`` from the
+        settings, 0 = the planner's own). A PlanningError (a request the planner cannot work
+        with) becomes an empty result with its message; a planner not given to this
+        pipeline is PlannerUnavailable. ``planning_time`` is the wall time of the call."""
         if planner not in self.planners:
             raise PlannerUnavailable(f'planner {planner} is not available in process')
         request = object_request(perception.object_points, self.cell.hand, perception.basket,
-                                 perception.support_height, perception.viewpoint)
+                                 perception.support_height, perception.viewpoint,
+                                 max_grasps=self.settings.max_grasps)
         started = time.perf_counter()
         try:
             result = self.planners[planner].plan(request)

@@ -162,7 +162,7 @@ def run_scene(spec: SceneSpec) -> SceneResult:
             dict(hand_profile=cell.hand.name, check_reachability=spec.check_reachability,
                  max_attempts=spec.max_attempts,
                  max_consecutive_failures=spec.max_consecutive_failures,
-                 table_obstacle=spec.table_obstacle),
+                 table_obstacle=spec.table_obstacle, max_grasps=0),   # the planners' own
             **section_values(spec.overrides, 'executive')))
         detector = load_detector_settings(**dict(
             dict(table_top=spec.table_top), **section_values(spec.overrides, 'detector')))

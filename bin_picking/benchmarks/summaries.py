@@ -63,8 +63,8 @@ def failure_class(outcome: str) -> str:
 
 
 def collision_kind(phase: str, touched_objects: Sequence[str]) -> str:
-    """What a ``collision_on_approach`` hit, from the attempt's phase and the names of the
-    bodies the robot touched (as the cell reports them)."""
+    """What a collision (on the approach or in transit) hit, from the attempt's phase and
+    the names of the bodies the robot touched (as the cell reports them)."""
     if phase == GraspPhase.PRE_GRASP:
         return 'robot in collision at the pre-grasp pose'
     names = set(touched_objects)
@@ -146,7 +146,7 @@ def summarise(protocol: str, planner: str, results: Sequence) -> Dict:
                 _count(causes, attempt['failure_class'])
             if attempt.get('closes_on_basket') and attempt['failure_class']:
                 _count(on_basket, attempt['outcome'])
-            if attempt['outcome'] == GraspOutcome.COLLISION_ON_APPROACH:
+            if failure_class(attempt['outcome']) == FailureClass.COLLISION:
                 _count(collisions, collision_kind(attempt.get('phase', ''),
                                                   attempt.get('touched_objects', [])))
         plan_times.extend(call['seconds'] for call in result.plan_calls)
@@ -211,7 +211,6 @@ def _family_section(protocol: str, results: Sequence, summary: Dict) -> Dict:
     return dict(per_family=per_family(protocol, results))
 
 
-# (protocol, scene results, summary so far) -> keys to add; applied in order
 def _motion_section(protocol: str, results: Sequence, summary: Dict) -> Dict:
     """Planned arm motion (issue 13): time per attempt with the motion, picks per hour of
     simulated time, and the grasps chosen but not planned (the executive's motion-plan
@@ -239,6 +238,7 @@ def _motion_section(protocol: str, results: Sequence, summary: Dict) -> Dict:
                                   if total_simulated > 0 else 0.0))
 
 
+# (protocol, scene results, summary so far) -> keys to add; applied in order
 SUMMARY_SECTIONS: List[Callable[[str, Sequence, Dict], Dict]] = [
     _single_object_section, _pile_section, _family_section, _motion_section]
 
