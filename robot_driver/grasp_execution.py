@@ -563,32 +563,9 @@ class GraspExecutor:
         threshold = s.held_lift_fraction * s.lift_height
         rises = {b: self.cell.object_pose(b)[2, 3] - z for b, z in heights.items()}
         lifted = sorted(b for b, rise in rises.items() if rise > threshold)
-        neg, pos = self._finger_contacts()
-        in_hand = self._hand_objects()
-        held = [b for b in lifted if b in in_hand or b in (neg | pos)]
         names = [self.cell.objects[b] for b in lifted]
-        rise = max((rises[b] for b in lifted), default=0.0)
-        if not lifted:
-            grasped = ', '.join(self.cell.objects[b] for b in between)
-            result = GraspExecutionResult(
-                GraspOutcome.SLIPPED, True, [], f'{grasped} was between the fingers but is '
-                f'not held after the lift and {s.hold_time:.1f} s hold', 0.0)
-        elif len(lifted) > 1:
-            result = GraspExecutionResult(
-                GraspOutcome.MULTIPLE_OBJECTS, True, names,
-                f'{len(lifted)} objects were lifted: {", ".join(names)}', 0.0)
-        elif lifted[0] in neg and lifted[0] in pos:
-            result = GraspExecutionResult(
-                GraspOutcome.SUCCESS, True, names, f'{names[0]} held between the fingers at '
-                f'{final_opening * 1000:.1f} mm after lifting {rise * 100:.1f} cm and holding '
-                f'{s.hold_time:.1f} s', 0.0)
-        else:
-            how = 'touches only one finger' if held else 'rose without touching the hand'
-            result = GraspExecutionResult(GraspOutcome.SLIPPED, True, [],
-                                          f'{names[0]} {how} after the lift: not held '
-                                          'between the fingers', 0.0)
+        result = self._verdict(lifted, rises, between, final_opening)
         result.simulated_time = steps * dt
-        result.lifted_height = float(rise)
         result.final_opening = final_opening
         result.touched_objects = sorted(self.cell.objects[b] for b in between)
         # put the lifted objects down outside the basket
