@@ -1,18 +1,21 @@
-"""Grasp execution in the simulated cell: pre-grasp, approach, close, lift, hold, verdict.
+"""Grasp execution in the simulated cell: planned motion, approach, close, lift, transfer.
 
 :class:`GraspExecutor` runs one grasp on a :class:`~bin_picking.robot_driver.sim_cell.SimCell`
-(through its public state: pybullet client, hand and arm bodies, objects): reachability and
-the robot motion (:meth:`GraspExecutor.plan_motion`: IK along the straight approach and the
-lift, or the floating hand), the robot placed kinematically at the pre-grasp pose after a
-collision check there (standing in for a collision-free path planner), then only motors and
-constraints: straight approach, force-limited closing, lift, hold, and the verdict.
+(through its public state: pybullet client, hand and arm bodies, objects). With the arm
+(:meth:`GraspExecutor._execute_with_arm`) the whole pick is planned first in the cell's
+ground truth (:mod:`bin_picking.robot_driver.arm_motion`, :mod:`bin_picking.motion_planning`)
+and then executed by the joint servos only: transit to the pre-grasp, contact-watched
+straight approach, force-limited closing, lift, hold, verdict, transfer of the held object
+to the drop-off, release by opening the hand, planned return to the park pose. Nothing is
+placed kinematically. In floating-hand mode (data generation, no arm) the hand is placed
+at the pre-grasp pose and a lifted object is put down outside the basket, as before.
 
 The verdict is a :class:`GraspExecutionResult` with structured fields: the
 :class:`~bin_picking.outcomes.GraspOutcome`, the :class:`~bin_picking.outcomes.GraspPhase`
-in which it was reached and the names of what the hand touched; the message is for people
-only. Honest physics: a grasp succeeds only when the object is still held by the fingers'
-friction after the lift and the hold; nothing is welded or teleported into the hand.
-World frame, metres, seconds. No rclpy.
+in which it was reached, the names of what the hand touched, the motion-plan failure and
+the motion times; the message is for people only. Honest physics: a grasp succeeds only
+when the object is still held by the fingers' friction after the lift and the hold;
+nothing is welded or teleported into the hand. World frame, metres, seconds. No rclpy.
 """
 from __future__ import annotations
 
@@ -377,57 +380,31 @@ class GraspExecutor:
 
     def plan_motion(self, pre: np.ndarray, grasp: np.ndarray, lifted: np.ndarray
                     ) -> Tuple[Optional[dict], str]:
-        """The robot motion of a grasp from the 4x4 world poses ``pre`` (pre-grasp),
-        ``grasp`` and ``lifted``: ({'kind': 'floating', poses}, '') or ({'kind': 'arm',
-        'path': joint path, 'grasp_index': index of the grasp waypoint, poses}, ''), or
-        (None, reason) when unreachable (also with the fingers swapped)."""
-        if self.cell.arm is None:
-            return {'kind': 'floating', 'pre': pre, 'grasp': grasp, 'lifted': lifted}, ''
-        from bin_picking.robot_driver.arm import flipped_about_approach
-        reasons = []
-        for candidate in (grasp, flipped_about_approach(grasp)):
-            rotation = candidate[:3, :3]
-            pre_c = make_transform(rotation, pre[:3, 3])
-            lifted_c = make_transform(rotation, lifted[:3, 3])
-            approach = _line(pre_c, candidate, 0.02)
-            lift = _line(candidate, lifted_c, 0.04)
-            path, reason = self.cell.arm.plan(approach + lift[1:])
-            if path is not None:
-                return {'kind': 'arm', 'path': path, 'grasp_index': len(approach) - 1,
-                        'pre': pre_c, 'grasp': candidate, 'lifted': lifted_c}, ''
-            reasons.append(reason)
-        return None, 'unreachable: ' + '; with the fingers swapped: '.join(reasons)
+        """The floating hand's motion of a grasp from the 4x4 world poses ``pre``
+        (pre-grasp), ``grasp`` and ``lifted`` ({'kind': 'floating', poses}, ''). With the
+        arm, motion is planned by :meth:`_execute_with_arm` instead."""
+        if self.cell.arm is not None:
+            raise RuntimeError('the arm moves by planned motion (_execute_with_arm)')
+        return {'kind': 'floating', 'pre': pre, 'grasp': grasp, 'lifted': lifted}, ''
 
     def _place_robot(self, motion: dict, width: float) -> None:
-        if motion['kind'] == 'floating':
-            self.cell.hand_body.set_tcp_pose(motion['pre'])
-        else:
-            self.cell.arm.reset_joints(motion['path'][0])
+        """Floating-hand mode only (data generation): the hand is placed at the pre-grasp."""
+        self.cell.hand_body.set_tcp_pose(motion['pre'])
         self.cell.hand_body.set_opening(width)
 
     def _command_robot(self, motion: dict, segment: str, fraction: float) -> None:
-        """Servo targets at ``fraction`` (0..1) of the 'approach' or 'lift' segment."""
+        """Floating hand: constraint target at ``fraction`` (0..1) of the 'approach' or
+        'lift' segment."""
         fraction = float(np.clip(fraction, 0.0, 1.0))
-        if motion['kind'] == 'floating':
-            start, end = (('pre', 'grasp') if segment == 'approach' else ('grasp', 'lifted'))
-            target = motion[start].copy()
-            target[:3, 3] = (1 - fraction) * motion[start][:3, 3] + fraction * motion[end][:3, 3]
-            self.cell.hand_body.drive_to(target)
-            return
-        path, grasp_index = motion['path'], motion['grasp_index']
-        first, last = (0, grasp_index) if segment == 'approach' else (grasp_index, len(path) - 1)
-        position = first + fraction * (last - first)
-        below = int(np.floor(position))
-        above = min(below + 1, last)
-        weight = position - below
-        self.cell.arm.command((1 - weight) * path[below] + weight * path[above])
+        start, end = (('pre', 'grasp') if segment == 'approach' else ('grasp', 'lifted'))
+        target = motion[start].copy()
+        target[:3, 3] = (1 - fraction) * motion[start][:3, 3] + fraction * motion[end][:3, 3]
+        self.cell.hand_body.drive_to(target)
 
     def _park_robot(self) -> None:
+        """Floating hand: put it out of the cameras' view, fully open."""
         self.cell.hand_body.command_opening(self.cell.hand.max_opening, self.cell.hand.grip_force)
-        if self.cell.arm is not None:
-            self.cell.arm.park()
-        else:
-            self.cell.hand_body.set_tcp_pose(make_transform(rot_x(np.pi), PARK_POSITION))
+        self.cell.hand_body.set_tcp_pose(make_transform(rot_x(np.pi), PARK_POSITION))
         self.cell.hand_body.set_opening(self.cell.hand.max_opening)
 
     def _contact_force(self) -> Tuple[float, List[str]]:
@@ -598,15 +575,3 @@ def validate_grasp_pose(grasp_pose) -> np.ndarray:
         raise ValueError('grasp pose is not a rigid transform (its rotation is not orthonormal '
                          'with determinant +1, or its last row is not 0 0 0 1)')
     return pose
-
-
-def _line(start: np.ndarray, end: np.ndarray, spacing: float) -> List[np.ndarray]:
-    """Poses from ``start`` to ``end`` (same rotation) at most ``spacing`` m apart."""
-    length = float(np.linalg.norm(end[:3, 3] - start[:3, 3]))
-    count = max(1, int(np.ceil(length / spacing)))
-    poses = []
-    for i in range(count + 1):
-        pose = start.copy()
-        pose[:3, 3] = start[:3, 3] + (end[:3, 3] - start[:3, 3]) * (i / count)
-        poses.append(pose)
-    return poses
