@@ -213,10 +213,11 @@ def spin_node(node_type: Type[Node], args: Optional[list] = None,
     On SIGINT or SIGTERM (also repeated): the node's ``request_shutdown()`` is called if it
     has one, the executor keeps spinning until its ``shutdown_ready()`` says so or
     SHUTDOWN_GRACE s have passed (an executive sends its running goal a result), then the
-    node is destroyed and 0 returned, with no traceback. Work still running then (a long
-    plan or motion) is not waited for: the process ends with ``os._exit(0)`` within
-    EXIT_DEADLINE s of the signal. Invalid parameters at start-up (a ValueError) print their
-    message and return 1.
+    node is destroyed and the process ends with exit code 0 (``os._exit`` after flushing the
+    output: no traceback, no interpreter teardown), within EXIT_DEADLINE s of the signal;
+    work still running then (a long plan or motion) is not waited for. Without a signal
+    (rclpy shut down otherwise) the exit code is returned. Invalid parameters at start-up
+    (a ValueError) print their message and return 1.
     """
     stop = threading.Event()
     signals_received: list = []
@@ -275,8 +276,12 @@ def spin_node(node_type: Type[Node], args: Optional[list] = None,
         worker.join(SPIN_PERIOD)
     if stop.is_set():
         worker.join(max(0.0, EXIT_DEADLINE - SPIN_PERIOD))
-    if worker.is_alive() or callbacks_in_flight() > 0:
-        # a callback is still computing (a plan, a motion): do not wait for it
+    if worker.is_alive() or callbacks_in_flight() > 0 or stop.is_set():
+        # after a signal, or with a callback still computing (a plan, a motion): end now.
+        # Everything of the node is closed or abandoned on purpose; the interpreter's own
+        # teardown (0.6-0.9 s measured on a loaded machine) would only delay the exit.
+        if not worker.is_alive() and callbacks_in_flight() == 0:
+            rclpy.try_shutdown()
         sys.stdout.flush()
         sys.stderr.flush()
         _flush_c_streams()

@@ -264,10 +264,26 @@ def test_sigint_ends_every_node_cleanly_also_mid_plan_and_mid_goal(start_node, c
 
 def test_sigterm_ends_every_node_cleanly(start_node, client_node, ros_executor, tmp_path):
     from rcl_interfaces.srv import ListParameters
-    processes = {name: start_node(name, node_args(name)) for name in NODES}
+
+    from bin_picking_interfaces.srv import PlanGrasps
+    processes = {name: start_node(name, node_args(name)) for name in NODES
+                 if name != 'haf_grasp_planner'}
+    # HAF searching 72 rolls x 3 tilts: a plan of seconds, under way at the signal
+    processes['haf_grasp_planner'] = start_node('haf_grasp_planner', node_args(
+        'haf_grasp_planner', 'roll_count:=72'))
     for name in NODES:      # every node up and answering
         call_service(client_node, ros_executor, ListParameters, f'/{name}/list_parameters',
                      ListParameters.Request(), timeout=90.0)
+    slow = plan_request(box_scene((0.06, 0.13, 0.08), floor_half=0.12, spacing=0.006),
+                        budget=30.0)
+    slow.max_tilt = math.radians(40)
+    planning = client_node.create_client(PlanGrasps, '/haf_grasp_planner/plan_grasps')
+    assert planning.wait_for_service(timeout_sec=10.0)
+    first = planning.call_async(slow)
+    deadline = time.monotonic() + 1.0
+    while time.monotonic() < deadline:
+        ros_executor.spin_once(timeout_sec=0.05)
+    assert not first.done(), first.result().message
     started = time.monotonic()
     for name in NODES:
         os.killpg(processes[name].process.pid, signal.SIGTERM)
