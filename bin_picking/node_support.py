@@ -46,6 +46,7 @@ SPIN_PERIOD = 0.1      # s, longest wait of the main thread between signal check
 
 _in_flight_lock = threading.Lock()
 _in_flight = 0         # guarded service callbacks running now (all nodes of this process)
+_closing = threading.Event()   # set when spin_node destroys the node after a signal
 
 
 def callbacks_in_flight() -> int:
@@ -86,10 +87,14 @@ def guarded_service(node: Node, name: str) -> Callable:
             try:
                 return callback(request, response)
             except ValueError as error:
+                if _closing.is_set():
+                    return response
                 node.get_logger().warning(f'{name}: refused: {error}')
                 response.success = False
                 response.message = str(error)
             except Exception as error:  # keep serving whatever went wrong
+                if _closing.is_set():   # the node was destroyed under it at shutdown
+                    return response
                 node.get_logger().error(f'{name}: internal error: {error!r}\n'
                                         + traceback.format_exc())
                 response.success = False
@@ -256,10 +261,8 @@ def spin_node(node_type: Type[Node], args: Optional[list] = None,
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:
-            if stop.is_set() and callbacks_in_flight() > 0:
-                # a callback still computing would meet destroyed handles: leave the node
-                # as it is, the process ends with os._exit
-                return
+            if stop.is_set():
+                _closing.set()      # a callback still computing fails quietly from now on
             try:
                 executor.shutdown(timeout_sec=0.0)
                 if node is not None:
@@ -278,10 +281,16 @@ def spin_node(node_type: Type[Node], args: Optional[list] = None,
         worker.join(max(0.0, EXIT_DEADLINE - SPIN_PERIOD))
     if worker.is_alive() or callbacks_in_flight() > 0 or stop.is_set():
         # after a signal, or with a callback still computing (a plan, a motion): end now.
-        # Everything of the node is closed or abandoned on purpose; the interpreter's own
-        # teardown (0.6-0.9 s measured on a loaded machine) would only delay the exit.
-        if not worker.is_alive() and callbacks_in_flight() == 0:
-            rclpy.try_shutdown()
+        # The DDS participant is deleted first (the others see this node leave at once,
+        # not after the lease); the interpreter's own teardown (0.6-0.9 s measured on a
+        # loaded machine) would only delay the exit.
+        if not worker.is_alive():
+            try:
+                rclpy.try_shutdown()
+                context = rclpy.get_default_context()
+                context.destroy()
+            except Exception:  # the process ends either way
+                pass
         sys.stdout.flush()
         sys.stderr.flush()
         _flush_c_streams()

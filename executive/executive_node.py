@@ -195,6 +195,12 @@ class ExecutiveNode(Node):
         """No goal running, and the last result had RESULT_FLUSH s to leave."""
         return not self._busy.locked() and time.monotonic() - self._goal_ended > RESULT_FLUSH
 
+    def destroy_node(self) -> None:
+        """Destroy the action server too (rclpy leaves it to garbage collection: after a
+        fast exit its services stayed in the graph for the whole DDS lease), then the node."""
+        self._action.destroy()
+        super().destroy_node()
+
     # --- action plumbing ------------------------------------------------------------------
     def _request_of(self, goal) -> RunRequest:
         """The goal validated against the settings; ValueError says what is wrong."""
