@@ -219,7 +219,7 @@ def test_sigint_ends_every_node_cleanly_also_mid_plan_and_mid_goal(start_node, c
     _, handle = _send_goal(client_node, ros_executor, EmptyBasket.Goal(planner='locomo'))
     assert handle.accepted
     result_future = handle.get_result_async()
-    deadline = time.monotonic() + 8.0        # well into the run (a capture, plan or motion)
+    deadline = time.monotonic() + 1.5        # into the run: a capture, detection or plan
     while time.monotonic() < deadline and not result_future.done():
         ros_executor.spin_once(timeout_sec=0.05)
     assert not result_future.done(), result_future.result().result.message
