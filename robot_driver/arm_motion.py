@@ -3,7 +3,7 @@
 :class:`CellMotion` holds one :class:`bin_picking.motion_planning.ArmMotionPlanner` per
 cell (kept across resets: loading the arm model takes about a second) and gives it the
 cell's ground truth as its world: the basket boxes, the table box and the objects' surfaces
-seen from above (a grid of vertical rays, ``ray_spacing`` apart, over the basket and the
+seen from above (a grid of vertical rays, one per octree cell, over the basket and the
 drop-off area; what a perfect top camera would see). :meth:`CellMotion.follow` executes a
 :class:`~bin_picking.motion_planning.JointTrajectory` by position control: at every physics
 step the joint servos get the trajectory's position and velocity at that time, and the
@@ -67,7 +67,9 @@ class CellMotion:
         self.cell = cell
         self.settings = motion_settings_from(cell.settings)
         self.planner = ArmMotionPlanner(cell.hand, self.settings)
-        self.ray_spacing = self.settings.cloud_resolution / 2.0
+        # one ray per octree cell: finer rays cost more (0.1 s CPU at half the cell) and
+        # fill the same cells
+        self.ray_spacing = self.settings.cloud_resolution
 
     # --- the ground-truth world ------------------------------------------------------
     def drop_off_position(self) -> np.ndarray:
@@ -88,7 +90,7 @@ class CellMotion:
             x, y = cell.settings.basket_position[:2]
             regions.append((np.array([x - 0.4, y - 0.4]), np.array([x + 0.4, y + 0.4])))
         drop = np.asarray(self.settings.drop_off_position[:2])
-        regions.append((drop - 0.3, drop + 0.3))
+        regions.append((drop - 0.2, drop + 0.2))      # the six drop-off places +- 12 cm
         top = cell.settings.table_height + 1.2
         bottom = cell.settings.table_height - 0.01
         starts, ends = [], []
