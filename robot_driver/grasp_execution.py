@@ -162,15 +162,9 @@ class GraspExecutor:
                                    f'{", ".join(approach.touched)} during the approach, '
                                    f'{(1 - approach.fraction) * distance * 1000:.0f} mm before '
                                    'the grasp pose', approach.touched, record)
-        reached = hand.tcp_pose()
-        position_error = float(np.linalg.norm(reached[:3, 3] - plan.grasp_pose[:3, 3]))
-        cos = (np.trace(reached[:3, :3].T @ plan.grasp_pose[:3, :3]) - 1.0) / 2.0
-        angle_error = float(np.arccos(np.clip(cos, -1.0, 1.0)))
-        if position_error > s.reach_position_tolerance \
-                or angle_error > s.reach_orientation_tolerance:
+        reason = self._missed(plan.grasp_pose)
+        if reason:
             force, touched = self._contact_force()
-            reason = (f'the hand stopped {position_error * 1000:.1f} mm / '
-                      f'{np.degrees(angle_error):.1f} deg from the grasp pose')
             if force > 0.5:
                 return self._arm_abort(GraspOutcome.COLLISION_ON_APPROACH, GraspPhase.APPROACH,
                                        reason + f', pressing on {", ".join(touched)}', touched,
@@ -407,6 +401,20 @@ class GraspExecutor:
         self.cell.hand_body.set_tcp_pose(make_transform(rot_x(np.pi), PARK_POSITION))
         self.cell.hand_body.set_opening(self.cell.hand.max_opening)
 
+    def _missed(self, target: np.ndarray) -> str:
+        """'' when the TCP is within the reach tolerances of the 4x4 world pose ``target``,
+        else how far from it the hand stopped (for the message)."""
+        s = self.cell.settings
+        reached = self.cell.hand_body.tcp_pose()
+        position_error = float(np.linalg.norm(reached[:3, 3] - target[:3, 3]))
+        cos = (np.trace(reached[:3, :3].T @ target[:3, :3]) - 1.0) / 2.0
+        angle_error = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+        if position_error > s.reach_position_tolerance \
+                or angle_error > s.reach_orientation_tolerance:
+            return (f'the hand stopped {position_error * 1000:.1f} mm / '
+                    f'{np.degrees(angle_error):.1f} deg from the grasp pose')
+        return ''
+
     def _contact_force(self) -> Tuple[float, List[str]]:
         """Summed normal force (N) between the robot and everything else, and the names of
         what it touches."""
@@ -483,15 +491,9 @@ class GraspExecutor:
         for _ in range(12):
             self._step()
             steps += 1
-        reached = self.cell.hand_body.tcp_pose()
-        position_error = float(np.linalg.norm(reached[:3, 3] - motion['grasp'][:3, 3]))
-        cos = (np.trace(reached[:3, :3].T @ motion['grasp'][:3, :3]) - 1.0) / 2.0
-        angle_error = float(np.arccos(np.clip(cos, -1.0, 1.0)))
-        if position_error > s.reach_position_tolerance \
-                or angle_error > s.reach_orientation_tolerance:
+        reason = self._missed(motion['grasp'])
+        if reason:
             force, touched = self._contact_force()
-            reason = (f'the hand stopped {position_error * 1000:.1f} mm / '
-                      f'{np.degrees(angle_error):.1f} deg from the grasp pose')
             if force > 0.5:
                 return self._abort(steps, reason + f', pressing on {", ".join(touched)}',
                                    touched, GraspPhase.APPROACH)
