@@ -37,7 +37,7 @@ from bin_picking.hand_geometry import HandGeometry, OrientedBox
 
 WORLD_FRAME = 'world'
 DEFAULT_APPROACH = (0.0, 0.0, -1.0)     # straight down in a z-up frame
-MAX_POINTS = 400_000                    # larger clouds are sub-sampled (seeded) to this many
+MAX_POINTS = 150_000                    # larger clouds are sub-sampled (seeded) to about this many
 MAX_INPUT_POINTS = 20_000_000           # larger clouds are refused
 MAX_CLOUD_EXTENT = 10.0                 # m; a cloud spanning more is refused (mm units?)
 MIN_CLOUD_EXTENT = 1e-3                 # m; a cloud spanning less is refused (identical points)
@@ -178,9 +178,10 @@ def validate_request(request: PlanRequest, hand: HandGeometry,
                      expected_frame: str = WORLD_FRAME) -> PlanRequest:
     """The one validation of a planning request: the same rules for every planner.
 
-    Returns a normalised copy: points as a finite (N, 3) float64 array (non-finite rows
-    dropped; more than MAX_POINTS sub-sampled with a fixed seed), approach a unit vector,
-    0 / negative "use the default" values turned into None. Raises PlanningError naming the
+    Returns a normalised copy: points as a finite (N, 3) float64 array (more than
+    MAX_POINTS first sub-sampled to about MAX_POINTS with a fixed seed, then non-finite rows
+    dropped), approach a unit vector, 0 / negative "use the default" values turned into
+    None. Raises PlanningError naming the
     field for: a cloud that is not (N, 3), too large, or wider than MAX_CLOUD_EXTENT (units?);
     a frame other than ``expected_frame`` (z up world; there is no tf here: transform the
     cloud first) or a basket in another frame than the cloud; a non-finite or inverted
@@ -206,6 +207,13 @@ def validate_request(request: PlanRequest, hand: HandGeometry,
     if points.shape[0] > MAX_INPUT_POINTS:
         raise PlanningError(f'the cloud has {points.shape[0]} points; at most '
                             f'{MAX_INPUT_POINTS} are accepted')
+    if len(points) > MAX_POINTS:
+        # first, so that a huge cloud costs little more than a normal one: seeded,
+        # order-keeping, O(N). A Kinect frame has 307k points, a pile's object cloud after
+        # the basket cut far fewer; beyond this the planners' grids and voxels gain nothing
+        keep = np.random.default_rng(0).random(len(points), dtype=np.float32) \
+            < MAX_POINTS / len(points)
+        points = points[keep]
     points = np.asarray(points, dtype=np.float64)
     finite = np.isfinite(points).all(axis=1)
     if not finite.all():
@@ -213,9 +221,6 @@ def validate_request(request: PlanRequest, hand: HandGeometry,
     problem = cloud_extent_problem(points)
     if problem:
         raise PlanningError(problem)
-    if len(points) > MAX_POINTS:
-        keep = np.random.default_rng(0).choice(len(points), MAX_POINTS, replace=False)
-        points = points[np.sort(keep)]
     approach = None
     if request.approach is not None:
         vector = np.asarray(request.approach, dtype=np.float64).reshape(-1)

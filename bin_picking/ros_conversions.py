@@ -370,16 +370,19 @@ def plan_request_from_msg(request):
     from bin_picking.grasp import PlanningError
     from bin_picking.planning import cloud_extent_problem, PlanRequest
     from bin_picking.planning import region_from_pose_and_size
-    try:
-        points = cloud_to_xyz(request.cloud, skip_nans=True, dtype=np.float64)
+    try:   # non-finite points are dropped by the planners' validation, after sub-sampling
+        points = cloud_to_xyz(request.cloud, skip_nans=False, dtype=np.float32)
     except ValueError as error:
         raise PlanningError(f'the cloud is malformed: {error}') from error
-    problem = cloud_extent_problem(points[np.isfinite(points).all(axis=1)])
+
+    def sample(xyz: np.ndarray) -> np.ndarray:
+        xyz = xyz[::max(1, len(xyz) // 20000)]
+        return xyz[np.isfinite(xyz).all(axis=1)].astype(np.float64)
+    problem = cloud_extent_problem(sample(points))
     if problem:
         flipped = copy.copy(request.cloud)
         flipped.is_bigendian = not request.cloud.is_bigendian
-        other = cloud_to_xyz(flipped, skip_nans=True, dtype=np.float64)
-        other = other[np.isfinite(other).all(axis=1)]
+        other = sample(cloud_to_xyz(flipped, skip_nans=False, dtype=np.float32))
         if len(other) and not cloud_extent_problem(other):
             raise PlanningError(
                 f'{problem}; read as {"little" if request.cloud.is_bigendian else "big"}-'

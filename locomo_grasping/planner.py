@@ -45,6 +45,7 @@ from .pairing import ContactPairing
 from .settings import LocomoSettings
 
 MIN_TILT = np.radians(2.0)   # rad, smallest tilt allowance (a request for 0 gets this)
+DENSE_CLOUD_POINTS = 80_000  # more raw points than this are reduced to half-voxel cubes
 
 
 class NoGrasp(Exception):
@@ -108,6 +109,12 @@ class LocomoPlanner(ContactPairing, HandCollision):
         # 1. crop and down-sample -------------------------------------------------------
         tick = time.perf_counter()
         raw = request.points
+        if raw.shape[0] > DENSE_CLOUD_POINTS:
+            # a dense cloud (a high-resolution sensor, or several views) costs time in every
+            # stage that works on the raw points (hidden walls, collisions, refinement) and
+            # adds nothing at the scale of the fingers: one point per half-voxel cube
+            raw, _ = voxel_downsample(raw, s.voxel_size / 2.0)
+            stats['dense_cloud_reduced_to'] = int(raw.shape[0])
         if raw.shape[0] == 0:
             raise NoGrasp('no grasp found: the cloud is empty (no finite points)')
         in_region = np.ones(raw.shape[0], dtype=bool)

@@ -60,7 +60,8 @@ def test_defaults_and_bounds_of_a_valid_request():
     tilted = validate_request(PlanRequest(points, approach=np.array([0.0, 0.0, -2.0])), PG70)
     assert np.allclose(tilted.approach, [0.0, 0.0, -1.0])
     many = np.random.default_rng(0).uniform(0.0, 0.5, size=(MAX_POINTS + 1000, 3))
-    assert len(validate_request(PlanRequest(many), PG70).points) == MAX_POINTS
+    kept = len(validate_request(PlanRequest(many), PG70).points)
+    assert abs(kept - MAX_POINTS) < 0.01 * MAX_POINTS
     with pytest.raises(PlanningError, match='millimetres'):
         validate_request(PlanRequest(points * 1000.0), PG70)
     huge = dataclasses.replace(basket(), wall_height=1e6)
