@@ -65,7 +65,9 @@ class CellMotion:
 
     def __init__(self, cell) -> None:
         self.cell = cell
-        self.settings = motion_settings_from(cell.settings)
+        # the hand may meet the objects on the straight approach and lift: the physics
+        # judges those contacts (collision_on_approach); the arm links are always checked
+        self.settings = motion_settings_from(cell.settings, straight_cloud_exempt='hand')
         self.planner = ArmMotionPlanner(cell.hand, self.settings)
         # one ray per octree cell: finer rays cost more (0.1 s CPU at half the cell) and
         # fill the same cells
