@@ -15,6 +15,9 @@ locomo_grasp_planner:
     depth_offsets: [0.0, 0.01, 0.017]
     approach_step: 0.2618
     friction_angle: 0.35
+    contact_offset: 0.006
+    support_obstacle: true
+    support_clearance: 0.002
     min_finger_probability: 0.1
     finger_weights: [0.5, 0.5]
     tilt_exponent: 1.0

@@ -40,13 +40,16 @@ class HandCollision:
 
     def _collision_free(self, hyp: Hypotheses, cloud: np.ndarray, stroke: float,
                         basket: Optional[BasketModel], started: float, budget: float,
-                        stats: Dict[str, int]) -> np.ndarray:
+                        stats: Dict[str, int], support_height: Optional[float] = None
+                        ) -> np.ndarray:
         """Indices (into ``hyp``) of collision-free hypotheses, best first.
 
         The open fingers and the palm (each extended back to the pre-grasp pose when
         ``check_approach_sweep``) are covered by spheres; a hypothesis is free when every
         sphere centre is farther than its radius from the observed points (a distance
-        transform of the cloud's voxel grid) and no hand box overlaps a basket box.
+        transform of the cloud's voxel grid), no hand box overlaps a basket box and, with
+        ``support_height`` (z, m), every hand box stays ``support_clearance`` above that
+        plane (exact: the boxes' lowest corners; the table is usually not in the cloud).
         """
         s = self.settings
         hand = self.hand
@@ -89,6 +92,15 @@ class HandCollision:
                 local = np.column_stack([np.zeros(ids.size), sign * offset_y,
                                          np.full(ids.size, finger_z)])
                 finger_origins.append(centre + np.einsum('hij,hj->hi', rot, local))
+            if support_height is not None:
+                # lowest corner of a box: centre z minus sum_k |R[2, k]| * half_k
+                floor = support_height + s.support_clearance
+                finger_drop = np.abs(rot[:, 2, :]) @ finger_half
+                palm_centre = centre + rot @ boxes[0][0]
+                palm_drop = np.abs(rot[:, 2, :]) @ boxes[0][1]
+                ok &= (finger_origins[0][:, 2] - finger_drop >= floor) \
+                    & (finger_origins[1][:, 2] - finger_drop >= floor) \
+                    & (palm_centre[:, 2] - palm_drop >= floor)
             tests = [(finger_origins[0], finger_probe, finger_inner_radius),
                      (finger_origins[1], finger_probe, finger_inner_radius),
                      (finger_origins[0], finger_inner, finger_inner_radius),

@@ -9,14 +9,17 @@ an object and at most the sides facing it, so most opposite contacts are missing
 same assumption as a height map (HAF), everything below an observed top surface, down to its
 surroundings is solid: where the height drops by more than ``min_step`` between
 neighbouring cells, a vertical wall of points is added at the cell border, from the lower
-height up to the higher one. Cells nobody observed (shadows, holes) take the lowest height
-seen within ``floor_window`` cells around. Where the top cell also holds points in the lower
-half of the step, the camera saw that wall and nothing is added; tops that are not part of a
+height up to the lowest point observed in the higher cell. Cells nobody observed (shadows,
+holes, a removed table) are at the support height when the request gives it, else at the
+lowest height seen within ``floor_window`` cells around. Where the top cell also holds
+points down at the lower height, the camera saw that wall and nothing is added; tops that are not part of a
 surface (fewer than 3 of their 8 neighbour cells observed) add nothing either. The added
 points are used like observed ones for features, pairing and collision checks (they make the
 collision check more cautious, never less).
 """
 from __future__ import annotations
+
+from typing import Optional
 
 import numpy as np
 from scipy import ndimage
@@ -43,11 +46,17 @@ def height_map(points: np.ndarray, cell: float):
 
 
 def hidden_walls(points: np.ndarray, cell: float, min_step: float = 0.01,
-                 floor_window: int = 15, max_points: int = 400_000) -> np.ndarray:
+                 floor_window: int = 15, max_points: int = 400_000,
+                 floor_height: Optional[float] = None) -> np.ndarray:
     """Points (M, 3) on the vertical walls a height map of ``points`` implies (z up, m).
 
     ``cell``: grid size and the vertical spacing of the wall points (m). Walls are added
-    between 4-neighbour cells whose heights differ by more than ``min_step`` m.
+    between 4-neighbour cells whose heights differ by more than ``min_step`` m, from the
+    lower cell's height up to the lowest point observed in the higher cell (the part of the
+    step the camera did not see). ``floor_height``: z (m) of the table or basket floor the
+    objects stand on, if known: cells without points are at that height (a cloud whose
+    table was removed, shadows), so walls reach down to the support; otherwise unobserved
+    cells take the lowest height seen within ``floor_window`` cells.
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if points.shape[0] < 3:
@@ -60,8 +69,11 @@ def hidden_walls(points: np.ndarray, cell: float, min_step: float = 0.01,
     seen_around = ndimage.convolve((~empty).astype(np.int32), np.ones((3, 3), np.int32),
                                    mode='constant') - (~empty)
     surface = ~empty & (seen_around >= 3)
-    floor = ndimage.minimum_filter(np.where(empty, np.inf, heights), size=floor_window,
-                                   mode='nearest')
+    if floor_height is not None:
+        floor = np.full_like(heights, float(floor_height))
+    else:
+        floor = ndimage.minimum_filter(np.where(empty, np.inf, heights), size=floor_window,
+                                       mode='nearest')
     filled = np.where(empty, floor, heights)
     walls = []
     budget = max_points
@@ -82,13 +94,14 @@ def hidden_walls(points: np.ndarray, cell: float, min_step: float = 0.01,
             step = np.zeros_like(filled)
             usable = valid & observed
             step[usable] = top[usable] - bottom[usable]
-            # a wall the camera saw has points low in the top cell: nothing to add there
-            seen = usable & (top_lowest < bottom + 0.5 * step)
-            step[seen] = 0.0
-            ix, iy = np.nonzero(step > min_step)
+            # the camera saw the top cell down to its lowest point: the wall fills the gap
+            # below it (a wall the camera saw has points low in the top cell: no gap)
+            gap = np.zeros_like(filled)
+            gap[usable] = np.minimum(top_lowest[usable], top[usable]) - bottom[usable]
+            ix, iy = np.nonzero((step > min_step) & (gap >= cell))
             if ix.size == 0:
                 continue
-            counts = np.floor(step[ix, iy] / cell).astype(np.intp) + 1
+            counts = np.floor(gap[ix, iy] / cell).astype(np.intp) + 1
             total = int(counts.sum())
             if total > budget:
                 break

@@ -52,12 +52,21 @@ class ContactPairing:
     """Contacts, pairing, finger matching and ranking (see the module docstring)."""
 
     def _contacts(self, features, approach: np.ndarray, max_tilt: float,
-                  region: Optional[OrientedBox]) -> np.ndarray:
-        """Indices of the points finger poses are sampled around (valid, usable, spaced)."""
+                  region: Optional[OrientedBox], support_height: Optional[float] = None
+                  ) -> np.ndarray:
+        """Indices of the points finger poses are sampled around (valid, usable, spaced).
+
+        With ``support_height`` (z of the table or floor, m) and the support obstacle on,
+        contacts so low that even the deepest finger pose (the contact the largest depth
+        offset towards the fingertip) would put the fingertip into the support are left
+        out: on low objects they would otherwise take the cube's contact slot."""
         s = self.settings
         usable = features.valid.copy()
         if region is not None:
             usable &= region.contains(features.points)
+        if support_height is not None and s.support_obstacle:
+            reach = self.hand.pad_length / 2 - float(np.max(self.depth_offsets))
+            usable &= features.points[:, 2] >= support_height + reach + s.support_clearance
         if max_tilt + s.friction_angle < np.pi / 2:
             # the closing axis is perpendicular to the approach and the normal within the
             # friction cone of it: normals too close to the approach can never pair
@@ -133,6 +142,25 @@ class ContactPairing:
         ok = (width >= max(s.min_grasp_width, 1e-6)) & (width <= max_width) \
             & (-np.einsum('ij,ij->i', normals[i], direction) >= cos_cone) \
             & (np.einsum('ij,ij->i', normals[j], direction) >= cos_cone)
+        if s.contact_offset > 0:
+            # flat pads touch a smooth convex surface where its normal is parallel to the
+            # closing axis, not on the line joining two sampled points: with the axis the
+            # bisector of the opposing normals, a pair holds when both normals lie in its
+            # cone and the contacts are at most contact_offset apart across it (on a sphere
+            # or a cylinder's section that offset is zero for any two points of opposing
+            # normals, while the line joining sparse contacts rarely meets both cones)
+            bisector = normals[j] - normals[i]
+            bisector /= np.maximum(np.linalg.norm(bisector, axis=1), 1e-12)[:, None]
+            along = np.einsum('ij,ij->i', gap, bisector)
+            across = np.linalg.norm(gap - along[:, None] * bisector, axis=1)
+            by_normals = ~ok & (along >= max(s.min_grasp_width, 1e-6)) \
+                & (along <= max_width) & (across <= s.contact_offset) \
+                & (-np.einsum('ij,ij->i', normals[i], bisector) >= cos_cone) \
+                & (np.einsum('ij,ij->i', normals[j], bisector) >= cos_cone)
+            direction[by_normals] = bisector[by_normals]
+            width[by_normals] = along[by_normals]
+            ok |= by_normals
+            stats['pairs_by_normals'] = int(by_normals.sum())
         # the closing axis must allow an approach within max_tilt of the requested one
         lateral = np.sqrt(np.clip(1 - (direction @ approach) ** 2, 0, 1))
         ok &= lateral >= np.cos(max_tilt) - 1e-9

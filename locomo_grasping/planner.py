@@ -19,7 +19,8 @@ Stages (each timed in ``PlanResult.stage_times``; 3-4 in ``pairing.py``, 5-6 in
    closing axis within the allowed tilt, ranked by R = k * prod C_i^w_i (eq. 6) with
    k = cos(tilt)^tilt_exponent (a preference for the requested approach).
 5. ``collision``: best first, the open fingers and the palm, swept back to the pre-grasp,
-   against an occupancy grid of all observed points and against the basket's boxes; stops
+   against an occupancy grid of all observed points, the basket's boxes and the request's
+   support plane (table or floor, often removed from the cloud); stops
    once ``num_hypotheses`` collision-free grasps are ranked.
 6. ``refine``: for the grasps returned, the fingers' stop positions from the raw points
    between the pads, an exact check that the open fingers hold no raw point, and
@@ -118,8 +119,10 @@ class LocomoPlanner(ContactPairing, HandCollision):
         reach = stroke + 2 * s.rho
         near = in_region if region is None else region.contains(raw, margin=reach)
         solid = raw
+        support = request.support_height
         if s.complete_hidden_walls:
-            walls = hidden_walls(raw, self._wall_cell(raw), s.wall_min_step)
+            walls = hidden_walls(raw, self._wall_cell(raw), s.wall_min_step,
+                                 floor_height=support)
             stats['wall_points'] = int(walls.shape[0])
             if walls.shape[0]:
                 solid = np.vstack([raw, walls])
@@ -152,7 +155,7 @@ class LocomoPlanner(ContactPairing, HandCollision):
 
         # 3. kinematic pairing of contact points (a 6-D k-d tree, not all N^2 pairs) ------
         tick = time.perf_counter()
-        contact_index = self._contacts(features, approach, max_tilt, region)
+        contact_index = self._contacts(features, approach, max_tilt, region, support)
         stats['contacts'] = int(contact_index.size)
         pairs = self._candidate_pairs(features, contact_index, approach, max_tilt, stroke,
                                       stats)
@@ -174,8 +177,9 @@ class LocomoPlanner(ContactPairing, HandCollision):
 
         # 5. collisions -------------------------------------------------------------------
         tick = time.perf_counter()
+        floor = float(support) if support is not None and s.support_obstacle else None
         free = self._collision_free(hypotheses, solid, stroke, request.basket,
-                                    started, budget, stats)
+                                    started, budget, stats, support_height=floor)
         times['collision'] = time.perf_counter() - tick
         if free.size == 0:
             raise NoGrasp(self._no_grasp_message(

@@ -40,6 +40,15 @@ class LocomoSettings:
                                    'closing axis', 0.01, 3.2)
     friction_angle: float = setting('rad, half angle of the friction cone the contact '
                                     'normals must lie in', 0.0, 1.5)
+    contact_offset: float = setting(
+        'm, largest offset across the closing axis of two contacts paired by their normals '
+        '(axis = bisector of the opposing normals, both within the friction cone; what flat '
+        'pads do on smooth convex surfaces); 0 = only pairs whose joining line lies in both '
+        'cones', 0.0, 0.03)
+    support_obstacle: bool = setting('the request\'s support height (table or basket floor) '
+                                     'is an obstacle plane in the collision check')
+    support_clearance: float = setting('m, smallest height of fingers and palm (swept to the '
+                                       'pre-grasp) above the support plane', 0.0, 0.05)
     min_finger_probability: float = setting('C_i below which a finger pose is not paired',
                                             0.0, 1.0, dynamic=True)
     finger_weights: Tuple[float, ...] = setting('w_i of eq. 6 (two values, summing to 1)',

@@ -111,3 +111,65 @@ def table_scene(spacing: float = 0.003, noise: float = 0.0, seed: int = 0,
             'box_centre': np.array(box_centre), 'box_size': np.array(box_size),
             'box_yaw': box_yaw, 'cylinder_centre': np.array(cyl_centre),
             'cylinder_radius': cyl_radius}
+
+
+def cone(base_radius: float, height: float, spacing: float,
+         centre: Sequence[float] = (0, 0, 0)) -> np.ndarray:
+    """Lateral surface of an upright cone standing on its base at z = ``centre`` z (m)."""
+    slant = float(np.hypot(base_radius, height))
+    points = []
+    for t in np.arange(0.0, slant + 1e-9, spacing):
+        radius = base_radius * (1.0 - t / slant)
+        count = max(1, int(np.ceil(2 * np.pi * radius / spacing)))
+        angles = np.arange(count) * 2 * np.pi / count
+        z = height * t / slant
+        points.append(np.column_stack([radius * np.cos(angles), radius * np.sin(angles),
+                                       np.full(count, z)]))
+    return np.concatenate(points) + np.asarray(centre, dtype=float)
+
+
+def top_view(points: np.ndarray, spacing: float) -> np.ndarray:
+    """What a camera far above sees of ``points`` (m, z up): in each ``spacing`` m square
+    of the (x, y) plane only the highest point (an orthographic single view, like the
+    cell's Kinect over a table: tops and nothing under them)."""
+    points = np.asarray(points, dtype=np.float64)
+    cells = np.floor(points[:, :2] / spacing).astype(np.int64)
+    order = np.lexsort((-points[:, 2], cells[:, 1], cells[:, 0]))
+    sorted_cells = cells[order]
+    first = np.r_[True, np.any(sorted_cells[1:] != sorted_cells[:-1], axis=1)]
+    return points[order[first]]
+
+
+def single_view_on_table(shape: str, size: float, spacing: float = 0.003,
+                         noise: float = 0.0005, seed: int = 0, yaw: float = 0.3,
+                         table_cut: float = 0.008) -> dict:
+    """A small household shape on a 30 x 30 cm table at z = 0, seen from straight above,
+    with the table removed as the cell's detector does (every point up to ``table_cut`` m
+    above the table; 0 keeps the table).
+
+    ``shape``: 'sphere' (radius ``size``), 'lying_cylinder' (radius ``size``, 10 cm long,
+    axis along x rotated by ``yaw``) or 'cone' (upright, base radius ``size``, height
+    2.5 x ``size``). Returns {'points', 'object' (the object's visible points), 'width'
+    (the object's graspable width across, m), 'height' (its top, m)}.
+    """
+    dense = spacing / 3
+    if shape == 'sphere':
+        count = int(4 * np.pi * size ** 2 / dense ** 2)
+        body = sphere(size, count, seed=seed, centre=(0.0, 0.0, size))
+        width, top = 2 * size, 2 * size
+    elif shape == 'lying_cylinder':
+        body = cylinder(size, 0.10, dense, centre=(0.0, 0.0, size), lying=True, yaw=yaw)
+        width, top = 2 * size, 2 * size
+    elif shape == 'cone':
+        body = cone(size, 2.5 * size, dense)
+        width, top = 2 * size, 2.5 * size
+    else:
+        raise ValueError(f'unknown shape {shape!r}')
+    table = plane(0.3, 0.3, dense)
+    seen = top_view(np.concatenate([table, body]), spacing)
+    on_object = seen[:, 2] > 0.5 * spacing
+    points = with_noise(seen, noise, seed) if noise > 0 else seen
+    if table_cut > 0:
+        points = points[points[:, 2] > table_cut]
+    return {'points': points, 'object': points[points[:, 2] > 0.5 * spacing], 'width': width,
+            'height': top}
