@@ -365,3 +365,83 @@ def test_real_cluttered_table_best_grasp_on_an_object_fingers_free(planner, haf_
     for box in planner.hand.finger_boxes(best.opening_width):
         assert not box.contains(local).any()
     assert best.finger_contact_probability[0] > 0.3 and best.finger_contact_probability[1] > 0.3
+
+
+# --- household shapes seen once from above, table removed (issue 14) ----------------------
+def _closes_across(grasp, scene, support: float = 0.0) -> None:
+    """The grasp closes across the object (contacts on both sides of it, the closing axis
+    roughly horizontal), the fingertips and the palm stay above the support plane."""
+    hand = hand_profile('pg70')
+    rotation, centre = grasp.pose[:3, :3], grasp.position
+    closing = rotation[:, 1]
+    assert abs(closing[2]) < 0.5
+    objects = scene['object']
+    local = (objects - centre) @ rotation
+    between = (np.abs(local[:, 0]) <= hand.finger_width / 2) \
+        & (np.abs(local[:, 1]) < grasp.opening_width / 2)
+    assert between.sum() >= 5                                     # the object is in the jaw
+    assert grasp.details['contact_width'] <= grasp.opening_width
+    assert grasp.details['contact_width'] >= 0.6 * scene['width']
+    for corner_z in (hand.fingertip_z, hand.palm_face_z - hand.palm_height):
+        for x in (-hand.finger_width / 2, hand.finger_width / 2):
+            for y in (-grasp.opening_width / 2 - hand.finger_thickness,
+                      grasp.opening_width / 2 + hand.finger_thickness):
+                point = centre + rotation @ np.array([x, y, corner_z])
+                assert point[2] >= support + 0.0019, 'hand below the table'
+
+
+@pytest.mark.parametrize('shape,size,seed', [
+    ('sphere', 0.02, 0), ('sphere', 0.02, 1), ('lying_cylinder', 0.012, 0),
+    ('lying_cylinder', 0.012, 1), ('lying_cylinder', 0.02, 0), ('cone', 0.022, 0),
+    ('cone', 0.022, 1)])
+def test_small_round_shapes_on_a_removed_table_get_a_grasp_across_them(planner, shape,
+                                                                        size, seed):
+    scene = synthetic.single_view_on_table(shape, size, seed=seed)
+    assert scene['points'][:, 2].min() > 0.008                     # the table is gone
+    result = planner.plan(PlanRequest(scene['points'], max_tilt=math.radians(30),
+                                      support_height=0.0))
+    assert result.grasps, result.message
+    for grasp in result.grasps[:3]:
+        _closes_across(grasp, scene)
+
+
+def test_without_the_support_height_low_objects_get_grasps_into_the_table(planner):
+    # what the planner did before it read the request's support height: the walls end at
+    # the lowest observed point and the fingers are planned through the (removed) table
+    scene = synthetic.single_view_on_table('lying_cylinder', 0.012, seed=0)
+    result = planner.plan(PlanRequest(scene['points'], max_tilt=math.radians(30)))
+    tips = [(g.position + hand_profile('pg70').fingertip_z * g.pose[:3, 2])[2]
+            for g in result.grasps]
+    assert not tips or min(tips) < 0.0
+    with_support = planner.plan(PlanRequest(scene['points'], max_tilt=math.radians(30),
+                                            support_height=0.0))
+    assert with_support.grasps
+    assert min((g.position + hand_profile('pg70').fingertip_z * g.pose[:3, 2])[2]
+               for g in with_support.grasps) >= 0.0019
+
+
+def test_hidden_walls_reach_down_to_a_removed_table():
+    scene = synthetic.single_view_on_table('lying_cylinder', 0.015, seed=0)
+    points = scene['points']
+    walls = hidden_walls(points, 0.006, 0.01, floor_height=0.0)
+    assert walls.shape[0] > 0
+    assert walls[:, 2].min() < 0.003                 # down to the table, not to the cut
+    assert walls[:, 2].max() <= points[:, 2].max()
+
+
+def test_opposing_normals_pair_on_a_sphere_even_off_the_joining_line():
+    # two contacts on a 2 cm sphere with exactly opposite normals lie on a diameter, but
+    # two sampled 8 mm apart do not: the bisector pairing finds the grasp the pads make
+    settings = load_locomo_settings()
+    strict = LocomoPlanner(load_locomo_settings(contact_offset=0.0))
+    relaxed = LocomoPlanner(settings)
+    counts = []
+    for candidate in (strict, relaxed):
+        feasible = 0
+        for seed in range(4):
+            scene = synthetic.single_view_on_table('sphere', 0.02, seed=seed)
+            result = candidate.plan(PlanRequest(scene['points'], max_tilt=math.radians(30),
+                                                support_height=0.0))
+            feasible += result.extras['stats'].get('feasible_pairs', 0)
+        counts.append(feasible)
+    assert counts[1] > counts[0]
