@@ -8,8 +8,8 @@ both sides of an object were seen. A single camera above a table or basket sees 
 an object and at most the sides facing it, so most opposite contacts are missing. Under the
 same assumption as a height map (HAF), everything below an observed top surface, down to its
 surroundings is solid: where the height drops by more than ``min_step`` between
-neighbouring cells, a vertical wall of points is added at the cell border, from the lower
-height up to the lowest point observed in the higher cell. Cells nobody observed (shadows,
+neighbouring cells, a vertical wall of points is added under the lowest point observed in
+the higher cell (its silhouette), from the lower height up to that point. Cells nobody observed (shadows,
 holes, a removed table) are at the support height when the request gives it, else at the
 lowest height seen within ``floor_window`` cells around. Where the top cell also holds
 points down at the lower height, the camera saw that wall and nothing is added; tops that are not part of a
@@ -25,9 +25,10 @@ import numpy as np
 from scipy import ndimage
 
 
-def height_map(points: np.ndarray, cell: float):
+def height_map(points: np.ndarray, cell: float, lowest_xy: bool = False):
     """Max and min z per (x, y) cell: (max (nx, ny), min (nx, ny), origin (2,)), NaN where
-    no point falls."""
+    no point falls; with ``lowest_xy`` also the (x, y) of each cell's lowest point
+    (nx, ny, 2)."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     origin = points[:, :2].min(axis=0)
     index = np.floor((points[:, :2] - origin) / cell).astype(np.intp)
@@ -42,7 +43,12 @@ def height_map(points: np.ndarray, cell: float):
     lowest = np.full(int(dims[0] * dims[1]), np.nan)
     highest[flat_sorted[last]] = z_sorted[last]
     lowest[flat_sorted[first]] = z_sorted[first]
-    return highest.reshape(tuple(dims)), lowest.reshape(tuple(dims)), origin
+    result = (highest.reshape(tuple(dims)), lowest.reshape(tuple(dims)), origin)
+    if not lowest_xy:
+        return result
+    where = np.full((int(dims[0] * dims[1]), 2), np.nan)
+    where[flat_sorted[first]] = points[order[first], :2]
+    return result + (where.reshape(tuple(dims) + (2,)),)
 
 
 def hidden_walls(points: np.ndarray, cell: float, min_step: float = 0.01,
@@ -61,7 +67,7 @@ def hidden_walls(points: np.ndarray, cell: float, min_step: float = 0.01,
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if points.shape[0] < 3:
         return np.zeros((0, 3))
-    heights, lowest, origin = height_map(points, cell)
+    heights, lowest, origin, lowest_at = height_map(points, cell, lowest_xy=True)
     empty = np.isnan(heights)
     if empty.all():
         return np.zeros((0, 3))
@@ -91,6 +97,7 @@ def hidden_walls(points: np.ndarray, cell: float, min_step: float = 0.01,
             # above its neighbour; only observed tops make walls
             observed = surface if sign > 0 else np.roll(surface, -1, axis=axis)
             top_lowest = lowest if sign > 0 else np.roll(lowest, -1, axis=axis)
+            top_at = lowest_at if sign > 0 else np.roll(lowest_at, -1, axis=axis)
             step = np.zeros_like(filled)
             usable = valid & observed
             step[usable] = top[usable] - bottom[usable]
@@ -110,11 +117,10 @@ def hidden_walls(points: np.ndarray, cell: float, min_step: float = 0.01,
             cell_y = np.repeat(iy, counts)
             level = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
             z = np.repeat(bottom[ix, iy], counts) + level * cell
-            x = origin[0] + (cell_x + 0.5) * cell
-            y = origin[1] + (cell_y + 0.5) * cell
-            if axis == 0:
-                x = origin[0] + (cell_x + 1.0) * cell      # on the border between the cells
-            else:
-                y = origin[1] + (cell_y + 1.0) * cell
+            # under the top cell's lowest observed point (its silhouette), across the cell
+            # border: the wall stays where the camera last saw the object, not up to a
+            # cell outside it (which made small objects a cell wider on each side)
+            x = np.repeat(top_at[ix, iy, 0], counts)
+            y = np.repeat(top_at[ix, iy, 1], counts)
             walls.append(np.column_stack([x, y, z]))
     return np.concatenate(walls) if walls else np.zeros((0, 3))
