@@ -101,7 +101,8 @@ def failure_rows(summaries: Sequence[Dict]) -> List[List[str]]:
         cells = []
         for s in summaries:
             count = int(s['failure_causes'].get(name, 0))
-            total = max(1, int(s['grasp_failures']))
+            # grasps chosen but not planned count too (they are no executed attempt)
+            total = max(1, int(s['grasp_failures']) + int(s.get('grasps_not_planned', 0)))
             cells.append(f'{count} ({100.0 * count / total:.0f} %)' if count else '0')
         rows.append([name] + cells)
     kinds = sorted({kind for s in summaries for kind in s.get('collisions_with', {})})
@@ -114,7 +115,12 @@ def failure_rows(summaries: Sequence[Dict]) -> List[List[str]]:
         rows.append([f'... {outcome} with the basket between the pads']
                     + [str(s.get('failed_grasps_on_basket', {}).get(outcome, 0))
                        for s in summaries])
-    rows.append(['sum'] + [str(s['grasp_failures']) for s in summaries])
+    rows.append(['sum'] + [str(s['grasp_failures'] + s.get('grasps_not_planned', 0))
+                           if s.get('grasps_not_planned') else str(s['grasp_failures'])
+                           for s in summaries])
+    if any(s.get('grasps_not_planned') for s in summaries):
+        rows.append(['... of which chosen but not planned (no attempt)']
+                    + [str(s.get('grasps_not_planned', 0)) for s in summaries])
     return rows
 
 
