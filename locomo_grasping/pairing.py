@@ -153,7 +153,12 @@ class ContactPairing:
             bisector /= np.maximum(np.linalg.norm(bisector, axis=1), 1e-12)[:, None]
             along = np.einsum('ij,ij->i', gap, bisector)
             across = np.linalg.norm(gap - along[:, None] * bisector, axis=1)
-            by_normals = ~ok & (along >= max(s.min_grasp_width, 1e-6)) \
+            # only for contacts the joining-line test left without any partner (a box's
+            # faces keep the grasps they had; a sphere's sparse contacts get paired)
+            paired = np.zeros(points.shape[0], dtype=bool)
+            paired[i[ok]] = True
+            paired[j[ok]] = True
+            by_normals = ~paired[i] & ~paired[j] & (along >= max(s.min_grasp_width, 1e-6)) \
                 & (along <= max_width) & (across <= s.contact_offset) \
                 & (-np.einsum('ij,ij->i', normals[i], bisector) >= cos_cone) \
                 & (np.einsum('ij,ij->i', normals[j], bisector) >= cos_cone)

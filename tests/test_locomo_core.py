@@ -430,16 +430,16 @@ def test_hidden_walls_reach_down_to_a_removed_table():
 
 
 def test_opposing_normals_pair_on_a_sphere_even_off_the_joining_line():
-    # two contacts on a 2 cm sphere with exactly opposite normals lie on a diameter, but
-    # two sampled 8 mm apart do not: the bisector pairing finds the grasp the pads make
+    # two contacts on a sphere with exactly opposite normals lie on a diameter, but two
+    # sampled 8 mm apart rarely do: the bisector pairing finds the grasps the pads make
     settings = load_locomo_settings()
     strict = LocomoPlanner(load_locomo_settings(contact_offset=0.0))
     relaxed = LocomoPlanner(settings)
     counts = []
     for candidate in (strict, relaxed):
         feasible = 0
-        for seed in range(4):
-            scene = synthetic.single_view_on_table('sphere', 0.02, seed=seed)
+        for size, seed in [(size, seed) for size in (0.014, 0.027) for seed in range(4)]:
+            scene = synthetic.single_view_on_table('sphere', size, seed=seed)
             result = candidate.plan(PlanRequest(scene['points'], max_tilt=math.radians(30),
                                                 support_height=0.0))
             feasible += result.extras['stats'].get('feasible_pairs', 0)
