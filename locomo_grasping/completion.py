@@ -8,9 +8,8 @@ both sides of an object were seen. A single camera above a table or basket sees 
 an object and at most the sides facing it, so most opposite contacts are missing. Under the
 same assumption as a height map (HAF), everything below an observed top surface, down to its
 surroundings is solid: where the height drops by more than ``min_step`` between
-neighbouring cells, a vertical wall of points is added halfway between the lowest point
-observed in the higher cell (its silhouette) and the cell border, from the lower height up
-to that point. Cells nobody observed (shadows,
+neighbouring cells, a vertical wall of points is added under the lowest point observed in
+the higher cell (its silhouette), from the lower height up to that point. Cells nobody observed (shadows,
 holes, a removed table) are at the support height when the request gives it, else at the
 lowest height seen within ``floor_window`` cells around. Where the top cell also holds
 points down at the lower height, the camera saw that wall and nothing is added; tops that are not part of a
@@ -118,16 +117,10 @@ def hidden_walls(points: np.ndarray, cell: float, min_step: float = 0.01,
             cell_y = np.repeat(iy, counts)
             level = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
             z = np.repeat(bottom[ix, iy], counts) + level * cell
-            # halfway between the top cell's lowest observed point (its silhouette) and the
-            # cell border: on the border, small objects were up to a cell wider on each
-            # side; on the silhouette, the side the camera sees obliquely is placed inside
-            # the object's real extent (fingers met it on the approach)
+            # under the top cell's lowest observed point (its silhouette), across the cell
+            # border: the wall stays where the camera last saw the object, not up to a
+            # cell outside it (which made small objects a cell wider on each side)
             x = np.repeat(top_at[ix, iy, 0], counts)
             y = np.repeat(top_at[ix, iy, 1], counts)
-            border = (cell_x if axis == 0 else cell_y) + 1.0
-            if axis == 0:
-                x = 0.5 * (x + origin[0] + border * cell)
-            else:
-                y = 0.5 * (y + origin[1] + border * cell)
             walls.append(np.column_stack([x, y, z]))
     return np.concatenate(walls) if walls else np.zeros((0, 3))
