@@ -279,11 +279,13 @@ def test_sigterm_ends_every_node_cleanly(start_node, client_node, ros_executor, 
     slow.max_tilt = math.radians(40)
     planning = client_node.create_client(PlanGrasps, '/haf_grasp_planner/plan_grasps')
     assert planning.wait_for_service(timeout_sec=10.0)
-    first = planning.call_async(slow)
+    # one plan takes 0.8 s on an idle machine: four in the queue (1 planning + 3 waiting)
+    # keep the node busy well past the signal on a fast machine as on a loaded one
+    futures = [planning.call_async(slow) for _ in range(4)]
     deadline = time.monotonic() + 1.0
     while time.monotonic() < deadline:
         ros_executor.spin_once(timeout_sec=0.05)
-    assert not first.done(), first.result().message
+    assert not all(f.done() for f in futures), [f.result().message for f in futures]
     started = time.monotonic()
     for name in NODES:
         os.killpg(processes[name].process.pid, signal.SIGTERM)
