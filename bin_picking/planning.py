@@ -163,17 +163,6 @@ def region_from_pose_and_size(pose: np.ndarray, size) -> Optional[OrientedBox]:
                        tuple(map(tuple, pose[:3, :3])))
 
 
-def _finite_optional(name: str, value: Optional[float], low: float, high: float,
-                     unit: str) -> Optional[float]:
-    if value is None:
-        return None
-    value = float(value)
-    if not math.isfinite(value) or value < low or value > high:
-        raise PlanningError(f'{name} must be a finite number in [{low:g}, {high:g}] {unit}, '
-                            f'got {value}')
-    return value
-
-
 def validate_request(request: PlanRequest, hand: HandGeometry,
                      expected_frame: str = WORLD_FRAME) -> PlanRequest:
     """The one validation of a planning request: the same rules for every planner.
@@ -231,10 +220,11 @@ def validate_request(request: PlanRequest, hand: HandGeometry,
         approach = vector / norm if norm > 1e-9 else None
     max_tilt = request.max_tilt
     if max_tilt is not None:
-        if not math.isfinite(float(max_tilt)):
-            raise PlanningError(f'max_tilt must be finite, got {max_tilt}')
-        max_tilt = None if max_tilt < 0 else _finite_optional('max_tilt', max_tilt, 0.0,
-                                                              math.pi, 'rad')
+        max_tilt = float(max_tilt)
+        if not math.isfinite(max_tilt) or max_tilt > math.pi:
+            raise PlanningError(f'max_tilt must be a finite number <= pi rad (negative: the '
+                                f'planner\'s setting), got {max_tilt}')
+        max_tilt = None if max_tilt < 0 else max_tilt
     opening = request.opening
     if opening is not None:
         if not math.isfinite(float(opening)) or opening < 0:
