@@ -152,8 +152,10 @@ def test_a_graph_that_does_not_come_up_is_an_error_and_leaves_nothing(tmp_path):
     run_dir = tmp_path / 'run'
     process = subprocess.run(
         ['bash', str(SCRIPT), '--planner', E2E_PLANNER, '--run-dir', str(run_dir),
-         '--wait', '1'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+         '--wait', '0.01'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env=_env(), timeout=120, start_new_session=True)
+    # 10 ms: no graph comes up that fast (with 1 s an idle machine sometimes made it, and
+    # the run went on)
     assert process.returncode == 3, process.stdout[-3000:]
-    assert 'the graph is not complete after 1 s' in process.stdout
+    assert 'the graph is not complete after 0 s; missing:' in process.stdout
     _assert_no_process_left(run_dir)
