@@ -20,6 +20,8 @@ COMMANDS: Dict[str, Tuple[str, str]] = {
                     'generate HAF training data in the simulated cell'),
     'haf-train': ('bin_picking.haf_grasping.train_cli',
                   'select HAF features and train the RBF SVM'),
+    'haf-score': ('bin_picking.haf_grasping.score_cli',
+                  'balanced accuracy of a HAF model on labelled haf-dataset files'),
     'objects': ('bin_picking.object_world_cli',
                 'generate, list and picture the procedural household objects'),
 }

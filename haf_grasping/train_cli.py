@@ -34,7 +34,12 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--random-features', type=int, default=35000)
     parser.add_argument('--designed-features', type=int, default=600)
     parser.add_argument('--test-fraction', type=float, default=0.2,
-                        help='fraction of scenes held out for the test')
+                        help='fraction of scenes held out for the test (ignored with '
+                             '--test-dataset)')
+    parser.add_argument('--test-dataset', nargs='+', default=[],
+                        help='held-out .npz file(s) of other scene seeds: the test scenes '
+                             'instead of a random fraction of --dataset (every --dataset '
+                             'scene is then used for training)')
     parser.add_argument('--mirrors', type=int, default=3, choices=(0, 1, 2, 3),
                         help='mirror images per training window')
     parser.add_argument('--invert-fraction', type=float, default=0.5,
@@ -73,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     rng = np.random.default_rng(args.seed)
     parts, metadata_list = [], []
-    for path in args.dataset:
+    test_files = list(args.test_dataset)
+    for path in list(args.dataset) + test_files:
         with np.load(path, allow_pickle=False) as data:
             count = len(data['labels'])
             parts.append((data['windows'].astype(np.float32), data['labels'].astype(np.int64),
@@ -81,6 +87,17 @@ def run(args: argparse.Namespace) -> int:
                           data['stable'].astype(bool) if 'stable' in data
                           else np.ones(count, bool)))
             metadata_list.append(json.loads(str(data['metadata'])))
+    reason_names = metadata_list[0].get('reasons')
+    if any(meta.get('reasons') != reason_names for meta in metadata_list):
+        print('haf-train: the datasets have different outcome names (geometric and executed '
+              'labels cannot be mixed)', file=sys.stderr)
+        return 2
+    test_seeds = (np.unique(np.concatenate([part[2] for part in parts[len(args.dataset):]]))
+                  if test_files else np.zeros(0, np.int64))
+    train_seeds = np.unique(np.concatenate([part[2] for part in parts[:len(args.dataset)]]))
+    if np.isin(test_seeds, train_seeds).any():
+        print('haf-train: --test-dataset shares scene seeds with --dataset', file=sys.stderr)
+        return 2
     windows, labels, scenes, reasons, stable = (np.concatenate(column) for column in zip(*parts))
     box_fractions = {int(seed): float(meta.get('box_fraction', 0.0))
                      for part, meta in zip(parts, metadata_list) for seed in np.unique(part[2])}
@@ -106,8 +123,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     unique_scenes = np.unique(scenes)
     rng.shuffle(unique_scenes)
-    test_count = max(1, int(round(len(unique_scenes) * args.test_fraction)))
-    test_scenes = np.sort(unique_scenes[:test_count])
+    if test_files:
+        test_scenes = np.sort(unique_scenes[np.isin(unique_scenes, test_seeds)])
+    else:
+        test_count = max(1, int(round(len(unique_scenes) * args.test_fraction)))
+        test_scenes = np.sort(unique_scenes[:test_count])
     is_test = np.isin(scenes, test_scenes)
     use = ~is_test & (stable if args.train_on == 'stable' else True)
     train_w, train_y, train_g, _ = augment(windows[use], labels[use], scenes[use], rng,
@@ -175,8 +195,10 @@ def run(args: argparse.Namespace) -> int:
     test_stable_bacc = balanced_accuracy(test_y[test_stable], test_sk[test_stable] > 0)
     from bin_picking.haf_grasping.dataset import REASONS
     per_outcome = {name: {'count': int((test_reasons == k).sum()),
-                          'accuracy': float(np.mean((test_sk[test_reasons == k] > 0) == (k == 0)))}
-                   for k, name in enumerate(REASONS) if (test_reasons == k).any()}
+                          'accuracy': float(np.mean((test_sk[test_reasons == k] > 0)
+                                                    == (test_y[test_reasons == k] == 1)))}
+                   for k, name in enumerate(reason_names or REASONS)
+                   if (test_reasons == k).any()}
     _, _, train_bacc = evaluate(train_w[:20000], train_y[:20000])
     model = model_from_sklearn(classifier, features, scale, offset)
     numpy64 = model.decision_function(test_x, dtype=np.float64)
@@ -192,10 +214,14 @@ def run(args: argparse.Namespace) -> int:
         'command': 'bin-picking haf-train ' + ' '.join(sys.argv[2:]),
         'seed': args.seed, 'trained_on': args.train_on, 'geometric_prefilter': prefilter,
         'datasets': [{'path': str(path), 'command': meta.get('command'),
+                      'role': 'test' if path in test_files else 'train',
+                      'labels': meta.get('labels', 'geometric'),
+                      'object_set': meta.get('object_set'),
                       'seed': meta.get('seed'), 'scenes': meta.get('scenes'),
+                      'scene_seeds': meta.get('scene_seeds'),
                       'hand': meta.get('hand'), 'box_fraction': meta.get('box_fraction', 0.0),
                       'counts': meta.get('counts'), 'wall_seconds': meta.get('wall_seconds')}
-                     for path, meta in zip(args.dataset, metadata_list)],
+                     for path, meta in zip(list(args.dataset) + test_files, metadata_list)],
         'scenes': int(len(unique_scenes)),
         'train': {'scenes': int(len(unique_scenes) - len(test_scenes)),
                   'counts_after_augmentation': augmented_counts,
