@@ -292,4 +292,3 @@ def summarise_executed(labels: np.ndarray, outcomes: np.ndarray, sources: np.nda
 def trial_rules_dict(rules: TrialRules) -> dict:
     """The rules as a plain dict (for metadata)."""
     return asdict(rules)
-
