@@ -1,5 +1,6 @@
 """Small helpers every bin_picking node uses: guarded service callbacks, a bounded request
-queue for slow services, the service QoS, and start-up / spin / clean shutdown.
+queue for slow services, the QoS of services and of their clients, and start-up / spin /
+clean shutdown.
 
 Imports rclpy: only for node modules, never for cores.
 """
@@ -29,6 +30,18 @@ from rclpy.signals import SignalHandlerOptions
 SERVICE_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=100,
                          reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.VOLATILE)
+
+# The clients of our services. A service's replies all go out on one reply topic, so every
+# client of that service receives the replies to *all* its clients and rmw_fastrtps drops
+# the ones that are not its own only when the client takes them, one per executor turn.
+# With rclpy's default client QoS (keep last 10) a burst of more than 10 replies to other
+# clients evicts a client's own reply before it is taken, silently: 16 simultaneous
+# plan_grasps calls from fresh clients lost 1-2 replies in 11 of 20 rounds
+# (tools/lost_replies.py). Keep all: no reply is evicted before its client has seen it (Fast
+# DDS bounds the history at 5000 samples; a spun client drains it at every turn).
+SERVICE_CLIENT_QOS = QoSProfile(history=QoSHistoryPolicy.KEEP_ALL, depth=SERVICE_QOS.depth,
+                                reliability=QoSReliabilityPolicy.RELIABLE,
+                                durability=QoSDurabilityPolicy.VOLATILE)
 
 # State a viewer started later must still see (markers, camera pose): the last message is
 # kept by the publisher and sent to every new subscriber (RViz "Transient Local").

@@ -8,6 +8,7 @@ counts the requests not answered within ``--timeout`` s. The planner runs with
 response (timeout)") is in its log, not only the first one.
 
     python tools/lost_replies.py --rounds 20 --clients 16 [--planner locomo_grasp_planner]
+        [--rclpy-default-qos]   # the clients as before the fix
 
 Prints one line per round and a total; exit code 0 when no reply was lost.
 """
@@ -30,6 +31,9 @@ def main(argv=None) -> int:
     parser.add_argument('--same-participant', action='store_true',
                         help='create every round\'s clients on one client node (default: a '
                              'new participant per round, as bench robustness does)')
+    parser.add_argument('--rclpy-default-qos', action='store_true',
+                        help="the clients with rclpy's default service QoS (keep last 10), "
+                             'as before the fix, instead of node_support.SERVICE_CLIENT_QOS')
     parser.add_argument('--run-dir', default='')
     args = parser.parse_args(argv)
 
@@ -38,6 +42,9 @@ def main(argv=None) -> int:
     from bin_picking.benchmarks.robustness import plan_request
     from bin_picking_interfaces.srv import PlanGrasps
     service = f'/{args.planner}/plan_grasps'
+    qos_profile = None
+    if args.rclpy_default_qos:
+        from rclpy.qos import qos_profile_services_default as qos_profile
     lost_total = sent_total = 0
     with NodeGraph(args.run_dir) as graph:
         graph.start(args.planner)
@@ -61,7 +68,7 @@ def main(argv=None) -> int:
                     replies = client.call_many(
                         PlanGrasps, service,
                         [plan_request(time_budget=2.0) for _ in range(args.clients)],
-                        args.timeout)
+                        args.timeout, qos_profile=qos_profile)
                 finally:
                     if client is not shared:
                         client.close()

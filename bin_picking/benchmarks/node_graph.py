@@ -6,7 +6,9 @@ file, localhost-only discovery and UDP-only Fast DDS, in a free ROS domain held 
 for the life of the graph. Stopping sends SIGINT to every group, then SIGKILL to the ones
 still alive after a grace period. :class:`GraphClient` is an rclpy node of its own Context
 with blocking service calls and EmptyBasket goals (the graph's nodes answer in other
-processes, so nothing here spins them).
+processes, so nothing here spins them). Its service clients (the action's too) keep every
+reply (``node_support.SERVICE_CLIENT_QOS``): with rclpy's default a burst of replies to
+other clients of the same service evicts a client's own reply.
 
 Imports rclpy only inside :class:`GraphClient`: starting processes needs no ROS import.
 """
@@ -236,9 +238,11 @@ class GraphClient:
 
     def client(self, service_type, name: str):
         """A (cached) service client of ``service_type`` for ``name``."""
+        from bin_picking.node_support import SERVICE_CLIENT_QOS
         key = f'{name}:{service_type.__name__}'
         if key not in self._clients:
-            self._clients[key] = self.node.create_client(service_type, name)
+            self._clients[key] = self.node.create_client(service_type, name,
+                                                         qos_profile=SERVICE_CLIENT_QOS)
         return self._clients[key]
 
     def wait_for_services(self, names: Sequence[Tuple[str, object]], timeout: float
@@ -287,11 +291,15 @@ class GraphClient:
             self.executor.spin_once(timeout_sec=0.02)
         return future.result(), time.monotonic() - started
 
-    def call_many(self, service_type, name: str, requests: Sequence[object], timeout: float
-                  ) -> List[Tuple[Optional[object], float]]:
+    def call_many(self, service_type, name: str, requests: Sequence[object], timeout: float,
+                  qos_profile=None) -> List[Tuple[Optional[object], float]]:
         """Send ``requests`` at once from as many separate clients; (reply or None, s from
-        the common start) for each, None after ``timeout`` s."""
-        clients = [self.node.create_client(service_type, name) for _ in requests]
+        the common start) for each, None after ``timeout`` s. ``qos_profile``: the clients'
+        QoS (default ``SERVICE_CLIENT_QOS``; another one only to measure what it loses)."""
+        from bin_picking.node_support import SERVICE_CLIENT_QOS
+        qos_profile = qos_profile or SERVICE_CLIENT_QOS
+        clients = [self.node.create_client(service_type, name, qos_profile=qos_profile)
+                   for _ in requests]
         try:
             deadline = time.monotonic() + timeout
             while not all(c.service_is_ready() for c in clients):
@@ -321,8 +329,12 @@ class GraphClient:
         the goal as soon as it is accepted and waits for its result."""
         from rclpy.action import ActionClient
 
+        from bin_picking.node_support import SERVICE_CLIENT_QOS
         from bin_picking_interfaces.action import EmptyBasket
-        client = ActionClient(self.node, EmptyBasket, action_name)
+        client = ActionClient(self.node, EmptyBasket, action_name,
+                              goal_service_qos_profile=SERVICE_CLIENT_QOS,
+                              result_service_qos_profile=SERVICE_CLIENT_QOS,
+                              cancel_service_qos_profile=SERVICE_CLIENT_QOS)
         try:
             started = time.monotonic()
             deadline = started + timeout
