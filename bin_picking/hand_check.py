@@ -16,6 +16,8 @@ from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
 
+from bin_picking.node_support import SERVICE_CLIENT_QOS
+
 DRIVER_NODE = 'robot_driver'       # resolved in the asking node's namespace
 POLL_PERIOD = 1.0                  # s between looks for the driver's parameter service
 GIVE_UP_AFTER = 600.0              # s: stop looking (a graph without a driver)
@@ -48,7 +50,8 @@ class HandCheck:
         self.driver_hand: Optional[str] = None
         self.agrees: Optional[bool] = None
         self._client = node.create_client(GetParameters,
-                                          f'{self.driver_node}/get_parameters')
+                                          f'{self.driver_node}/get_parameters',
+                                          qos_profile=SERVICE_CLIENT_QOS)
         self._waited = 0.0
         self._pending = False
         self._timer = node.create_timer(POLL_PERIOD, self._poll)

@@ -50,7 +50,7 @@ from bin_picking.executive.settings import ExecutiveSettings, NODE_NAME
 from bin_picking.grasp import GraspCandidate
 from bin_picking.hand_check import driver_node_of_service, HandCheck
 from bin_picking.hand_geometry import hand_profile
-from bin_picking.node_support import BUSY_PREFIX, counted_work, spin_node
+from bin_picking.node_support import BUSY_PREFIX, counted_work, SERVICE_CLIENT_QOS, spin_node
 from bin_picking.outcomes import GraspOutcome, GraspPhase
 from bin_picking.planning import PlanResult, region_pose_and_size, search_region
 from bin_picking.ros_conversions import array_to_vector3, basket_to_msg, cloud_to_xyz, grasp_to_msg
@@ -87,7 +87,8 @@ class ServiceCaller:
     def __init__(self, node: Node, service_type, name: str, group,
                  stopping: Optional[threading.Event] = None) -> None:
         self.name = name
-        self.client = node.create_client(service_type, name, callback_group=group)
+        self.client = node.create_client(service_type, name, qos_profile=SERVICE_CLIENT_QOS,
+                                         callback_group=group)
         self.known_down = False     # absent at the last call: do not wait long again
         self.stopping = stopping or threading.Event()   # set: give up at once (shutdown)
 

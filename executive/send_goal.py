@@ -22,6 +22,8 @@ from rclpy.action import ActionClient
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 
+from bin_picking.node_support import SERVICE_CLIENT_QOS
+
 DRIVER = '/robot_driver'
 DETECTOR = '/basket_detector/detect_basket'
 PLANNER_SERVICES = {'haf': '/haf_grasp_planner/plan_grasps',
@@ -66,7 +68,10 @@ class GoalClient(Node):
     def __init__(self) -> None:
         super().__init__('empty_basket_client')
         from bin_picking_interfaces.action import EmptyBasket
-        self.action = ActionClient(self, EmptyBasket, ACTION)
+        self.action = ActionClient(self, EmptyBasket, ACTION,
+                                   goal_service_qos_profile=SERVICE_CLIENT_QOS,
+                                   result_service_qos_profile=SERVICE_CLIENT_QOS,
+                                   cancel_service_qos_profile=SERVICE_CLIENT_QOS)
 
     def wait_for_graph(self, services: List[Tuple[str, str]], timeout: float,
                        planners_any: Sequence[str] = (), grace: float = 15.0) -> List[str]:
@@ -77,7 +82,8 @@ class GoalClient(Node):
         more seconds and are then left out (reported, not missing).
         """
         import bin_picking_interfaces.srv as srv
-        clients = {name: self.create_client(getattr(srv, kind), name)
+        clients = {name: self.create_client(getattr(srv, kind), name,
+                                            qos_profile=SERVICE_CLIENT_QOS)
                    for name, kind in services}
         deadline = time.monotonic() + timeout
         grace_deadline = None
@@ -107,7 +113,7 @@ class GoalClient(Node):
     def call(self, kind: str, name: str, request, timeout: float):
         """Blocking service call (the node spins in another thread)."""
         import bin_picking_interfaces.srv as srv
-        client = self.create_client(getattr(srv, kind), name)
+        client = self.create_client(getattr(srv, kind), name, qos_profile=SERVICE_CLIENT_QOS)
         try:
             if not client.wait_for_service(timeout_sec=timeout):
                 raise RuntimeError(f'{name} is not available')

@@ -120,7 +120,8 @@ def spin_until_done(executor, future, timeout: float):
 
 def call_service(node, executor, service_type, name: str, request, timeout: float = 30.0):
     """Call a service from ``node`` (waiting up to ``timeout`` s for it) and return the reply."""
-    client = node.create_client(service_type, name)
+    from bin_picking.node_support import SERVICE_CLIENT_QOS
+    client = node.create_client(service_type, name, qos_profile=SERVICE_CLIENT_QOS)
     deadline = time.monotonic() + timeout
     while not client.wait_for_service(timeout_sec=0.1):
         executor.spin_once(timeout_sec=0.0)
