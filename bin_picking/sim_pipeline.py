@@ -228,7 +228,7 @@ def main(argv=None) -> int:
     """Command line: runs in process (seeds seed .. seed + runs - 1), printed like the start
     script prints them, then Tables II and III over all runs."""
     parser = argparse.ArgumentParser(prog='bin_picking.sim_pipeline')
-    parser.add_argument('--planner', choices=('haf', 'locomo', 'both'), default='locomo')
+    parser.add_argument('--planner', choices=('haf', 'locomo', 'both'), default='both')
     parser.add_argument('--objects', type=int, default=3)
     parser.add_argument('--object-set', default='')
     parser.add_argument('--seed', type=int, default=0)

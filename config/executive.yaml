@@ -3,7 +3,7 @@
 # tools and tests through bin_picking.executive.settings.load_executive_settings().
 executive:
   ros__parameters:
-    planner: locomo
+    planner: both                  # haf and locomo asked concurrently, merged and re-ranked
     allow_fallback: true
     max_attempts: 40
     max_consecutive_failures: 8

@@ -43,7 +43,7 @@ def required_services(planner: str) -> List[Tuple[str, str]]:
 def parse_arguments(argv: Optional[Sequence[str]] = None) -> argparse.Namespace:
     """Command-line options (see the module docstring)."""
     parser = argparse.ArgumentParser(prog='send_goal', description=__doc__.splitlines()[0])
-    parser.add_argument('--planner', choices=('haf', 'locomo', 'both'), default='locomo')
+    parser.add_argument('--planner', choices=('haf', 'locomo', 'both'), default='both')
     parser.add_argument('--objects', type=int, default=-1,
                         help="objects in the pile (default: the driver's parameter)")
     parser.add_argument('--object-set', default='', help="object set (default: the driver's)")

@@ -33,7 +33,7 @@ CHOICES = {'planner': ('haf', 'locomo', 'both'), 'hand': ('pg70', 'sensorhand'),
            'camera': ('kinect', 'ensenso'), 'send_goal': ('true', 'false'),
            'gui': ('true', 'false'), 'fallback': ('true', 'false')}
 ARGUMENTS = [
-    ('planner', 'locomo', 'grasp planner of the goal: haf, locomo or both (merged)'),
+    ('planner', 'both', 'grasp planner of the goal: haf, locomo or both (merged, the default)'),
     ('hand', 'pg70', 'hand of the whole cell (driver, planners, executive): pg70 or '
                      'sensorhand'),
     ('camera', 'kinect', "the driver's camera profile: kinect or ensenso"),

@@ -16,7 +16,7 @@
 # Environment: ROS_DOMAIN_ID (a free one is picked when unset), BIN_PICKING_VENV.
 set -euo pipefail
 
-planner=locomo
+planner=both
 hand=pg70
 camera=kinect
 record=''

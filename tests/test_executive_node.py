@@ -217,3 +217,46 @@ def test_driver_dying_mid_run_aborts_with_the_log_intact(start_node, client_node
     assert time.monotonic() - killed_after[0] < 15.0
     assert time.monotonic() - started < 120
     assert executive.process.poll() is None, 'the executive must survive the driver'
+
+
+def test_default_goal_asks_both_planners_and_merges(start_node, client_node, ros_executor,
+                                                    tmp_path):
+    """Issue 14 item 4: ``both`` is the executive's default. A default goal ({}) asks the HAF
+    and LoCoMo services of the graph, merges their grasps (each attempt records both
+    planners' core times and ``requested_planner`` both); with HAF gone it goes on with
+    LoCoMo alone (fallback allowed by default) and says so in feedback."""
+    from action_msgs.msg import GoalStatus
+
+    from bin_picking_interfaces.action import EmptyBasket
+    start_node('robot_driver', node_args('robot_driver'))
+    start_node('basket_detector', node_args('basket_detector'))
+    haf = start_node('haf_grasp_planner', node_args('haf_grasp_planner'))
+    start_node('locomo_grasp_planner', node_args('locomo_grasp_planner'))
+    start_node('executive', executive_args(tmp_path))
+    reset_scene(client_node, ros_executor, objects=2, seed=1)
+
+    status, result, feedback = run_goal(client_node, ros_executor,
+                                        EmptyBasket.Goal(max_attempts=1), timeout=300.0)
+    assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    records = assert_log_complete(result.log_file)
+    assert records[0]['planner'] == 'both'
+    assert not [f for f in feedback if f.event == 'planner_unavailable'], \
+        [f.reason for f in feedback if f.event]
+    attempts = [r for r in records if r['type'] == 'attempt']
+    assert len(attempts) == 1, result.message
+    assert attempts[0]['requested_planner'] == 'both'
+    assert set(attempts[0]['timings']['planner_core']) == {'haf', 'locomo'}
+    assert attempts[0]['planner'] in ('haf', 'locomo')
+    assert 'merged_score' in attempts[0]
+
+    haf.stop()
+    status, result, feedback = run_goal(client_node, ros_executor,
+                                        EmptyBasket.Goal(max_attempts=1), timeout=300.0)
+    assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    down = [f for f in feedback if f.event == 'planner_unavailable']
+    assert down and down[0].planner == 'haf'
+    records = assert_log_complete(result.log_file)
+    assert records[0]['planner'] == 'both'
+    attempts = [r for r in records if r['type'] == 'attempt']
+    assert all(r['planner'] == 'locomo' for r in attempts)
+    assert all(set(r['timings']['planner_core']) == {'locomo'} for r in attempts)
