@@ -705,6 +705,65 @@ class ArmMotionPlanner:
         return PickPlan(False, failure, '; '.join(unique[:3]), None, {},
                         time.perf_counter() - started, stage_times)
 
+    def plan_push(self, push_pose: np.ndarray, opening: float, descent: float,
+                  push_vector: Sequence[float], rise: float,
+                  start: Sequence[float] = PARK_JOINTS) -> PickPlan:
+        """Plan a recovery push (issue 14): transit to ``descent`` m back along the
+        approach of ``push_pose`` (4x4 world_T_tcp at the start of the push), straight
+        approach to it, a straight push of the TCP by ``push_vector`` (world m, fixed
+        orientation), a straight rise of ``rise`` m. The hand is held at ``opening`` m. The
+        segments are 'transit', 'approach', 'push', 'retreat'; the hand may meet the cloud
+        on the straight ones (the push is meant to), the arm never. Never raises for an
+        infeasible push: the PickPlan says why."""
+        started = time.perf_counter()
+        push_pose = np.asarray(push_pose, dtype=float)
+        vector = np.asarray(push_vector, dtype=float).reshape(3)
+        start = np.asarray(start, dtype=float)
+        s = self.settings
+        self.set_opening(opening)
+        reasons: List[str] = []
+        failure = PlanFailure.NO_IK
+        stage_times: Dict[str, float] = {}
+        for candidate in (push_pose, flipped_about_approach(push_pose)):
+            configurations, hits = self.grasp_configurations(candidate, start)
+            if not configurations:
+                if hits:
+                    failure = _worse(failure, PlanFailure.COLLISION_AT_GRASP)
+                    reasons.append('every configuration at the push start collides ('
+                                   + ', '.join(sorted(set(hits))[:4]) + ')')
+                else:
+                    reasons.append('no inverse kinematics solution at the push start')
+                continue
+            pre = candidate.copy()
+            pre[:3, 3] = candidate[:3, 3] - descent * candidate[:3, 2]
+            end = candidate.copy()
+            end[:3, 3] = candidate[:3, 3] + vector
+            up = end.copy()
+            up[2, 3] = end[2, 3] + rise
+            for joints in configurations[:2]:
+                try:
+                    approach = _reversed(self.plan_straight(joints, candidate, pre,
+                                                            s.approach_speed, 'approach'))
+                    push = self.plan_straight(joints, candidate, end, s.approach_speed, 'push')
+                    retreat = self.plan_straight(push.end, end, up, s.lift_speed, 'retreat')
+                    try:
+                        transit = self.plan_joint_path(start, [approach.positions[0]],
+                                                       'transit')
+                    except PlanningError:
+                        transit = self.plan_joint_path(start, [approach.positions[0]],
+                                                       'transit', margins=False)
+                except PlanningError as error:
+                    failure = _worse(failure, error.failure)
+                    reasons.append(str(error))
+                    continue
+                segments = {'transit': transit, 'approach': approach, 'push': push,
+                            'retreat': retreat}
+                return PickPlan(True, PlanFailure.NONE, 'planned', candidate, segments,
+                                time.perf_counter() - started, stage_times)
+        unique = list(dict.fromkeys(reasons))
+        return PickPlan(False, failure, '; '.join(unique[:3]), None, {},
+                        time.perf_counter() - started, stage_times)
+
     def _plan_from_grasp(self, grasp: np.ndarray, grasp_joints: np.ndarray, pre: np.ndarray,
                          lifted: np.ndarray, start: np.ndarray, drop_off, with_return: bool,
                          stage_times: Dict[str, float]) -> Dict[str, JointTrajectory]:

@@ -32,6 +32,8 @@ class GraspOutcome(StrEnum):
     SLIPPED = 'slipped'                              # between the fingers, lost in the lift
     MULTIPLE_OBJECTS = 'multiple_objects'            # more than one object lifted
     INVALID_REQUEST = 'invalid_request'              # the request was refused as malformed
+    PUSHED = 'pushed'                                # a recovery push was carried out (no
+    #                                                  object removed; issue 14 item 4)
 
     @property
     def removes_objects(self) -> bool:
@@ -58,15 +60,18 @@ class GraspPhase(StrEnum):
     LIFT = 'lift'                    # lift, hold and verdict
     TRANSFER = 'transfer'            # carrying the held object to the drop-off, release
     VALIDATION = 'validation'        # the request was checked (and refused)
+    PUSH = 'push'                    # the straight horizontal push of a recovery motion
 
 
 class FailureClass(StrEnum):
-    """Table IV of the HAF paper (data, path planning, unstable grasp) plus collisions."""
+    """Table IV of the HAF paper (data, path planning, unstable grasp) plus collisions and
+    the recovery pushes (attempts that remove nothing by design)."""
 
     BAD_DATA = 'bad or missing data'
     PATH_PLANNING = 'path planning / reachability'
     UNSTABLE_GRASP = 'unstable grasp'
     COLLISION = 'collision'
+    RECOVERY = 'recovery push (no feasible grasp)'   # not a grasp: counted as an attempt
 
 
 _FAILURE_CLASS_OF = {
@@ -76,6 +81,7 @@ _FAILURE_CLASS_OF = {
     GraspOutcome.SLIPPED: FailureClass.UNSTABLE_GRASP,
     GraspOutcome.COLLISION_ON_APPROACH: FailureClass.COLLISION,
     GraspOutcome.COLLISION_IN_TRANSIT: FailureClass.COLLISION,
+    GraspOutcome.PUSHED: FailureClass.RECOVERY,
 }
 
 
@@ -89,6 +95,8 @@ class StopReason(StrEnum):
     TIME_LIMIT = 'time_limit'
     CANCELED = 'canceled'
     ERROR = 'error'
+    RECOVERIES_EXHAUSTED = 'recoveries_exhausted'   # no feasible grasp after the last
+    #                                                 recovery push allowed per run
 
 
 class FeasibilityRejection(StrEnum):

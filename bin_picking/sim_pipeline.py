@@ -35,6 +35,7 @@ from bin_picking.executive.loop import EmptyBasketLoop, ExecutionResult, Percept
 from bin_picking.executive.loop import PerceptionFailure, PlannerUnavailable
 from bin_picking.executive.loop import RunRequest, RunResult
 from bin_picking.executive.records import AttemptLog, format_summary_text, write_summary
+from bin_picking.executive.recovery import PushCandidate, recovery_stages
 from bin_picking.executive.settings import ExecutiveSettings, load_executive_settings
 from bin_picking.grasp import GraspCandidate, PlanningError
 from bin_picking.outcomes import GraspOutcome, GraspPhase
@@ -137,6 +138,27 @@ class SimPipeline:
                                motion_times=dict(outcome.motion_times),
                                plan_failure=str(outcome.plan_failure))
 
+    def execute_push(self, push: PushCandidate) -> ExecutionResult:
+        """Execute a recovery push in the cell (the arm, planned motion); a request the
+        cell refuses is invalid_request."""
+        try:
+            outcome = self.cell.push(push.pose, push.direction, push.distance, push.opening,
+                                     push.descent)
+        except ValueError as error:
+            return ExecutionResult(GraspOutcome.INVALID_REQUEST, [], str(error), 0.0, False,
+                                   phase=GraspPhase.VALIDATION)
+        return ExecutionResult(outcome.outcome, [], outcome.message, outcome.duration,
+                               outcome.reachable, list(outcome.touched_objects), outcome.phase,
+                               simulated_time=float(outcome.simulated_time),
+                               motion_times=dict(outcome.motion_times),
+                               plan_failure=str(outcome.plan_failure))
+
+    def push_reachable(self, push: PushCandidate):
+        """Whether the cell plans the push (``push`` with ``check_only``)."""
+        outcome = self.cell.push(push.pose, push.direction, push.distance, push.opening,
+                                 push.descent, check_only=True)
+        return bool(outcome.reachable), outcome.message
+
     def identify(self, grasp: GraspCandidate, result: ExecutionResult) -> str:
         """Name of the object still in the basket nearest to the grasp's TCP (ground
         truth, evaluation only)."""
@@ -164,9 +186,14 @@ class SimPipeline:
     def run(self, request: RunRequest, log: AttemptLog,
             feedback: Optional[Callable[[Dict], None]] = None) -> RunResult:
         """One run of the executive's loop on the current scene (records in ``log``)."""
-        loop = EmptyBasketLoop(self.settings, self.perceive, self.plan, self.feasibility(),
+        feasibility = self.feasibility()
+        recovery = None
+        if self.settings.max_recoveries > 0 and self.cell.arm is not None:
+            recovery = recovery_stages(self.settings, self.cell.hand, feasibility,
+                                       self.execute_push, self.push_reachable)
+        loop = EmptyBasketLoop(self.settings, self.perceive, self.plan, feasibility,
                                self.execute, log, feedback=feedback, identify=self.identify,
-                               truth=self.truth)
+                               truth=self.truth, recovery=recovery)
         result = loop.run(request)
         self.attempt_records = loop.attempt_records
         return result

@@ -53,5 +53,11 @@ executive:
     failure_near_radius: 0.04        # m: near a recent failure = on the object that failed
     failure_retry_angle: 0.5         # rad: same roll/approach + planner = near-identical retry
     failure_recent_attempts: 3       # failures of the last 3 attempts order the next (0 = off)
+    max_recoveries: 3                # recovery pushes per run (0 = off)
+    recovery_push_distance: 0.06     # m past the pushed cluster's near edge
+    recovery_push_clearance: 0.006   # m, closed fingers to the cluster at the push start
+    recovery_push_height: 0.03       # m, highest fingertip height above the floor
+    recovery_max_tilt: 0.6           # rad, push approach tilted away from the wall
+    recovery_max_candidates: 12      # push candidates checked per recovery
     log_directory: ''
     record_file: ''                # FILE.mcap: record each run (see executive/recorder.py)

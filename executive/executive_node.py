@@ -46,6 +46,7 @@ from bin_picking.executive.loop import RunRequest, StageError
 from bin_picking.executive.records import AttemptLog, default_log_directory
 from bin_picking.executive.records import format_summary_text, write_summary
 from bin_picking.executive.recorder import ExecutiveRecording
+from bin_picking.executive.recovery import PushCandidate, recovery_stages
 from bin_picking.executive.settings import ExecutiveSettings, NODE_NAME
 from bin_picking.grasp import GraspCandidate
 from bin_picking.hand_check import driver_node_of_service, HandCheck
@@ -289,13 +290,16 @@ class ExecutiveNode(Node):
                     f'{message.reason} (objects seen left {message.objects_seen_left})')
 
         reachable = self._reachable if self.settings.check_reachability else None
+        feasibility = feasibility_from_settings(self.settings, self.hand, reachable)
+        recovery = recovery_stages(self.settings, self.hand, feasibility, self._execute_push,
+                                   self._push_reachable) \
+            if self.settings.max_recoveries > 0 else None
         loop = EmptyBasketLoop(
-            self.settings, self._perceive, self._plan,
-            feasibility_from_settings(self.settings, self.hand, reachable), self._execute, log,
+            self.settings, self._perceive, self._plan, feasibility, self._execute, log,
             feedback=feedback,
             should_stop=lambda: goal_handle.is_cancel_requested or self._stopping.is_set(),
             identify=self._identify if self.scene_state else None,
-            truth=self._truth if self.scene_state else None)
+            truth=self._truth if self.scene_state else None, recovery=recovery)
         try:
             run = loop.run(request)
         except BaseException:
@@ -442,6 +446,38 @@ class ExecutiveNode(Node):
         return ExecutionResult(outcome, list(response.held_objects), response.message,
                                duration, bool(response.reachable),
                                list(response.touched_objects), phase)
+
+    def _push_request(self, push: PushCandidate, check_only: bool) -> ExecuteGrasp.Request:
+        request = self._grasp_request(push.pose, push.opening, push.descent, check_only)
+        request.mode = ExecuteGrasp.Request.MODE_PUSH
+        request.push_direction = array_to_vector3(np.asarray(push.direction, dtype=float))
+        request.push_distance = float(push.distance)
+        return request
+
+    def _push_reachable(self, push: PushCandidate):
+        s = self.settings
+        response = self.execute_grasp.call(self._push_request(push, True), s.driver_timeout,
+                                           s.service_wait, DriverFailure)
+        if not response.success:
+            return False, response.message
+        return bool(response.reachable), response.message
+
+    def _execute_push(self, push: PushCandidate) -> ExecutionResult:
+        """A recovery push by the driver (ExecuteGrasp with mode push)."""
+        s = self.settings
+        started = time.perf_counter()
+        response = self.execute_grasp.call(self._push_request(push, False),
+                                           s.execute_timeout, s.service_wait, DriverFailure)
+        duration = float(response.execution_time) or time.perf_counter() - started
+        try:
+            outcome = GraspOutcome(response.outcome or GraspOutcome.INVALID_REQUEST)
+            phase = GraspPhase(response.phase) if response.phase else None
+        except ValueError as error:
+            raise DriverFailure(f'the driver replied with an unknown outcome or phase: '
+                                f'{error}') from error
+        return ExecutionResult(outcome, [], response.message, duration,
+                               bool(response.reachable), list(response.touched_objects), phase,
+                               plan_failure=str(response.plan_failure))
 
     def _scene(self):
         s = self.settings

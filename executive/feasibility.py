@@ -200,6 +200,19 @@ class CollisionScene:
             return CollisionReport(False)
         return CollisionReport(True, hit[0], hit[1], -1.0)
 
+    def basket_hit(self, pose: np.ndarray, opening: float) -> Optional[str]:
+        """'obstacle (hand box)' when the hand at ``pose`` (4x4 world_T_grasp) with the pads
+        ``opening`` m apart hits a basket (or table) box, else None; the cloud is not
+        checked (a recovery push is meant to touch it)."""
+        hand_objects = self._hand_objects(opening)
+        self._place(hand_objects, np.asarray(pose, dtype=float))
+        for name, _, hand_object in hand_objects:
+            for label, obstacle in self.basket_objects:
+                if fcl.collide(hand_object, obstacle, self._request,
+                               fcl.CollisionResult()) > 0:
+                    return f'{label} ({name})'
+        return None
+
     def _closes_on_obstacle(self, pose: np.ndarray, opening: float) -> Optional[str]:
         """The basket (or table) box lying between the pads at the grasp, if any: the hand
         would close on the basket itself (a wall between the fingers), not on an object."""

@@ -25,6 +25,7 @@ from bin_picking.basket_model import BasketModel
 from bin_picking.executive.failure_memory import FailureMemory
 from bin_picking.executive.feasibility import FeasibilityResult
 from bin_picking.executive.records import AttemptLog, RunSummary, summarise_attempts
+from bin_picking.executive.recovery import PushCandidate, RecoveryStages
 from bin_picking.executive.scene_analysis import basket_is_empty, count_objects
 from bin_picking.executive.settings import ExecutiveSettings, PLANNERS
 from bin_picking.grasp import GraspCandidate
@@ -134,7 +135,10 @@ class EmptyBasketLoop:
     ``feedback(dict)`` after every attempt and event, ``should_stop() -> bool`` (cancel),
     ``identify(grasp, result) -> str`` names the object a failed grasp aimed at (evaluation
     only), ``truth() -> dict | None`` ground-truth counts (``objects_in_basket``,
-    ``objects_removed``) for the summary.
+    ``objects_removed``) for the summary. ``recovery`` (RecoveryStages): when objects are
+    seen but no grasp is feasible after the fresh captures, up to ``max_recoveries`` pushes
+    per run (designed from the cloud, checked, executed, recorded as attempts with outcome
+    ``pushed``) before the run stops (``recoveries_exhausted``).
     """
 
     def __init__(self, settings: ExecutiveSettings,
@@ -147,7 +151,8 @@ class EmptyBasketLoop:
                  should_stop: Optional[Callable[[], bool]] = None,
                  identify: Optional[Callable[[GraspCandidate, ExecutionResult], str]] = None,
                  truth: Optional[Callable[[], Optional[Dict]]] = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 recovery: Optional[RecoveryStages] = None) -> None:
         self.settings = settings
         self._perceive = perceive
         self._plan = plan
@@ -159,6 +164,9 @@ class EmptyBasketLoop:
         self._identify = identify
         self._truth = truth
         self._clock = clock
+        self._recovery = recovery
+        self._recoveries = 0
+        self._pushes_done: List[Tuple[np.ndarray, np.ndarray]] = []
         self.memory = FailureMemory(settings.failure_radius, settings.failure_angle,
                                     settings.max_failures_per_grasp,
                                     near_radius=settings.failure_near_radius,
@@ -341,7 +349,14 @@ class EmptyBasketLoop:
                         replans_left -= 1
                         perception = self._perception()
                         continue
-                    stop_reason, cause = StopReason.NO_GRASPS, NoGraspCause.PLANNER_FOUND_NONE
+                    recovered = self._recover(request, perception, failures, consecutive)
+                    if recovered is not None:
+                        if isinstance(recovered, Perception):
+                            perception, replans_left = recovered, self.settings.replan_captures
+                            continue
+                        stop_reason, message = recovered
+                        break
+                    stop_reason, cause = self._no_grasp_stop(), NoGraspCause.PLANNER_FOUND_NONE
                     break
                 if self._should_stop():
                     stop_reason = StopReason.CANCELED
@@ -355,7 +370,14 @@ class EmptyBasketLoop:
                         replans_left -= 1
                         perception = self._perception()
                         continue
-                    stop_reason, cause = StopReason.NO_GRASPS, check_info['cause']
+                    recovered = self._recover(request, perception, failures, consecutive)
+                    if recovered is not None:
+                        if isinstance(recovered, Perception):
+                            perception, replans_left = recovered, self.settings.replan_captures
+                            continue
+                        stop_reason, message = recovered
+                        break
+                    stop_reason, cause = self._no_grasp_stop(), check_info['cause']
                     break
                 replans_left = self.settings.replan_captures
                 if self._should_stop():
@@ -415,9 +437,95 @@ class EmptyBasketLoop:
                 self._event('stage_error', message)
             except Exception:  # the log must not hide the original error
                 pass
+        if stop_reason == StopReason.RECOVERIES_EXHAUSTED:
+            message = f'{message} (after all {self._recoveries} recovery pushes of the run)'
         return self._finish(request, stop_reason, message, objects_initial, truth_start, cause)
 
     # ------------------------------------------------------------------------------------
+    def _no_grasp_stop(self) -> StopReason:
+        """no_grasps, or recoveries_exhausted when the pushes of the run are used up."""
+        if self._recovery is not None and self.settings.max_recoveries > 0 \
+                and self._recoveries >= self.settings.max_recoveries:
+            return StopReason.RECOVERIES_EXHAUSTED
+        return StopReason.NO_GRASPS
+
+    def _recover(self, request: RunRequest, perception: Perception, failures: int,
+                 consecutive: int):
+        """A recovery push when objects are seen and none of the grasps is feasible.
+
+        Returns the fresh Perception after an executed push (the loop goes on), a (stop
+        reason, message) pair when a limit ends the run first, or None when no push is
+        possible (recovery off, none left, no object points, no feasible candidate): the
+        caller stops with no_grasps / recoveries_exhausted."""
+        if self._recovery is None or self._recoveries >= self.settings.max_recoveries \
+                or len(perception.object_points) == 0:
+            return None
+        stop = self._limits(request, failures, consecutive)
+        if stop:
+            return stop
+        started = self._clock()
+        try:
+            candidates = self._recovery.design(perception, self._pushes_done)
+        except ValueError as error:
+            self._event('no_feasible_push', f'no recovery push designed: {error}', 'recovery')
+            return None
+        chosen: Optional[PushCandidate] = None
+        rejections: List[str] = []
+        checked = 0
+        for candidate in candidates[:self.settings.recovery_max_candidates]:
+            checked += 1
+            verdict = self._recovery.check(candidate, perception)
+            if verdict.feasible:
+                chosen = candidate
+                break
+            rejections.append(verdict.reason)
+        check_time = self._clock() - started
+        if chosen is None:
+            reason = (f'none of the {len(candidates)} recovery push candidates is feasible'
+                      + (f'; first rejection: {rejections[0]}' if rejections else ''))
+            self._event('no_feasible_push', reason, 'recovery', candidates=len(candidates),
+                        rejections=rejections[:5])
+            return None
+        if self._should_stop():
+            return StopReason.CANCELED, 'canceled before the next motion'
+        self._recoveries += 1
+        self._event('recovery', f'recovery push {self._recoveries} of '
+                    f'{self.settings.max_recoveries}: cluster of {chosen.cluster_points} '
+                    f'points {chosen.wall_gap * 100:.1f} cm from {chosen.wall}, pushed '
+                    f'{chosen.kind} by {chosen.distance * 100:.0f} cm (tilt '
+                    f'{np.degrees(chosen.tilt):.0f} deg)', 'recovery', push=chosen.to_dict())
+        self._attempt += 1
+        result = self._recovery.execute(chosen)     # DriverFailure ends the run
+        self._pushes_done.append((chosen.pose[:3, 3].copy(), chosen.direction.copy()))
+        verify_started = self._clock()
+        fresh = self._perception()
+        record = dict(
+            type='attempt', kind='push', attempt=self._attempt, planner='recovery',
+            requested_planner=request.planner, score=0.0, merged_score=0.0,
+            push=chosen.to_dict(), recovery=self._recoveries,
+            feasibility=dict(reason='collision-free and planned', candidates=len(candidates),
+                             hypotheses_checked=checked, rejections=rejections[:5],
+                             check_time=check_time),
+            timings=dict(perceive=perception.duration,
+                         perceive_stages=dict(perception.stage_times), plan=0.0,
+                         planner_core={}, check=check_time, execute=result.duration,
+                         verify=self._clock() - verify_started,
+                         simulated=float(result.simulated_time),
+                         motion=dict(result.motion_times)),
+            plan_failure=result.plan_failure, outcome=result.outcome, reason=result.message,
+            phase=result.phase, touched_objects=list(result.touched_objects),
+            held_objects=[], object_name=(result.touched_objects[0] if result.touched_objects
+                                          else ''),
+            objects_seen_left=fresh.objects_seen, elapsed=self._elapsed(),
+            failures_remembered=len(self.memory))
+        self.log.write(record)
+        self.attempt_records.append(record)
+        self._feedback(dict(attempt=self._attempt, planner='recovery', score=0.0,
+                            outcome=result.outcome, reason=result.message,
+                            object_name=record['object_name'],
+                            objects_seen_left=fresh.objects_seen, elapsed=record['elapsed']))
+        return fresh
+
     def _limits(self, request: RunRequest, failures: int,
                 consecutive: int) -> Optional[Tuple[StopReason, str]]:
         if self._should_stop():

@@ -87,3 +87,15 @@ class MotionCheck:
         if plan.feasible:
             return True, f'planned in {plan.planning_time * 1000:.0f} ms', None
         return False, f'{plan.failure.value}: {plan.reason}', REJECTION_OF[plan.failure]
+
+    def push(self, candidate) -> Tuple[bool, str, Optional[FeasibilityRejection]]:
+        """Plan a recovery push (a :class:`bin_picking.executive.recovery.PushCandidate`)
+        from the park pose in the perceived world: transit, descent, push, rise."""
+        plan = self.planner.plan_push(candidate.pose, candidate.opening, candidate.descent,
+                                      np.asarray(candidate.direction) * candidate.distance,
+                                      candidate.descent, start=self.start)
+        self.last_plan = plan
+        self.plan_times.append(plan.planning_time)
+        if plan.feasible:
+            return True, f'push planned in {plan.planning_time * 1000:.0f} ms', None
+        return False, f'{plan.failure.value}: {plan.reason}', REJECTION_OF[plan.failure]

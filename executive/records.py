@@ -147,6 +147,9 @@ def summarise_attempts(records: Sequence[Dict[str, Any]], run: str, planner: str
         attempts += 1
         outcome = record.get('outcome', '')
         outcomes[outcome] = outcomes.get(outcome, 0) + 1
+        if record.get('kind') == 'push':    # a recovery push: an attempt that removes
+            failures_total += 1             # nothing, not a grasp of one object (Table III)
+            continue
         held = list(record.get('held_objects') or [])
         names = held if outcome in REMOVAL_OUTCOMES and held else \
             [record.get('object_name') or 'unknown']

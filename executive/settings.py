@@ -26,7 +26,8 @@ class ExecutiveSettings:
                            'both (merged and re-ranked)', choices=PLANNERS, dynamic=True)
     allow_fallback: bool = setting('default for goals: use the other planner when the chosen '
                                    'one is down or times out', dynamic=True)
-    max_attempts: int = setting('grasp executions per run before giving up', 1, 10000,
+    max_attempts: int = setting('grasp executions (and recovery pushes) per run before '
+                                'giving up', 1, 10000,
                                 dynamic=True)
     max_consecutive_failures: int = setting('failed executions in a row before giving up',
                                             1, 10000, dynamic=True)
@@ -127,6 +128,23 @@ class ExecutiveSettings:
                                          'retry, tried last, rad', 0.0, 3.2)
     failure_recent_attempts: int = setting('failures of the last N attempts order the next '
                                            'hypotheses this way (0 = off)', 0, 1000)
+    # --- recovery motion (issue 14 item 4) -------------------------------------------------
+    max_recoveries: int = setting('recovery pushes per run when objects are seen but no grasp '
+                                  'is feasible (0 = stop with no_grasps at once)', 0, 100,
+                                  dynamic=True)
+    recovery_push_distance: float = setting('push length past the near edge of the pushed '
+                                            'cluster, m', 0.01, 0.2, dynamic=True)
+    recovery_push_clearance: float = setting('gap between the closed fingers and the cluster '
+                                             'where the push starts, m', 0.0, 0.05,
+                                             dynamic=True)
+    recovery_push_height: float = setting('highest fingertip height above the floor of a '
+                                          'push (half the cluster height, at least 8 mm), m',
+                                          0.008, 0.1, dynamic=True)
+    recovery_max_tilt: float = setting('largest tilt of the push approach away from the wall '
+                                       '(0, half and this are tried), rad', 0.0, 1.0,
+                                       dynamic=True)
+    recovery_max_candidates: int = setting('push candidates checked per recovery', 1, 100,
+                                           dynamic=True)
     # --- records ---------------------------------------------------------------------------
     log_directory: str = setting('folder for the JSON Lines attempt logs and summaries; empty '
                                  '= $ROS_LOG_DIR/bin_picking_runs (or ~/.ros/log/...)')

@@ -97,6 +97,111 @@ class GraspExecutor:
         outcome.duration = time.perf_counter() - started
         return outcome
 
+    # --- recovery push (issue 14 item 4) ---------------------------------------------
+    def push(self, push_pose: np.ndarray, direction, distance: float, opening: float = 0.0,
+             descent: Optional[float] = None, check_only: bool = False
+             ) -> GraspExecutionResult:
+        """Push objects with the hand: a planned transit to ``descent`` m (None or 0 = the
+        settings' pre-grasp distance) back along the approach of ``push_pose`` (4x4
+        world_T_tcp where the push starts), a contact-watched straight approach to it, a
+        straight push of the TCP by ``distance`` m along ``direction`` (world, made
+        horizontal), a straight rise and a planned return to park. The pads are held
+        ``opening`` m apart (0 = closed). During the push only contacts with the basket or
+        the table stop the arm (touching objects is the point); everything moves through
+        the joint servos, nothing is placed. Outcome ``pushed`` with the objects that moved
+        more than 5 mm in ``touched_objects``; ``unreachable`` when no motion is planned,
+        collisions as for grasps. ValueError for invalid input (or without an arm)."""
+        started = time.perf_counter()
+        pose = validate_grasp_pose(push_pose)
+        vector = np.asarray(direction, dtype=float).reshape(-1)
+        if vector.shape != (3,) or not np.all(np.isfinite(vector)):
+            raise ValueError(f'push direction must be 3 finite numbers, got {direction!r}')
+        vector[2] = 0.0
+        if np.linalg.norm(vector) < 1e-6:
+            raise ValueError('push direction has no horizontal component')
+        vector /= np.linalg.norm(vector)
+        if not np.isfinite(distance) or not 0.0 < distance <= 0.3:
+            raise ValueError(f'push distance must be in (0, 0.3] m, got {distance}')
+        width = self.cell.hand.validate_opening(float(opening)) if opening else \
+            self.cell.hand.min_opening
+        descent = self._validate_pre_grasp_distance(descent)
+        cell = self.cell
+        if cell.arm is None:
+            raise ValueError('a push needs the arm (the floating hand has none)')
+        motion, s = cell.motion, cell.settings
+        clock = time.perf_counter()
+        motion.update_world()
+        plan = motion.planner.plan_push(pose, width, descent, vector * float(distance),
+                                        descent, start=cell.arm.joints())
+        times = {'plan': time.perf_counter() - clock}
+        if not plan.feasible:
+            return GraspExecutionResult(
+                GraspOutcome.UNREACHABLE, False, [], f'no motion plan for the push '
+                f'({plan.failure.value}): {plan.reason}', time.perf_counter() - started,
+                phase=GraspPhase.REACHABILITY, plan_failure=plan.failure.value,
+                motion_times=times)
+        if check_only:
+            return GraspExecutionResult(GraspOutcome.SUCCESS, True, [],
+                                        'push planned (check only, nothing moved)',
+                                        time.perf_counter() - started,
+                                        phase=GraspPhase.REACHABILITY, motion_times=times)
+        record = ExecutedMotion()
+        self._clock = 0.0
+        result = self._arm_push(plan, width, record, times)
+        result.duration = time.perf_counter() - started
+        result.simulated_time = self._clock
+        result.motion_times = times
+        result.executed = record
+        return result
+
+    def _arm_push(self, plan, width: float, record: ExecutedMotion,
+                  times: Dict[str, float]) -> GraspExecutionResult:
+        cell = self.cell
+        dt = cell.settings.time_step
+        before = {b: cell.object_pose(b)[:3, 3].copy() for b in cell.objects
+                  if not cell.removed[b]}
+        cell.hand_body.command_opening(width, cell.hand.grip_force)
+        transit = self._follow(plan.segments['transit'], record)
+        times['transit'] = transit.steps * dt
+        if transit.contact:
+            return self._arm_abort(GraspOutcome.COLLISION_IN_TRANSIT, GraspPhase.TRANSIT,
+                                   f'contact force {transit.force:.1f} N with '
+                                   f'{", ".join(transit.touched)} on the way to the push '
+                                   f'start ({transit.fraction * 100:.0f} % of the path)',
+                                   transit.touched, record)
+        approach = self._follow(plan.segments['approach'], record)
+        times['approach'] = approach.steps * dt
+        if approach.contact:
+            return self._arm_abort(GraspOutcome.COLLISION_ON_APPROACH, GraspPhase.APPROACH,
+                                   f'contact force {approach.force:.1f} N with '
+                                   f'{", ".join(approach.touched)} on the way down to the '
+                                   f'push start ({approach.fraction * 100:.0f} %)',
+                                   approach.touched, record)
+        pushed = self._follow(plan.segments['push'], record,
+                              ignore=frozenset(cell.objects))
+        times['push'] = pushed.steps * dt
+        note = ''
+        if pushed.contact:       # the basket or the table: stop pushing, go back up
+            note = (f'; stopped at {pushed.fraction * 100:.0f} % of the push: contact force '
+                    f'{pushed.force:.1f} N with {", ".join(pushed.touched)}')
+        retreat = self._follow(plan.segments['retreat'], record, watch=False)
+        times['retreat'] = retreat.steps * dt
+        self._return_to_park(record)
+        cell.settle(240)
+        moved = []
+        for body, position in before.items():
+            shift = float(np.linalg.norm(cell.object_pose(body)[:3, 3] - position))
+            if shift > 0.005:
+                moved.append((cell.objects[body], shift))
+        moved.sort(key=lambda item: -item[1])
+        detail = ', '.join(f'{name} {shift * 1000:.0f} mm' for name, shift in moved) \
+            or 'nothing moved more than 5 mm'
+        outcome = GraspOutcome.COLLISION_ON_APPROACH if pushed.contact and not moved \
+            else GraspOutcome.PUSHED
+        return GraspExecutionResult(outcome, True, [], f'pushed: {detail}{note}', 0.0,
+                                    touched_objects=[name for name, _ in moved],
+                                    phase=GraspPhase.PUSH)
+
     # --- with the arm: planned motion, nothing placed ----------------------------------
     def _execute_with_arm(self, pose: np.ndarray, width: float, distance: float,
                           check_only: bool, started: float) -> GraspExecutionResult:

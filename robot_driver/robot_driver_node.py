@@ -192,7 +192,8 @@ class RobotDriverNode(Node):
 
     def execute_grasp(self, request: ExecuteGrasp.Request, response: ExecuteGrasp.Response
                       ) -> ExecuteGrasp.Response:
-        """Execute (or with check_only, only check) one grasp given in the world frame."""
+        """Execute (or with check_only, only check) one grasp given in the world frame; with
+        mode push, a recovery push from that pose instead (issue 14)."""
         response.outcome = ExecuteGrasp.Request.OUTCOME_INVALID_REQUEST  # until it is valid
         response.phase = ExecuteGrasp.Request.PHASE_VALIDATION
         frame = request.grasp_pose.header.frame_id
@@ -200,9 +201,21 @@ class RobotDriverNode(Node):
             raise ValueError(f'grasp pose must be in the {self.settings.frame_id!r} frame, '
                              f'not {frame!r} (the driver has no TF)')
         pose = pose_to_matrix(request.grasp_pose.pose)
-        outcome = self.cell.execute_grasp(pose, float(request.opening_width),
-                                          float(request.pre_grasp_distance) or None,
-                                          bool(request.check_only))
+        if request.mode == ExecuteGrasp.Request.MODE_PUSH:
+            direction = request.push_direction
+            outcome = self.cell.push(pose, [direction.x, direction.y, direction.z],
+                                     float(request.push_distance),
+                                     float(request.opening_width),
+                                     float(request.pre_grasp_distance) or None,
+                                     bool(request.check_only))
+        elif request.mode in ('', ExecuteGrasp.Request.MODE_GRASP):
+            outcome = self.cell.execute_grasp(pose, float(request.opening_width),
+                                              float(request.pre_grasp_distance) or None,
+                                              bool(request.check_only))
+        else:
+            raise ValueError(f'unknown execute_grasp mode {request.mode!r}: use '
+                             f'{ExecuteGrasp.Request.MODE_GRASP!r} or '
+                             f'{ExecuteGrasp.Request.MODE_PUSH!r}')
         response.success = True
         response.outcome = str(outcome.outcome)
         response.reachable = outcome.reachable

@@ -383,6 +383,13 @@ class SimCell(CellWorld):
         return self.grasping.execute(grasp_pose, opening_width, pre_grasp_distance,
                                      check_only)
 
+    def push(self, push_pose: np.ndarray, direction, distance: float, opening: float = 0.0,
+             descent: Optional[float] = None, check_only: bool = False
+             ) -> GraspExecutionResult:
+        """A recovery push (issue 14) by the arm; see :meth:`GraspExecutor.push`."""
+        return self.grasping.push(push_pose, direction, distance, opening, descent,
+                                  check_only)
+
     @property
     def motion(self):
         """The arm's motion planning and execution (a CellMotion, built on first use and kept

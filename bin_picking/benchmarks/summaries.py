@@ -42,6 +42,7 @@ _UNFINISHED = {
     StopReason.MAX_CONSECUTIVE_FAILURES: 'failures in a row limit',
     StopReason.MAX_ATTEMPTS: 'attempt limit', StopReason.TIME_LIMIT: 'time limit',
     StopReason.ERROR: 'perception or core error', StopReason.CANCELED: 'canceled',
+    StopReason.RECOVERIES_EXHAUSTED: 'no feasible grasp after the last recovery push',
 }
 _NO_GRASP = {
     NoGraspCause.PLANNER_FOUND_NONE: 'planner found no grasp',
@@ -128,7 +129,8 @@ def summarise(protocol: str, planner: str, results: Sequence) -> Dict:
         totals['grasp_failures'] += int(s['grasp_failures'])
         totals['first_try_successes'] += int(s['first_try_successes'])
         _count(stop_reasons, result.stop_reason)
-        if result.stop_reason in (StopReason.NO_GRASPS, StopReason.ERROR) and removed < placed:
+        if result.stop_reason in (StopReason.NO_GRASPS, StopReason.ERROR,
+                                  StopReason.RECOVERIES_EXHAUSTED) and removed < placed:
             no_grasp_runs += 1
         if removed < placed:
             _count(unfinished, unfinished_cause(result.stop_reason,

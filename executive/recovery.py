@@ -1,0 +1,294 @@
+"""Recovery pushes from the point cloud (issue 14 item 4): when no grasp is feasible.
+
+When objects are seen but the planners return nothing feasible (or the failure memory
+blocks every hypothesis), the loop asks the cell to push an object instead of giving up.
+The push is designed from the observed object cloud and the detected basket only (no
+ground truth):
+
+1. the object cloud is split into clusters (26-connected voxels, as the object count);
+2. each cluster's gap to the four basket walls is measured in the basket frame; clusters
+   nearest a wall come first (they are the ones the planners cannot reach around), ties
+   broken by the higher cluster;
+3. for each cluster, the push goes horizontally away from its nearest wall (the wall's
+   inward normal) and, as a second choice, from its centroid towards the basket centre;
+   the hand (fingers closed) starts just behind the cluster on the wall side, its
+   fingertips ``push_height`` above the floor (half the cluster's height, clipped), and
+   pushes ``push_distance`` m past the cluster's near edge;
+4. the hand's +x (finger width) points along the push, +z (approach) down, tilted by up to
+   ``tilt`` rad towards the wall so that the palm leans away from it (an approach tilted
+   away from the wall), when the upright hand does not fit between cluster and wall.
+
+:func:`push_candidates` returns them best first; :class:`PushChecker` refuses those
+whose hand hits the basket (at the start, on the descent, every centimetre of the push)
+or the cloud (at the start and on the descent; the push itself is meant to touch it).
+World frame, metres, radians. No rclpy.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+from scipy import ndimage
+
+from bin_picking.basket_model import BasketModel
+from bin_picking.hand_geometry import HandGeometry
+from bin_picking.outcomes import FeasibilityRejection
+
+WALLS = ('wall_x_neg', 'wall_x_pos', 'wall_y_neg', 'wall_y_pos')
+
+
+@dataclass
+class PushCandidate:
+    """One recovery push: the TCP pose where it starts, its direction and length."""
+
+    pose: np.ndarray                 # 4x4 world_T_tcp at the start of the push
+    direction: np.ndarray            # (3,) unit, horizontal, world
+    distance: float                  # m of straight push
+    opening: float                   # m between the pads during the push
+    descent: float                   # m of straight approach down to the start
+    cluster_centroid: np.ndarray     # (3,) world, of the pushed cluster
+    cluster_points: int
+    wall: str                        # the wall the cluster is nearest to
+    wall_gap: float                  # m between the cluster and that wall
+    tilt: float                      # rad, approach tilted towards the wall
+    kind: str                        # 'from_wall' or 'to_centre'
+    details: Dict = field(default_factory=dict)
+
+    def to_dict(self) -> Dict:
+        """JSON-ready description (for the attempt records)."""
+        return dict(kind='push', pose=np.asarray(self.pose).tolist(),
+                    direction=np.asarray(self.direction).tolist(),
+                    distance=float(self.distance), opening=float(self.opening),
+                    descent=float(self.descent),
+                    cluster_centroid=np.asarray(self.cluster_centroid).tolist(),
+                    cluster_points=int(self.cluster_points), wall=self.wall,
+                    wall_gap=float(self.wall_gap), tilt=float(self.tilt), push_kind=self.kind)
+
+
+@dataclass(frozen=True)
+class PushSettings:
+    """Tunables of the push design (from ExecutiveSettings ``recovery_*``)."""
+
+    push_distance: float = 0.06      # m past the cluster's near edge
+    push_clearance: float = 0.006    # m between the fingers and the cluster at the start
+    min_push_height: float = 0.008   # m, fingertips above the floor
+    max_push_height: float = 0.03
+    descent: float = 0.07            # m of straight approach down to the start
+    tilts: Tuple[float, ...] = (0.0, 0.35, 0.6)   # rad towards the wall
+    cluster_voxel: float = 0.01
+    cluster_min_points: int = 30
+    max_clusters: int = 6
+
+
+def clusters(points: np.ndarray, voxel: float, min_points: int) -> List[np.ndarray]:
+    """Point clusters (index arrays into ``points``) of 26-connected ``voxel`` m cells with
+    at least ``min_points`` points, largest first."""
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    valid = np.flatnonzero(np.isfinite(points).all(axis=1))
+    if len(valid) < max(1, min_points):
+        return []
+    cells = np.floor((points[valid] - points[valid].min(axis=0)) / voxel).astype(np.int64)
+    shape = cells.max(axis=0) + 1
+    if int(np.prod(shape)) > 50_000_000:
+        return []
+    grid = np.zeros(shape, dtype=bool)
+    grid[cells[:, 0], cells[:, 1], cells[:, 2]] = True
+    labels, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
+    point_labels = labels[cells[:, 0], cells[:, 1], cells[:, 2]]
+    groups = [valid[point_labels == label] for label in np.unique(point_labels)]
+    groups = [group for group in groups if len(group) >= min_points]
+    return sorted(groups, key=len, reverse=True)
+
+
+def push_pose(start: np.ndarray, direction: np.ndarray, tilt: float) -> np.ndarray:
+    """4x4 world_T_tcp: +x along the horizontal ``direction``, +z (approach) down, tilted
+    by ``tilt`` rad towards -direction (the palm leans along +direction); TCP at
+    ``start``."""
+    x_axis = np.array([direction[0], direction[1], 0.0], dtype=float)
+    x_axis /= np.linalg.norm(x_axis)
+    down = np.array([0.0, 0.0, -1.0])
+    z_axis = np.cos(tilt) * down - np.sin(tilt) * x_axis
+    x_tilted = np.cos(tilt) * x_axis + np.sin(tilt) * down
+    y_axis = np.cross(z_axis, x_tilted)
+    pose = np.eye(4)
+    pose[:3, 0], pose[:3, 1], pose[:3, 2] = x_tilted, y_axis, z_axis
+    pose[:3, 3] = start
+    return pose
+
+
+def push_candidates(points: np.ndarray, basket: Optional[BasketModel], floor_height: float,
+                    hand: HandGeometry, settings: PushSettings,
+                    done: Sequence[Tuple[np.ndarray, np.ndarray]] = ()) -> List[PushCandidate]:
+    """Recovery pushes for the (N, 3) world object ``points`` in ``basket`` (floor at
+    ``floor_height`` m), best first (see the module docstring). ``done``: (start position,
+    direction) of pushes already executed in this run; a candidate within 2 cm and 30
+    degrees of one of them is left out (a push that moved nothing is not repeated).
+    Without a basket there are no walls: no candidates."""
+    if basket is None:
+        return []
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    rotation = basket.pose[:3, :3]
+    half = np.array([basket.inner_length / 2.0, basket.inner_width / 2.0])
+    floor = float(basket.pose[2, 3]) if np.isfinite(basket.pose[2, 3]) else floor_height
+    tip_offset = hand.pad_length / 2.0          # TCP to fingertips along the approach
+    behind = hand.finger_width / 2.0 + settings.push_clearance
+    groups = clusters(points, settings.cluster_voxel, settings.cluster_min_points)
+    ranked = []
+    for group in groups[:max(settings.max_clusters, 1) * 3]:
+        local = basket.to_local(points[group])
+        low, high = local[:, :2].min(axis=0), local[:, :2].max(axis=0)
+        gaps = np.array([low[0] + half[0], half[0] - high[0], low[1] + half[1],
+                         half[1] - high[1]])
+        nearest = int(np.argmin(gaps))
+        top = float(local[:, 2].max())
+        ranked.append((float(gaps[nearest]), -top, group, local, nearest, gaps))
+    ranked.sort(key=lambda item: (round(item[0], 2), item[1]))
+    inward_local = [np.array([1.0, 0.0]), np.array([-1.0, 0.0]), np.array([0.0, 1.0]),
+                    np.array([0.0, -1.0])]
+    candidates: List[PushCandidate] = []
+    for gap, negative_top, group, local, nearest, gaps in ranked[:settings.max_clusters]:
+        height = -negative_top
+        centroid_local = local.mean(axis=0)
+        directions = [('from_wall', inward_local[nearest])]
+        to_centre = -centroid_local[:2]
+        if np.linalg.norm(to_centre) > 0.02:
+            to_centre = to_centre / np.linalg.norm(to_centre)
+            if float(np.dot(to_centre, inward_local[nearest])) < np.cos(np.radians(20)):
+                directions.append(('to_centre', to_centre))
+        push_height = float(np.clip(0.5 * height, settings.min_push_height,
+                                    settings.max_push_height))
+        for kind, direction_local in directions:
+            projection = local[:, :2] @ direction_local
+            near_edge = float(projection.min())
+            lateral = local[:, :2] @ np.array([-direction_local[1], direction_local[0]])
+            centre_lateral = 0.5 * (float(lateral.min()) + float(lateral.max()))
+            start_local_xy = (near_edge - behind) * direction_local \
+                + centre_lateral * np.array([-direction_local[1], direction_local[0]])
+            direction = rotation @ np.array([direction_local[0], direction_local[1], 0.0])
+            direction[2] = 0.0
+            direction /= np.linalg.norm(direction)
+            # fingertips at push_height over the floor: the TCP is tip_offset above them
+            # along the (tilted) approach
+            for tilt in settings.tilts:
+                tcp_height = push_height + tip_offset * np.cos(tilt)
+                start_local = np.array([start_local_xy[0], start_local_xy[1], 0.0])
+                start = basket.pose[:3, 3] + rotation @ start_local
+                start[2] = floor + tcp_height
+                # the fingertips lean towards the wall by tip_offset * sin(tilt): move the
+                # TCP inwards so that the tips stay behind the cluster
+                start = start + direction * tip_offset * np.sin(tilt)
+                if _repeats(start, direction, done):
+                    continue
+                candidates.append(PushCandidate(
+                    pose=push_pose(start, direction, tilt), direction=direction,
+                    distance=float(behind + settings.push_distance),
+                    opening=hand.min_opening, descent=settings.descent,
+                    cluster_centroid=points[group].mean(axis=0),
+                    cluster_points=int(len(group)), wall=WALLS[nearest],
+                    wall_gap=float(gap), tilt=float(tilt), kind=kind,
+                    details=dict(cluster_height=height, push_height=push_height)))
+    return candidates
+
+
+def _repeats(start: np.ndarray, direction: np.ndarray,
+             done: Sequence[Tuple[np.ndarray, np.ndarray]]) -> bool:
+    for position, previous in done:
+        if np.linalg.norm(np.asarray(position)[:2] - start[:2]) < 0.02 \
+                and float(np.dot(previous, direction)) > np.cos(np.radians(30)):
+            return True
+    return False
+
+
+@dataclass
+class PushCheck:
+    """The verdict on one push candidate."""
+
+    feasible: bool
+    reason: str
+    rejection: Optional[FeasibilityRejection] = None
+
+
+class PushChecker:
+    """Collision and motion checks of push candidates in one perception.
+
+    ``scene_for(perception)`` gives the executive's CollisionScene (basket boxes, cloud
+    octree; :class:`bin_picking.executive.feasibility.PerceptionFeasibility`);
+    ``plan(candidate, perception) -> (feasible, message, rejection)`` is the motion check
+    (None: collisions only).
+    """
+
+    def __init__(self, scene_for: Callable, plan: Optional[Callable] = None,
+                 push_step: float = 0.01) -> None:
+        self.scene_for = scene_for
+        self.plan = plan
+        self.push_step = float(push_step)
+
+    def __call__(self, candidate: PushCandidate, perception) -> PushCheck:
+        scene = self.scene_for(perception)
+        report = scene.sweep(candidate.pose, candidate.opening, candidate.descent)
+        if report.collides:
+            return PushCheck(False, f'push start: {report.describe()}', report.rejection)
+        steps = max(1, int(np.ceil(candidate.distance / self.push_step)))
+        for step in range(1, steps + 1):
+            pose = candidate.pose.copy()
+            pose[:3, 3] = pose[:3, 3] + candidate.direction * candidate.distance * step / steps
+            hit = scene.basket_hit(pose, candidate.opening)
+            if hit:
+                return PushCheck(False, f'the push hits {hit} after '
+                                 f'{candidate.distance * step / steps * 100:.0f} cm',
+                                 FeasibilityRejection.COLLISION_BASKET)
+        if self.plan is not None:
+            feasible, message, rejection = self.plan(candidate, perception)
+            if not feasible:
+                return PushCheck(False, f'motion plan: {message}', rejection)
+        return PushCheck(True, 'collision-free and planned' if self.plan else 'collision-free')
+
+
+def push_settings_from(settings) -> PushSettings:
+    """PushSettings from ExecutiveSettings (``recovery_*``, ``pre_grasp_distance``,
+    ``cluster_*``)."""
+    tilt = float(settings.recovery_max_tilt)
+    tilts = (0.0,) if tilt <= 0 else (0.0, tilt / 2.0, tilt)
+    return PushSettings(push_distance=float(settings.recovery_push_distance),
+                        push_clearance=float(settings.recovery_push_clearance),
+                        max_push_height=float(settings.recovery_push_height),
+                        descent=float(settings.pre_grasp_distance) or 0.07, tilts=tilts,
+                        cluster_voxel=float(settings.cluster_voxel),
+                        cluster_min_points=int(settings.cluster_min_points))
+
+
+@dataclass
+class RecoveryStages:
+    """What the loop needs for recovery pushes: ``design(perception, done)`` -> candidates
+    best first, ``check(candidate, perception)`` -> PushCheck, ``execute(candidate)`` ->
+    the loop's ExecutionResult (raises DriverFailure like a grasp execution)."""
+
+    design: Callable
+    check: Callable
+    execute: Callable
+
+
+def recovery_stages(settings, hand: HandGeometry, feasibility, execute: Callable,
+                    driver_check: Optional[Callable] = None) -> RecoveryStages:
+    """Recovery stages on the loop's feasibility check ``feasibility`` (a
+    PerceptionFeasibility: its collision scene, and its motion check when reachability is
+    ``plan``; with ``reachability: driver``, ``driver_check(candidate)`` -> (feasible,
+    message) asks the driver instead, None: collisions only)."""
+    push_settings = push_settings_from(settings)
+
+    def design(perception, done):
+        return push_candidates(perception.object_points, perception.basket,
+                               perception.support_height, hand, push_settings, done)
+
+    motion = getattr(feasibility.checker, 'reachable', None)
+    plan = None
+    if settings.check_reachability and hasattr(motion, 'push'):
+        def plan(candidate, perception):
+            motion.set_perception(perception)
+            return motion.push(candidate)
+    elif settings.check_reachability and driver_check is not None:
+        def plan(candidate, perception):
+            feasible, message = driver_check(candidate)
+            return feasible, message, None if feasible else FeasibilityRejection.UNREACHABLE
+    return RecoveryStages(design, PushChecker(feasibility.scene_for, plan), execute)
