@@ -115,7 +115,10 @@ def make_loop(world: ToyWorld, tmp_path, settings=None, **kwargs):
 
 
 def request(settings=None, **overrides) -> RunRequest:
+    """A goal for one planner unless given (the default planner is both since issue 14;
+    these tests count the calls of one planner, both is asked for where it is tested)."""
     settings = settings or toy_settings()
+    overrides.setdefault('planner', 'locomo')
     return RunRequest.from_goal(settings, **overrides)
 
 
