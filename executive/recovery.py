@@ -282,13 +282,18 @@ def recovery_stages(settings, hand: HandGeometry, feasibility, execute: Callable
                                perception.support_height, hand, push_settings, done)
 
     motion = getattr(feasibility.checker, 'reachable', None)
+
+    def planned(candidate, perception):
+        motion.set_perception(perception)
+        return motion.push(candidate)
+
+    def driver_planned(candidate, perception):
+        feasible, message = driver_check(candidate)
+        return feasible, message, None if feasible else FeasibilityRejection.UNREACHABLE
+
     plan = None
     if settings.check_reachability and hasattr(motion, 'push'):
-        def plan(candidate, perception):
-            motion.set_perception(perception)
-            return motion.push(candidate)
+        plan = planned
     elif settings.check_reachability and driver_check is not None:
-        def plan(candidate, perception):
-            feasible, message = driver_check(candidate)
-            return feasible, message, None if feasible else FeasibilityRejection.UNREACHABLE
+        plan = driver_planned
     return RecoveryStages(design, PushChecker(feasibility.scene_for, plan), execute)

@@ -128,7 +128,7 @@ class GraspExecutor:
         cell = self.cell
         if cell.arm is None:
             raise ValueError('a push needs the arm (the floating hand has none)')
-        motion, s = cell.motion, cell.settings
+        motion = cell.motion
         clock = time.perf_counter()
         motion.update_world()
         plan = motion.planner.plan_push(pose, width, descent, vector * float(distance),

@@ -260,3 +260,35 @@ def test_default_goal_asks_both_planners_and_merges(start_node, client_node, ros
     attempts = [r for r in records if r['type'] == 'attempt']
     assert all(r['planner'] == 'locomo' for r in attempts)
     assert all(set(r['timings']['planner_core']) == {'locomo'} for r in attempts)
+
+
+def test_a_recovery_push_through_the_graph(start_node, client_node, ros_executor, tmp_path):
+    """Issue 14 item 4 through the nodes: the executive's own motion plan of every pick ends
+    at a drop-off out of reach (its parameter), so no grasp is feasible; the executive asks
+    the driver for a push (ExecuteGrasp mode push), records it as an attempt (outcome
+    pushed, feedback event recovery) and stops with recoveries_exhausted after its one
+    push."""
+    from action_msgs.msg import GoalStatus
+
+    from bin_picking_interfaces.action import EmptyBasket
+    start_node('robot_driver', node_args('robot_driver'))
+    start_node('basket_detector', node_args('basket_detector'))
+    start_node('locomo_grasp_planner', node_args('locomo_grasp_planner'))
+    start_node('executive', executive_args(
+        tmp_path, 'motion_drop_off_position:=[1.9, 1.9, 0.25]', 'max_recoveries:=1',
+        'replan_captures:=0', 'max_candidates:=2', 'max_variations:=1'))
+    reset_scene(client_node, ros_executor, objects=3, seed=3)
+    status, result, feedback = run_goal(
+        client_node, ros_executor, EmptyBasket.Goal(planner='locomo', fallback=FORBID),
+        timeout=400.0)
+    assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    assert result.stop_reason == 'recoveries_exhausted', result.message
+    assert result.grasp_attempts == 1 and result.objects_removed == 0
+    assert any(f.event == 'recovery' for f in feedback)
+    pushes = [f for f in feedback if not f.event]
+    assert [(f.planner, f.outcome) for f in pushes] == [('recovery', 'pushed')], \
+        [(f.planner, f.outcome, f.reason) for f in pushes]
+    records = assert_log_complete(result.log_file)
+    attempts = [r for r in records if r['type'] == 'attempt']
+    assert attempts[0]['kind'] == 'push' and attempts[0]['phase'] == 'push'
+    assert attempts[0]['touched_objects'], attempts[0]['reason']

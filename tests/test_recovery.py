@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import List
 
 import numpy as np
+import pytest
 
 from bin_picking.basket_model import BasketModel
 from bin_picking.executive.feasibility import feasibility_from_settings
@@ -198,3 +199,36 @@ def test_no_recovery_when_switched_off(tmp_path):
     assert result.stop_reason == 'no_grasps'
     assert not [r for r in records if r['type'] == 'attempt']
     assert not any(f.get('event') == 'recovery' for f in feedback)
+
+
+# --- the real cell (in process) ------------------------------------------------------------
+UNREACHABLE_DROP_OFF = dict(
+    # the executive's own motion plan of every pick ends at a drop-off out of the arm's
+    # reach, so no grasp is feasible; pushes do not go to the drop-off (real checks, real
+    # planner, real cell: only this one setting of the executive is changed)
+    motion_drop_off_position=(1.9, 1.9, 0.25), max_recoveries=1, replan_captures=0,
+    max_candidates=2, max_variations=1)
+
+
+@pytest.mark.slow
+def test_in_process_the_arm_pushes_an_object_when_no_grasp_is_feasible(tmp_path):
+    from bin_picking.robot_driver.sim_cell import load_cell_settings, SimCell
+    from bin_picking.sim_pipeline import run_in_process
+    s = load_executive_settings(**UNREACHABLE_DROP_OFF)
+    with SimCell(load_cell_settings()) as cell:
+        cell.reset(3, 3, 'cube')
+        before = [o.pose[:3, 3].copy() for o in cell.scene_state().objects]
+        result = run_in_process(cell, RunRequest.from_goal(s, 'locomo'), tmp_path, s)
+        state = cell.scene_state()
+        after = [o.pose[:3, 3].copy() for o in state.objects]
+    assert result.stop_reason == 'recoveries_exhausted', result.message
+    records = read_log(result.log_file)
+    attempts = [r for r in records if r['type'] == 'attempt']
+    assert len(attempts) == 1 and attempts[0]['kind'] == 'push', attempts
+    assert attempts[0]['outcome'] == 'pushed' and attempts[0]['phase'] == 'push'
+    assert attempts[0]['touched_objects'], attempts[0]['reason']
+    assert attempts[0]['timings']['motion']['push'] > 0
+    assert any(r.get('event') == 'recovery' for r in records)
+    assert result.summary.grasp_attempts == 1 and state.objects_removed == 0
+    shifts = [float(np.linalg.norm(a - b)) for a, b in zip(after, before)]
+    assert max(shifts) > 0.01, shifts          # ground truth: an object really moved
