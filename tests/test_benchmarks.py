@@ -153,7 +153,8 @@ def test_empty_basket_per_object_accounting(tmp_path):
     assert per_object['c'] == {'tries': 3, 'failures': 2, 'scenes': 1}
     assert summary['failure_causes'] == {'bad or missing data': 1,
                                          'path planning / reachability': 1,
-                                         'unstable grasp': 0, 'collision': 1}
+                                         'unstable grasp': 0, 'collision': 1,
+                                         'recovery push (no feasible grasp)': 0}
     assert [a['failure_class'] for a in result.attempts] == [
         '', 'bad or missing data', 'path planning / reachability', '', 'collision', '']
     assert summary['mean_planning_s'] == pytest.approx(0.001)
