@@ -30,13 +30,18 @@ haf_grasp_planner:
     grasp_depth: 0.025              # m, TCP below the top between the fingers
     clearance: 0.004                # m
     min_pad_overlap: 0.01           # m
+    min_pad_overlap_fraction: 0.6   # of the object height, when less than min_pad_overlap (thin objects)
     closing_margin: 0.002           # m
-    tilt_penalty: 0.1               # per rad
+    tilt_penalty: 0.5               # per rad
     width_bonus: 0.2                # x (1 - closed width / opening)
+    across_axis_penalty: 0.6        # x |cos(closing, long axis)| x elongation of the grasped part
+    axis_radius: 0.04               # m, along the finger width: the grasped part's points
+    min_axis_points: 20
     nms_distance: 0.02              # m
     nms_angle_deg: 20.0
     max_grasps: 10
     max_refined: 400
+    refine_per_grid: 3              # each roll/tilt grid's best 3 are refined too
     time_budget: 3.0                # s
     max_grid_cells: 1000000
     basket_point_spacing: 0.005     # m

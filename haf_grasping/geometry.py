@@ -196,7 +196,18 @@ class HafGeometry:
             fingers + settings.clearance, np.full(len(windows), settings.clearance),
             top('palm') + settings.clearance - hand.finger_length])
         return (centre >= settings.min_object_height) & \
-            (fingertip <= centre - settings.min_pad_overlap)
+            (fingertip <= centre - self.required_pad_overlap(centre))
+
+    def required_pad_overlap(self, height):
+        """How far (m) the pads must reach below the top of an object ``height`` m above
+        the support (scalar or array): ``min_pad_overlap``, or ``min_pad_overlap_fraction``
+        of the height when that is less, so that a thin object lying on the support (a pen,
+        a ring, a plate) is grasped below its widest section rather than not at all."""
+        settings = self.settings
+        if settings.min_pad_overlap_fraction <= 0:
+            return settings.min_pad_overlap + 0.0 * np.asarray(height)
+        return np.minimum(settings.min_pad_overlap,
+                          settings.min_pad_overlap_fraction * np.asarray(height))
 
     def grasp_height(self, grid: RollGrid, vi: int, vj: int,
                      opening: float) -> Optional[Tuple[float, float]]:
@@ -223,7 +234,7 @@ class HafGeometry:
         palm_top = float(top_abs[palm].max())
         palm_above_tip = hand.finger_length  # the palm face is finger_length above the tip
         fingertip = max(fingertip, palm_top + settings.clearance - palm_above_tip)
-        if fingertip > top - settings.min_pad_overlap:
+        if fingertip > top - float(self.required_pad_overlap(top - support_centre)):
             return None
         return fingertip + pad_half, top
 
@@ -279,3 +290,31 @@ class HafGeometry:
         width = 2.0 * float(np.abs(local[between, 1]).max()) + self.settings.closing_margin
         width = min(max(width, hand.min_opening), opening)
         return width
+
+    def closing_axis_alignment(self, pose: np.ndarray, points: np.ndarray, width: float,
+                               obstacle_only: Optional[np.ndarray] = None
+                               ) -> Tuple[float, float]:
+        """How far a grasp closes along the long axis of what it grasps.
+
+        ``pose``: 4x4 grasp pose (cloud frame), ``points``: (N, 3) observed points near it,
+        ``width``: closed width (m). The points of the grasped part are those within the
+        closed width across the closing axis (``|y| <= width / 2``), above the fingertips
+        and within ``axis_radius`` of the TCP along the finger width (x); their principal
+        axis in the grasp's x-y plane gives (|cos| of the angle between that axis and the
+        closing axis y, elongation 1 - minor / major variance). (0, 0) when fewer than
+        ``min_axis_points`` points are there. A lying cylinder grasped across its axis gives
+        (about 0, near 1), one grasped along its axis (about 1, near 1); a sphere (any, 0).
+        """
+        settings = self.settings
+        local = (np.asarray(points) - pose[:3, 3]) @ pose[:3, :3]
+        part = ((np.abs(local[:, 1]) <= width / 2.0) & (local[:, 2] <= self.hand.fingertip_z)
+                & (np.abs(local[:, 0]) <= settings.axis_radius))
+        if obstacle_only is not None:
+            part &= ~np.asarray(obstacle_only, dtype=bool)
+        if int(part.sum()) < settings.min_axis_points:
+            return 0.0, 0.0
+        xy = local[part, :2] - local[part, :2].mean(axis=0)
+        variances, axes = np.linalg.eigh(xy.T @ xy / len(xy))
+        if variances[1] <= 1e-12:
+            return 0.0, 0.0
+        return float(abs(axes[1, 1])), float(1.0 - max(variances[0], 0.0) / variances[1])

@@ -284,8 +284,14 @@ class HafPlanner(HafGeometry):
         pool = max(5 * max_grasps, 20)
         tree = None
         reach = float(np.hypot(*self.footprint_half_extents(opening))) + 1e-3
+        # after the pool is full, each roll/tilt grid may still add its best
+        # refine_per_grid grasps: a roll that closes across an elongated object can rank
+        # below many oblique ones of other rolls before the closing-axis rule is applied
+        per_grid = np.zeros(len(grids), dtype=int)
         for score, index, position in table[:settings.max_refined]:
             grid = grids[int(index)]
+            if len(refined) >= pool and per_grid[int(index)] >= settings.refine_per_grid:
+                continue
             vi, vj = int(grid.vertex_i[int(position)]), int(grid.vertex_j[int(position)])
             height = self.grasp_height(grid, vi, vj, opening)
             if height is None:
@@ -305,6 +311,11 @@ class HafPlanner(HafGeometry):
             finger_points = np.stack([pose[:3, 3] - width / 2 * pose[:3, 1],
                                       pose[:3, 3] + width / 2 * pose[:3, 1]])
             final = float(score) + settings.width_bonus * (1.0 - width / opening)
+            along, elongation = 0.0, 0.0
+            if settings.across_axis_penalty > 0:
+                along, elongation = self.closing_axis_alignment(pose, nearby, width,
+                                                                nearby_fixed)
+                final -= settings.across_axis_penalty * along * elongation
             refined.append(GraspCandidate(
                 pose=pose, opening_width=opening, score=final, planner=PLANNER_NAME,
                 finger_points=finger_points, roll=float(grid.roll), tilt=float(grid.tilt),
@@ -312,8 +323,10 @@ class HafPlanner(HafGeometry):
                          'neighbour_weight': float(grid.weight[int(position)]),
                          'classification_score': float(score),
                          'closed_width': width, 'object_top_g': height[1],
+                         'closing_along_axis': along, 'elongation': elongation,
                          'grid_index': int(index), 'vertex': (vi, vj), 'cell_size': cell}))
-            if len(refined) >= pool:
+            per_grid[int(index)] += 1
+            if len(refined) >= pool and settings.refine_per_grid <= 0:
                 break
         refined.sort(key=lambda g: -g.score)
         accepted: List[GraspCandidate] = []

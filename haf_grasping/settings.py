@@ -57,11 +57,24 @@ class HafSettings:
     clearance: float = setting('m, fingertip/palm clearance above obstacles', 0.0, 0.05)
     min_pad_overlap: float = setting('m, the pads must reach this far below the object top',
                                      0.0, 0.1)
+    min_pad_overlap_fraction: float = setting(
+        'fraction of the object height above the support that the pads must reach below its '
+        'top when less than min_pad_overlap (thin objects lying down: pens, rings); '
+        '0 = always min_pad_overlap', 0.0, 1.0)
     closing_margin: float = setting('m, added to the measured object width when closing',
                                     0.0, 0.02)
     tilt_penalty: float = setting('score subtracted per rad of tilt', 0.0, 10.0, dynamic=True)
     width_bonus: float = setting('score added x (1 - closed width / opening): prefer grasps '
                                  'closing across the narrow side', 0.0, 10.0, dynamic=True)
+    across_axis_penalty: float = setting(
+        'score subtracted x |cos| of the angle between the closing axis and the long axis of '
+        'the points between the pads x their elongation (1 - minor / major variance): close '
+        'across the axis of elongated objects', 0.0, 10.0, dynamic=True)
+    axis_radius: float = setting('m, points within this distance of the TCP along the finger '
+                                 'width give the grasped part\'s axis', 0.005, 0.3,
+                                 dynamic=True)
+    min_axis_points: int = setting('fewest points between the pads for an axis (fewer: no '
+                                   'across_axis_penalty)', 3, 100000, dynamic=True)
     nms_distance: float = setting('m, grasps closer than this to a better one are dropped',
                                   0.0, 0.2, dynamic=True)
     nms_angle_deg: float = setting('deg, ... if their orientations differ by less', 0.0, 180.0,
@@ -69,6 +82,9 @@ class HafSettings:
     max_grasps: int = setting('grasps returned at most', 1, 1000, dynamic=True)
     max_refined: int = setting('candidates turned into poses at most (best first)', 1, 100000,
                                dynamic=True)
+    refine_per_grid: int = setting('once max_grasps x 5 candidates are refined, each roll/tilt '
+                                   'grid still refines up to this many of its best (0 = stop)',
+                                   0, 1000, dynamic=True)
     time_budget: float = setting('s, stop starting new roll/tilt grids after this', 0.05, 600.0,
                                  dynamic=True)
     max_grid_cells: int = setting('largest height grid (cells) per roll', 100, 10000000)
