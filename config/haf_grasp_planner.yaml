@@ -31,6 +31,8 @@ haf_grasp_planner:
     clearance: 0.004                # m
     min_pad_overlap: 0.01           # m
     min_pad_overlap_fraction: 0.6   # of the object height, when less than min_pad_overlap (thin objects)
+    widening_check_depth: 0.02      # m below the fingertips: wider there than between the pads = refused
+    max_widening_below_pads: 0.003  # m per side
     closing_margin: 0.002           # m
     tilt_penalty: 0.5               # per rad
     width_bonus: 0.2                # x (1 - closed width / opening)

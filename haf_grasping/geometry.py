@@ -24,6 +24,8 @@ from bin_picking.transforms import frame_from_axes, rot_y, rot_z
 
 # grid frame G -> grasp frame: x_grasp = -x_G, y_grasp = y_G, z_grasp = -z_G (approach down)
 G_R_GRASP = np.diag([-1.0, 1.0, -1.0])
+WIDENING_SLICE = 0.003   # m, slices in which a grasped part is followed below the fingertips
+WIDENING_JUMP = 0.006    # m, a slice reaching this much further out (or in) is something else
 
 
 @dataclass
@@ -256,8 +258,12 @@ class HafGeometry:
         """Closed width (m) of a grasp ``pose`` against the observed ``points``, or None.
 
         None when a point lies inside the open finger boxes (swept from above: the boxes
-        extend up to the palm) or the palm box, when nothing lies between the pads, or when
-        an ``obstacle_only`` point (the basket's walls) lies between the fingers.
+        extend up to the palm) or the palm box, when nothing lies between the pads, when
+        an ``obstacle_only`` point (the basket's walls) lies between the fingers, or when
+        the grasped part is wider just below the fingertips (within
+        ``widening_check_depth``, inside the open hand) by more than
+        ``max_widening_below_pads`` on a side than between the pads: the pads would close
+        above its widest section (a lying mug or bottle wider than the stroke).
         """
         hand = self.hand
         local = (points - pose[:3, 3]) @ pose[:3, :3]
@@ -287,9 +293,45 @@ class HafGeometry:
             return None  # the basket wall between the fingers: that would grasp the basket
         if not pads.any():
             return None
-        width = 2.0 * float(np.abs(local[between, 1]).max()) + self.settings.closing_margin
+        half_width = float(np.abs(local[between, 1]).max())
+        if self.settings.widening_check_depth > 0:
+            # the pads close above the widest section when the grasped part goes on getting
+            # wider just below the fingertips: the squeeze would push it out downwards
+            below = across & ~fixed & (local[:, 2] > z_tip) & \
+                (local[:, 2] <= z_tip + self.settings.widening_check_depth) & \
+                (np.abs(local[:, 1]) <= half_open)
+            for sign in (-1.0, 1.0):        # each pad's side on its own
+                side_between = sign * local[between, 1]
+                reach = max(float(side_between.max()), 0.0) if len(side_between) else 0.0
+                widening = self._widening(local[below, 2] - z_tip, sign * local[below, 1],
+                                          reach, half_open)
+                if widening > self.settings.max_widening_below_pads:
+                    return None
+        width = 2.0 * half_width + self.settings.closing_margin
         width = min(max(width, hand.min_opening), opening)
         return width
+
+    def _widening(self, depth: np.ndarray, side: np.ndarray, reach: float,
+                  half_open: float) -> float:
+        """How much wider (m) than ``reach`` (the pad's contact, m from the TCP on one side)
+        the grasped part gets below the fingertips. ``depth``: m below the fingertips and
+        ``side``: m towards that pad of the points under the open hand. The part is followed
+        down in slices of ``WIDENING_SLICE``; a slice whose outermost point lies more than
+        ``WIDENING_JUMP`` beyond (or inside) the previous one's is a neighbour (or the part
+        ends), and stops the descent.
+        A part that fills the open hand below the fingertips is infinitely wider."""
+        outer = reach
+        for start in np.arange(0.0, self.settings.widening_check_depth, WIDENING_SLICE):
+            in_slice = side[(depth > start) & (depth <= start + WIDENING_SLICE)]
+            if not len(in_slice):
+                continue
+            widest = float(in_slice.max())
+            if widest > outer + WIDENING_JUMP or widest < outer - WIDENING_JUMP:
+                break                   # a jump out: something else; a jump in: it ended
+            outer = max(outer, widest)
+            if outer >= half_open - 1e-3:
+                return math.inf
+        return outer - reach
 
     def closing_axis_alignment(self, pose: np.ndarray, points: np.ndarray, width: float,
                                obstacle_only: Optional[np.ndarray] = None

@@ -61,6 +61,11 @@ class HafSettings:
         'fraction of the object height above the support that the pads must reach below its '
         'top when less than min_pad_overlap (thin objects lying down: pens, rings); '
         '0 = always min_pad_overlap', 0.0, 1.0)
+    widening_check_depth: float = setting(
+        'm, below the fingertips where a grasped part that gets wider than between the pads '
+        'refuses the grasp (pads above the widest section); 0 = no check', 0.0, 0.05)
+    max_widening_below_pads: float = setting(
+        'm per side, widening below the fingertips that is still accepted', 0.0, 0.05)
     closing_margin: float = setting('m, added to the measured object width when closing',
                                     0.0, 0.02)
     tilt_penalty: float = setting('score subtracted per rad of tilt', 0.0, 10.0, dynamic=True)
