@@ -25,6 +25,7 @@ from bin_picking.transforms import frame_from_axes, rot_y, rot_z
 # grid frame G -> grasp frame: x_grasp = -x_G, y_grasp = y_G, z_grasp = -z_G (approach down)
 G_R_GRASP = np.diag([-1.0, 1.0, -1.0])
 WIDENING_SLICE = 0.003   # m, slices in which a grasped part is followed below the fingertips
+AXIS_CELL = 0.003        # m, footprint cells of the grasped part for its principal axis
 WIDENING_JUMP = 0.006    # m, a slice reaching this much further out (or in) is something else
 
 
@@ -341,8 +342,8 @@ class HafGeometry:
         ``pose``: 4x4 grasp pose (cloud frame), ``points``: (N, 3) observed points near it,
         ``width``: closed width (m). The points of the grasped part are those within the
         closed width across the closing axis (``|y| <= width / 2``), above the fingertips
-        and within ``axis_radius`` of the TCP along the finger width (x); their principal
-        axis in the grasp's x-y plane gives (|cos| of the angle between that axis and the
+        and within ``axis_radius`` of the TCP along the finger width (x); the principal axis
+        of their footprint in the grasp's x-y plane (``AXIS_CELL`` cells) gives (|cos| of the angle between that axis and the
         closing axis y, elongation 1 - minor / major variance). (0, 0) when fewer than
         ``min_axis_points`` points are there. A lying cylinder grasped across its axis gives
         (about 0, near 1), one grasped along its axis (about 1, near 1); a sphere (any, 0).
@@ -355,7 +356,12 @@ class HafGeometry:
             part &= ~np.asarray(obstacle_only, dtype=bool)
         if int(part.sum()) < settings.min_axis_points:
             return 0.0, 0.0
-        xy = local[part, :2] - local[part, :2].mean(axis=0)
+        # the part's footprint seen from the approach: one sample per AXIS_CELL cell, so
+        # that steep walls (many points over few cells) do not weigh in
+        cells = np.unique(np.floor(local[part, :2] / AXIS_CELL).astype(np.int64), axis=0)
+        if len(cells) < 3:
+            return 0.0, 0.0
+        xy = (cells - cells.mean(axis=0)) * AXIS_CELL
         variances, axes = np.linalg.eigh(xy.T @ xy / len(xy))
         if variances[1] <= 1e-12:
             return 0.0, 0.0
