@@ -343,8 +343,9 @@ class HafGeometry:
         ``width``: closed width (m). The points of the grasped part are those within the
         closed width across the closing axis (``|y| <= width / 2``), above the fingertips
         and within ``axis_radius`` of the TCP along the finger width (x); the principal axis
-        of their footprint in the grasp's x-y plane (``AXIS_CELL`` cells) gives (|cos| of the angle between that axis and the
-        closing axis y, elongation 1 - minor / major variance). (0, 0) when fewer than
+        of their footprint in the grasp's x-y plane (``AXIS_CELL`` cells) gives (|cos| of
+        the angle between that axis and the closing axis y, elongation 1 - minor / major
+        variance). (0, 0) when fewer than
         ``min_axis_points`` points are there. A lying cylinder grasped across its axis gives
         (about 0, near 1), one grasped along its axis (about 1, near 1); a sphere (any, 0).
         """
