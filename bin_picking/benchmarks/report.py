@@ -65,6 +65,12 @@ def headline_rows(protocol: str, summaries: Sequence[Dict]) -> List[List[str]]:
         paper.get('grasp_failures', ''))
     add('grasp success rate', each(lambda s: _percent(s['grasp_success_rate'])),
         _percent(paper['grasp_success_rate']) if 'grasp_success_rate' in paper else '')
+    if any(s.get('recovery_pushes', 0) for s in summaries):
+        add('recovery pushes (in the attempts and failures above) / followed by a removal',
+            each(lambda s: f'{s.get("recovery_pushes", 0)} / '
+                           f'{s.get("pushes_followed_by_a_removal", 0)}'), '')
+        add('grasp success rate, pushes left out',
+            each(lambda s: _percent(s.get('grasp_success_rate_without_pushes', 0.0))), '')
     if protocol != 'single-object':
         add('first-try successes',
             each(lambda s: f'{s["first_try_successes"]}/{s["objects_removed"]}'),

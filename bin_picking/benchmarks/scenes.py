@@ -236,7 +236,8 @@ def closes_on_basket(pose: np.ndarray, opening: float, hand, basket,
 def _compact_attempt(record: Dict) -> Dict:
     grasp = record.get('grasp', {})
     return dict(attempt=record['attempt'], planner=record.get('planner', ''),
-                outcome=str(record['outcome']), failure_class=failure_class(record['outcome']),
+                kind=str(record.get('kind', 'grasp')), outcome=str(record['outcome']),
+                failure_class=failure_class(record['outcome']),
                 phase=str(record.get('phase') or ''),
                 touched_objects=list(record.get('touched_objects', [])),
                 object_name=record.get('object_name', ''),

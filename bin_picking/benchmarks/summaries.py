@@ -99,7 +99,10 @@ def summarise(protocol: str, planner: str, results: Sequence) -> Dict:
     Keys include ``planner``, ``runs``, ``scenes_crashed`` (and ``crashed_scenes``: index,
     seed, error), ``objects_total``, ``objects_removed``, ``baskets_emptied``,
     ``grasp_attempts``, ``grasp_failures``, ``first_try_successes``,
-    ``grasp_success_rate``, ``mean_planning_s``, ``failure_causes`` (Table IV classes),
+    ``grasp_success_rate`` (a recovery push is an attempt that removes nothing, so it counts
+    as a failure here), ``recovery_pushes``, ``pushes_followed_by_a_removal`` (a successful
+    grasp came later in the scene), ``grasp_success_rate_without_pushes`` (grasps only),
+    ``mean_planning_s``, ``failure_causes`` (Table IV classes),
     ``per_object`` (Table III: tries, failures), ``per_run``, per protocol
     ``success_rate`` (single-object) or ``declutter_rate`` (pile), and the keys of every
     section in :data:`SUMMARY_SECTIONS`.
@@ -118,6 +121,7 @@ def summarise(protocol: str, planner: str, results: Sequence) -> Dict:
     unfinished: Dict[str, int] = {}
     collisions: Dict[str, int] = {}
     on_basket: Dict[str, int] = {}
+    pushes = pushes_with_removal_after = 0
     for result in results:
         s = result.summary
         placed = len(result.objects_placed)
@@ -142,7 +146,12 @@ def summarise(protocol: str, planner: str, results: Sequence) -> Dict:
             entry['scenes'] += 1
         for name in result.objects_placed:
             per_object.setdefault(name, {'tries': 0, 'failures': 0, 'scenes': 0})
-        for attempt in result.attempts:
+        for index, attempt in enumerate(result.attempts):
+            if attempt.get('kind') == 'push':
+                pushes += 1
+                later = result.attempts[index + 1:]
+                pushes_with_removal_after += int(any(
+                    a.get('kind') != 'push' and not a['failure_class'] for a in later))
             _count(outcomes, attempt['outcome'])
             if attempt['failure_class']:
                 _count(causes, attempt['failure_class'])
@@ -165,12 +174,16 @@ def summarise(protocol: str, planner: str, results: Sequence) -> Dict:
                             scene_s=result.timings.get('scene_s', 0.0)))
     attempts = totals['grasp_attempts']
     successes = attempts - totals['grasp_failures']
+    grasps = attempts - pushes
     summary = dict(protocol=protocol, planner=planner, runs=len(results),
                    scenes_crashed=len(crashed),
                    crashed_scenes=[dict(index=r.spec['index'], seed=r.spec['seed'],
                                         error=r.error) for r in crashed],
                    **totals, grasp_successes=successes,
                    grasp_success_rate=successes / attempts if attempts else 0.0,
+                   recovery_pushes=pushes,
+                   pushes_followed_by_a_removal=pushes_with_removal_after,
+                   grasp_success_rate_without_pushes=successes / grasps if grasps else 0.0,
                    removal_rate=(totals['objects_removed'] / totals['objects_total']
                                  if totals['objects_total'] else 0.0),
                    mean_planning_s=float(np.mean(plan_times)) if plan_times else 0.0,
