@@ -158,10 +158,13 @@ def balanced_accuracy(labels: np.ndarray, predicted: np.ndarray) -> float:
 
 def cross_validate(inputs: np.ndarray, labels: np.ndarray, groups: np.ndarray,
                    c_values: Sequence[float], gamma_values: Sequence[float], folds: int = 3,
-                   max_samples: int = 6000, seed: int = 0, progress=None) -> List[dict]:
+                   max_samples: int = 6000, seed: int = 0, progress=None,
+                   class_weight: Optional[str] = None) -> List[dict]:
     """Grid search of (C, gamma) by GroupKFold over scenes; balanced accuracy per pair.
 
     At most ``max_samples`` examples (drawn by whole scenes) are used to keep it fast.
+    ``class_weight`` is scikit-learn's (None or 'balanced': C scaled per class inversely
+    to its frequency).
     """
     from sklearn.model_selection import GroupKFold
     from sklearn.svm import SVC
@@ -184,7 +187,8 @@ def cross_validate(inputs: np.ndarray, labels: np.ndarray, groups: np.ndarray,
             scores, vectors = [], []
             started = time.perf_counter()
             for train, test in splitter.split(x, y, g):
-                classifier = SVC(C=c_value, kernel='rbf', gamma=gamma, cache_size=1000)
+                classifier = SVC(C=c_value, kernel='rbf', gamma=gamma, cache_size=1000,
+                                 class_weight=class_weight)
                 classifier.fit(x[train], y[train])
                 scores.append(balanced_accuracy(y[test], classifier.predict(x[test])))
                 vectors.append(len(classifier.support_))
@@ -199,10 +203,13 @@ def cross_validate(inputs: np.ndarray, labels: np.ndarray, groups: np.ndarray,
     return results
 
 
-def fit_svm(inputs: np.ndarray, labels: np.ndarray, c_value: float, gamma: float):
-    """A scikit-learn SVC (RBF) fitted on scaled inputs and 0/1 labels."""
+def fit_svm(inputs: np.ndarray, labels: np.ndarray, c_value: float, gamma: float,
+            class_weight: Optional[str] = None):
+    """A scikit-learn SVC (RBF) fitted on scaled inputs and 0/1 labels (``class_weight``
+    None or 'balanced', as scikit-learn)."""
     from sklearn.svm import SVC
-    classifier = SVC(C=c_value, kernel='rbf', gamma=gamma, cache_size=2000)
+    classifier = SVC(C=c_value, kernel='rbf', gamma=gamma, cache_size=2000,
+                     class_weight=class_weight)
     classifier.fit(inputs, labels)
     return classifier
 

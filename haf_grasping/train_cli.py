@@ -48,6 +48,9 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--gamma-values', type=float, nargs='+',
                         default=[0.003, 0.01, 0.03])
     parser.add_argument('--cv-folds', type=int, default=3)
+    parser.add_argument('--class-weight', choices=('none', 'balanced'), default='none',
+                        help='balanced: C per class inversely to its frequency (for a '
+                             'balanced-accuracy target on unbalanced labels)')
     parser.add_argument('--cv-samples', type=int, default=6000,
                         help='examples (whole scenes) used by the CV grid search')
     parser.add_argument('--max-train', type=int, default=0,
@@ -87,6 +90,11 @@ def run(args: argparse.Namespace) -> int:
                           data['stable'].astype(bool) if 'stable' in data
                           else np.ones(count, bool)))
             metadata_list.append(json.loads(str(data['metadata'])))
+    if any(meta.get('object_set') == 'household-eval' for meta in metadata_list):
+        print('haf-train: household-eval is the evaluation split (docs/objects.md): no '
+              'training or model choice may look at it; score a trained model on it with '
+              'bin-picking haf-score', file=sys.stderr)
+        return 2
     reason_names = metadata_list[0].get('reasons')
     if any(meta.get('reasons') != reason_names for meta in metadata_list):
         print('haf-train: the datasets have different outcome names (geometric and executed '
@@ -173,17 +181,19 @@ def run(args: argparse.Namespace) -> int:
     train_raw = train_w.reshape(len(train_w), -1) @ matrix
     scale, offset = scaling_to_unit_range(train_raw.astype(np.float64))
     train_x = train_raw * scale + offset
+    class_weight = None if args.class_weight == 'none' else args.class_weight
     t0 = time.perf_counter()
     grid_size = len(args.c_values) * len(args.gamma_values)
     with tqdm(total=grid_size, unit='fit', desc='CV (C, gamma)', disable=args.quiet) as bar:
         cv = cross_validate(train_x, train_y, train_g, args.c_values, args.gamma_values,
-                            args.cv_folds, args.cv_samples, args.seed, progress=bar.update)
+                            args.cv_folds, args.cv_samples, args.seed, progress=bar.update,
+                            class_weight=class_weight)
     timings['cross_validation'] = round(time.perf_counter() - t0, 1)
     best = max(cv, key=lambda r: (round(r['balanced_accuracy'], 3), -r['support_vectors']))
     print(f'haf-train: CV best C={best["C"]} gamma={best["gamma"]} balanced accuracy '
           f'{best["balanced_accuracy"]:.4f}', flush=True)
     t0 = time.perf_counter()
-    classifier = fit_svm(train_x, train_y, best['C'], best['gamma'])
+    classifier = fit_svm(train_x, train_y, best['C'], best['gamma'], class_weight)
     timings['final_fit'] = round(time.perf_counter() - t0, 1)
 
     def evaluate(w, y):
@@ -243,6 +253,7 @@ def run(args: argparse.Namespace) -> int:
                      'scaled_to_unit_range': True},
         'svm': {'C': best['C'], 'gamma': best['gamma'],
                 'support_vectors': int(len(classifier.support_)),
+                'class_weight': args.class_weight,
                 'cross_validation': cv, 'cv_grouped_by': 'scene', 'cv_folds': args.cv_folds},
         'numpy_vs_sklearn': {
             'max_abs_difference_float64': float(np.max(np.abs(numpy64 - test_sk))),
