@@ -161,3 +161,20 @@ def test_shipped_model_loads_and_classifies():
     value = model.decision_function(model.scaled(window.reshape(1, -1) @ matrix))
     assert value.shape == (1,) and np.isfinite(value[0])
     assert model.metadata['svm']['cv_grouped_by'] == 'scene'
+
+
+def test_train_refuses_the_evaluation_split(tmp_path, capsys):
+    from bin_picking.cli import main
+    windows = np.zeros((20, 14, 14), np.float32)
+    labels = np.arange(20) % 2
+    path = tmp_path / 'eval.npz'
+    _dataset(path, windows, labels, labels * 0, np.zeros(20))
+    data = dict(np.load(path))
+    meta = json.loads(str(data['metadata']))
+    meta['object_set'] = 'household-eval'
+    data['metadata'] = np.array(json.dumps(meta))
+    np.savez_compressed(path, **data)
+    assert main(['haf-train', '--dataset', str(path), '--output',
+                 str(tmp_path / 'model.npz'), '--check-scenes', '0', '--quiet']) == 2
+    assert 'evaluation split' in capsys.readouterr().err
+    assert not (tmp_path / 'model.npz').exists()
