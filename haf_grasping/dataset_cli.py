@@ -37,6 +37,10 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
     parser.add_argument('--geometric-per-roll', type=int, default=4,
                         help='executed labels: certain geometric negatives kept per scene and '
                              'roll at most')
+    parser.add_argument('--refused-per-roll', type=int, default=8,
+                        help='executed labels: classified vertices whose pose the planner '
+                             'refuses (its point check), kept per scene and roll as '
+                             'negatives at most')
     parser.add_argument('--max-objects', type=int, default=6,
                         help='executed labels: objects per scene drawn from 1..max')
     parser.add_argument('--workers', type=int, default=1, help='processes (one cell each)')
@@ -74,7 +78,8 @@ def _worker(job):
 def _trial_rules(args: argparse.Namespace):
     from bin_picking.haf_grasping.dataset_executed import TrialRules
     return TrialRules(trials_per_roll=args.trials_per_roll,
-                      geometric_per_roll=args.geometric_per_roll)
+                      geometric_per_roll=args.geometric_per_roll,
+                      refused_per_roll=args.refused_per_roll)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,8 +90,9 @@ def run(args: argparse.Namespace) -> int:
         print('haf-dataset: --scenes and --workers must be at least 1', file=sys.stderr)
         return 2
     if args.labels == 'executed' and (args.trials_per_roll < 0 or args.geometric_per_roll < 0
-                                      or args.max_objects < 1):
-        print('haf-dataset: --trials-per-roll and --geometric-per-roll must not be negative, '
+                                      or args.refused_per_roll < 0 or args.max_objects < 1):
+        print('haf-dataset: --trials-per-roll, --geometric-per-roll and --refused-per-roll '
+              'must not be negative, '
               '--max-objects at least 1', file=sys.stderr)
         return 2
     if args.first_seed >= 0:

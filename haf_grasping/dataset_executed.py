@@ -45,11 +45,11 @@ from bin_picking.haf_grasping.geometry import grid_frame_rotation, make_region_f
 from bin_picking.transforms import make_transform
 
 # label sources
-EXECUTED, GEOMETRIC_EMPTY, GEOMETRIC_COLLISION = 0, 1, 2
-SOURCES = ('executed', 'geometric_empty', 'geometric_collision')
+EXECUTED, GEOMETRIC_EMPTY, GEOMETRIC_COLLISION, PLANNER_REFUSED = 0, 1, 2, 3
+SOURCES = ('executed', 'geometric_empty', 'geometric_collision', 'planner_refused')
 # outcome names stored per example (index into this tuple)
 OUTCOMES = ('success', 'empty_grasp', 'collision_on_approach', 'slipped', 'multiple_objects',
-            'unreachable', 'geometric_empty', 'geometric_collision', 'other')
+            'unreachable', 'geometric_empty', 'geometric_collision', 'other', 'planner_refused')
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,8 @@ class TrialRules:
     collision_depth: float = 0.003     # m, finger/palm boxes shrunk by this for 'collision'
     collision_points: int = 3          # true samples inside the shrunk boxes for 'collision'
     pre_grasp_distance: float = 0.07   # m, as the planner's GraspCandidate default
+    refused_per_roll: int = 0          # classified vertices the planner's pose check refuses,
+    #                                    kept per scene and roll as negatives at most
 
 
 def outcome_index(name: str) -> int:
@@ -140,20 +142,20 @@ class SceneTrials:
 
 def planner_candidates(geometry: HafGeometry, grid: RollGrid, vi: np.ndarray, vj: np.ndarray,
                        obstacle: np.ndarray, obstacle_only: np.ndarray, opening: float):
-    """(index into vi/vj, pose, closed width) of every vertex for which the planner would
-    return a grasp (its grasp height, pose and point check), in the order given."""
+    """(index into vi/vj, pose, closed width) of every vertex in the order given: the pose
+    and width the planner would return (its grasp height, pose and point check), or None
+    and None for a vertex whose pose the planner refuses."""
     out = []
     for n in range(len(vi)):
         height = geometry.grasp_height(grid, int(vi[n]), int(vj[n]), opening)
         if height is None:
+            out.append((n, None, None))
             continue
         pose = geometry._pose_of(grid, int(vi[n]), int(vj[n]), height[0])
         reach = float(np.hypot(*geometry.footprint_half_extents(opening))) + 1e-3
         close = np.hypot(obstacle[:, 0] - pose[0, 3], obstacle[:, 1] - pose[1, 3]) <= reach
         width = geometry.check_and_close(pose, obstacle[close], opening, obstacle_only[close])
-        if width is None:
-            continue
-        out.append((n, pose, width))
+        out.append((n, None, None) if width is None else (n, pose, width))
     return out
 
 
@@ -210,15 +212,24 @@ def executed_scene_examples(cell, geometry: HafGeometry, seed: int, rolls_per_sc
             vi, vj = vi[order], vj[order]
             roll_grid = RollGrid(0.0, roll, world_r_g, pivot, grid, support_g, vi, vj,
                                  np.zeros(len(vi)), np.zeros(len(vi)))
-            executed, geometric = 0, 0
+            executed, geometric, refused = 0, 0, 0
             for n, pose, _ in planner_candidates(geometry, roll_grid, vi, vj, obstacle,
                                                  obstacle_only, opening):
                 if executed >= trial_rules.trials_per_roll and \
-                        geometric >= trial_rules.geometric_per_roll:
+                        geometric >= trial_rules.geometric_per_roll and \
+                        refused >= trial_rules.refused_per_roll:
                     break
-                source = geometric_prelabel(geometry, pose, opening, truth.points,
-                                            truth_is_object, trial_rules)
-                if source == EXECUTED:
+                if pose is None:
+                    if refused >= trial_rules.refused_per_roll:
+                        continue
+                    source, outcome = PLANNER_REFUSED, 'planner_refused'
+                    refused += 1
+                else:
+                    source = geometric_prelabel(geometry, pose, opening, truth.points,
+                                                truth_is_object, trial_rules)
+                if source == PLANNER_REFUSED:
+                    pass
+                elif source == EXECUTED:
                     if executed >= trial_rules.trials_per_roll:
                         continue
                     started = time.perf_counter()

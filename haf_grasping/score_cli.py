@@ -46,11 +46,12 @@ def load_datasets(paths: List[str]) -> dict:
             columns['sources'].append(data['sources'].astype(np.int64) if 'sources' in data
                                       else np.full(count, -1, np.int64))
             columns['scenes'].append(data['scenes'].astype(np.int64))
-        reasons = meta.get('reasons')
-        if names is not None and reasons != names:
+        reasons = meta.get('reasons') or []
+        shorter, longer = sorted((reasons, names or []), key=len)
+        if longer[:len(shorter)] != shorter:
             raise ValueError(f'{path}: its outcome names {reasons} differ from the first '
                              f'dataset\'s {names}; score them separately')
-        names = reasons
+        names = longer
         metadata.append(meta)
     out = {k: np.concatenate(v) for k, v in columns.items()}
     out['metadata'] = metadata

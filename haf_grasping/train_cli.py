@@ -95,8 +95,9 @@ def run(args: argparse.Namespace) -> int:
               'training or model choice may look at it; score a trained model on it with '
               'bin-picking haf-score', file=sys.stderr)
         return 2
-    reason_names = metadata_list[0].get('reasons')
-    if any(meta.get('reasons') != reason_names for meta in metadata_list):
+    reason_names = max((meta.get('reasons') or [] for meta in metadata_list), key=len)
+    if any(meta.get('reasons') != reason_names[:len(meta.get('reasons') or [])]
+           for meta in metadata_list):
         print('haf-train: the datasets have different outcome names (geometric and executed '
               'labels cannot be mixed)', file=sys.stderr)
         return 2
