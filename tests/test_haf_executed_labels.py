@@ -80,7 +80,7 @@ def test_trials_label_a_grasp_through_the_box_success_and_one_beside_it_a_failur
 
 
 def test_scene_examples_are_labelled_by_trials_or_certain_geometry(hand_cell, geometry):
-    rules = TrialRules(trials_per_roll=3, geometric_per_roll=2)
+    rules = TrialRules(trials_per_roll=3, geometric_per_roll=2, refused_per_roll=2)
     examples = executed_scene_examples(hand_cell, geometry, 11, 1, rules,
                                        object_count_range=(1, 2), table_top_fraction=0.0)
     count = len(examples['labels'])
