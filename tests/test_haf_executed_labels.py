@@ -80,7 +80,7 @@ def test_trials_label_a_grasp_through_the_box_success_and_one_beside_it_a_failur
 
 
 def test_scene_examples_are_labelled_by_trials_or_certain_geometry(hand_cell, geometry):
-    rules = TrialRules(trials_per_roll=3, geometric_per_roll=2)
+    rules = TrialRules(trials_per_roll=3, geometric_per_roll=2, refused_per_roll=2)
     examples = executed_scene_examples(hand_cell, geometry, 11, 1, rules,
                                        object_count_range=(1, 2), table_top_fraction=0.0)
     count = len(examples['labels'])
@@ -161,3 +161,20 @@ def test_shipped_model_loads_and_classifies():
     value = model.decision_function(model.scaled(window.reshape(1, -1) @ matrix))
     assert value.shape == (1,) and np.isfinite(value[0])
     assert model.metadata['svm']['cv_grouped_by'] == 'scene'
+
+
+def test_train_refuses_the_evaluation_split(tmp_path, capsys):
+    from bin_picking.cli import main
+    windows = np.zeros((20, 14, 14), np.float32)
+    labels = np.arange(20) % 2
+    path = tmp_path / 'eval.npz'
+    _dataset(path, windows, labels, labels * 0, np.zeros(20))
+    data = dict(np.load(path))
+    meta = json.loads(str(data['metadata']))
+    meta['object_set'] = 'household-eval'
+    data['metadata'] = np.array(json.dumps(meta))
+    np.savez_compressed(path, **data)
+    assert main(['haf-train', '--dataset', str(path), '--output',
+                 str(tmp_path / 'model.npz'), '--check-scenes', '0', '--quiet']) == 2
+    assert 'evaluation split' in capsys.readouterr().err
+    assert not (tmp_path / 'model.npz').exists()
