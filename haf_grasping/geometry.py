@@ -342,7 +342,8 @@ class HafGeometry:
         ``pose``: 4x4 grasp pose (cloud frame), ``points``: (N, 3) observed points near it,
         ``width``: closed width (m). The points of the grasped part are those within the
         closed width across the closing axis (``|y| <= width / 2``), above the fingertips
-        and within ``axis_radius`` of the TCP along the finger width (x); the principal axis
+        (at most ``finger_length`` + ``axis_radius`` + width / 2 from the TCP), not basket
+        walls, and within ``axis_radius`` of the TCP along the finger width (x); the principal axis
         of their footprint in the grasp's x-y plane (``AXIS_CELL`` cells) gives (|cos| of
         the angle between that axis and the closing axis y, elongation 1 - minor / major
         variance). (0, 0) when fewer than
@@ -350,18 +351,25 @@ class HafGeometry:
         (about 0, near 1), one grasped along its axis (about 1, near 1); a sphere (any, 0).
         """
         settings = self.settings
-        local = (np.asarray(points) - pose[:3, 3]) @ pose[:3, :3]
+        offset = np.asarray(points) - pose[:3, 3]
+        # only points within a cube around the TCP can be part of it (cheap first cut)
+        reach = settings.axis_radius + width / 2.0 + self.hand.finger_length
+        close = np.abs(offset).max(axis=1) <= reach
+        if obstacle_only is not None:
+            close &= ~np.asarray(obstacle_only, dtype=bool)
+        local = offset[close] @ pose[:3, :3]
         part = ((np.abs(local[:, 1]) <= width / 2.0) & (local[:, 2] <= self.hand.fingertip_z)
                 & (np.abs(local[:, 0]) <= settings.axis_radius))
-        if obstacle_only is not None:
-            part &= ~np.asarray(obstacle_only, dtype=bool)
         if int(part.sum()) < settings.min_axis_points:
             return 0.0, 0.0
         # the part's footprint seen from the approach: one sample per AXIS_CELL cell, so
         # that steep walls (many points over few cells) do not weigh in
-        cells = np.unique(np.floor(local[part, :2] / AXIS_CELL).astype(np.int64), axis=0)
-        if len(cells) < 3:
+        index = np.floor(local[part, :2] / AXIS_CELL).astype(np.int64)
+        keys = np.unique((index[:, 0] << 32) + (index[:, 1] & 0xFFFFFFFF))
+        if len(keys) < 3:
             return 0.0, 0.0
+        cells = np.column_stack([keys >> 32, (keys & 0xFFFFFFFF).astype(np.int64)])
+        cells[:, 1] = np.where(cells[:, 1] >= 1 << 31, cells[:, 1] - (1 << 32), cells[:, 1])
         xy = (cells - cells.mean(axis=0)) * AXIS_CELL
         variances, axes = np.linalg.eigh(xy.T @ xy / len(xy))
         if variances[1] <= 1e-12:
