@@ -11,6 +11,7 @@ locomo_grasp_planner:
     sigma_tangential: 0.003
     finger_distance: 0.004
     contact_spacing: 0.008
+    min_contacts: 150
     finger_angles: 12
     depth_offsets: [0.0, 0.01, 0.017]
     approach_step: 0.2618
@@ -18,7 +19,10 @@ locomo_grasp_planner:
     contact_offset: 0.006
     support_obstacle: true
     support_clearance: 0.002
-    min_finger_probability: 0.1
+    fit_depth_to_support: true
+    fitted_fingertip_height: 0.003
+    min_pad_engagement: 0.003
+    min_finger_probability: 0.04
     finger_weights: [0.5, 0.5]
     tilt_exponent: 1.0
     antipodal_exponent: 2.0

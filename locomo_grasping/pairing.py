@@ -56,6 +56,10 @@ class ContactPairing:
                   ) -> np.ndarray:
         """Indices of the points finger poses are sampled around (valid, usable, spaced).
 
+        One per ``contact_spacing`` cube; when that gives fewer than ``min_contacts`` (a
+        small object), the spacing shrinks as sqrt(count / min_contacts), down to the
+        voxel size (every usable point), so small objects still get opposing contacts.
+
         With ``support_height`` (z of the table or floor, m) and the support obstacle on,
         contacts so low that even the deepest finger pose (the contact the largest depth
         offset towards the fingertip) would put the fingertip into the support are left
@@ -65,20 +69,85 @@ class ContactPairing:
         if region is not None:
             usable &= region.contains(features.points)
         if support_height is not None and s.support_obstacle:
-            reach = self.hand.pad_length / 2 - float(np.max(self.depth_offsets))
-            usable &= features.points[:, 2] >= support_height + reach + s.support_clearance
+            usable &= features.points[:, 2] >= support_height + self._lowest_contact_height()
         if max_tilt + s.friction_angle < np.pi / 2:
             # the closing axis is perpendicular to the approach and the normal within the
             # friction cone of it: normals too close to the approach can never pair
             limit = np.sin(max_tilt + s.friction_angle)
             usable &= np.abs(features.normals @ approach) <= limit + 1e-9
         candidates = np.flatnonzero(usable)
-        if candidates.size == 0 or s.contact_spacing <= s.voxel_size:
-            return candidates
-        keys = np.floor((features.points[candidates] - features.points[candidates].min(axis=0))
-                        / s.contact_spacing).astype(np.int64)
-        _, first = np.unique(_row_keys(keys), return_index=True)
-        return candidates[np.sort(first)]
+        spacing = s.contact_spacing
+        while True:
+            if candidates.size == 0 or spacing <= s.voxel_size:
+                return candidates
+            keys = np.floor((features.points[candidates]
+                             - features.points[candidates].min(axis=0))
+                            / spacing).astype(np.int64)
+            _, first = np.unique(_row_keys(keys), return_index=True)
+            if first.size >= s.min_contacts:
+                return candidates[np.sort(first)]
+            # a small object: too few contacts to find opposing pairs at this spacing;
+            # the count on a surface grows as 1 / spacing^2 (every usable point at the
+            # voxel size)
+            spacing = max(s.voxel_size, spacing * np.sqrt(first.size / s.min_contacts))
+
+    def _deepest_offset(self) -> float:
+        """Largest contact offset from the pad centre towards the fingertip (m): the
+        deepest of ``depth_offsets``, or with ``fit_depth_to_support`` the pad half length
+        less ``min_pad_engagement`` when that is deeper."""
+        s = self.settings
+        deepest = float(np.max(self.depth_offsets))
+        if s.fit_depth_to_support:
+            deepest = max(deepest, self.hand.pad_length / 2 - s.min_pad_engagement)
+        return deepest
+
+    def _lowest_contact_height(self) -> float:
+        """Height above the support (m) below which no finger pose can hold a contact with
+        a straight-down approach without its fingertip going lower than allowed."""
+        s = self.settings
+        tip = s.support_clearance
+        if s.fit_depth_to_support:
+            tip = max(tip, s.fitted_fingertip_height)
+        return self.hand.pad_length / 2 - self._deepest_offset() + tip
+
+    def _fit_depths(self, midpoint: np.ndarray, closing: np.ndarray, approach: np.ndarray,
+                    depth: np.ndarray, width: np.ndarray, stroke: float,
+                    support_height: float) -> np.ndarray:
+        """Contact offsets (m, from the pad centre towards the fingertip) per hypothesis so
+        that fingers and palm stay ``fitted_fingertip_height`` above the support (z, m).
+
+        The hand of hypothesis h has its TCP at ``midpoint - depth * approach``, closing
+        axis ``closing`` (+y) and approach ``approach`` (+z), open to ``width`` plus the
+        clearance. Where its lowest box corner (fingers and palm, as the collision check
+        computes it, swept to the pre-grasp) is lower than the target, the hand is moved
+        back along the approach until it is not, as long as the contact then stays at
+        least ``min_pad_engagement`` from the fingertip and the approach points down (its
+        z below -0.2); otherwise the depth is left as it was (the collision check rejects
+        the hypothesis). All vectors in the cloud frame, z up."""
+        s = self.settings
+        hand = self.hand
+        sweep = s.pre_grasp_distance if s.check_approach_sweep else 0.0
+        boxes = self._hand_boxes(0.0, sweep)
+        x_axis = np.cross(closing, approach)
+        # z row of the rotation (x, y, z axes' z components), per hypothesis
+        row = np.column_stack([x_axis[:, 2], closing[:, 2], approach[:, 2]])
+        opening = np.minimum(width + 2 * s.finger_clearance, stroke)
+        centre_z = midpoint[:, 2] - depth * approach[:, 2]
+        palm_centre, palm_half = boxes[0]
+        lowest = centre_z + row @ palm_centre - np.abs(row) @ palm_half
+        finger_centre_z, finger_half = boxes[1][0][2], boxes[1][1]
+        finger_drop = np.abs(row) @ finger_half
+        offset_y = opening / 2 + hand.finger_thickness / 2
+        for sign in (-1.0, 1.0):
+            finger_z = centre_z + row[:, 1] * sign * offset_y + row[:, 2] * finger_centre_z
+            lowest = np.minimum(lowest, finger_z - finger_drop)
+        target = support_height + max(s.support_clearance, s.fitted_fingertip_height)
+        need = target - lowest
+        down = -approach[:, 2]
+        lift = np.where((need > 0) & (down > 0.2), need / np.maximum(down, 0.2), 0.0)
+        fitted = depth + lift
+        ok = fitted <= hand.pad_length / 2 - s.min_pad_engagement + 1e-9
+        return np.where(ok, fitted, depth)
 
     def _finger_probabilities(self, features, contact_index: np.ndarray) -> np.ndarray:
         """C_i of every finger pose: (contacts, angles, depth offsets)."""
@@ -175,8 +244,13 @@ class ContactPairing:
         return contact_index[i[ok]], contact_index[j[ok]], width[ok], direction[ok]
 
     def _rank(self, features, pairs, approach: np.ndarray, max_tilt: float,
-              stats: Dict[str, int]) -> Optional[Hypotheses]:
-        """Finger matching on the paired contacts, approach sampling and eq. 6, best first."""
+              stats: Dict[str, int], support_height: Optional[float] = None,
+              stroke: Optional[float] = None) -> Optional[Hypotheses]:
+        """Finger matching on the paired contacts, approach sampling and eq. 6, best first.
+
+        With ``support_height`` (z, m) and ``fit_depth_to_support``, each hypothesis' depth
+        is fitted so the fingertips stay above the support (:meth:`_fit_depths`); its C_i
+        are those of the nearest sampled depth offset."""
         s = self.settings
         first_point, second_point, width, direction = pairs
         used, inverse = np.unique(np.concatenate([first_point, second_point]),
@@ -219,6 +293,17 @@ class ContactPairing:
         n_depth = self.depth_offsets.size
         pair_rep = np.repeat(pair_id, n_depth)
         depth_id = np.tile(np.arange(n_depth), pair_id.size)
+        depth = self.depth_offsets[depth_id]
+        midpoint = 0.5 * (points[i[pair_rep]] + points[j[pair_rep]])
+        if support_height is not None and s.support_obstacle and s.fit_depth_to_support:
+            fitted = self._fit_depths(midpoint, direction[pair_rep],
+                                      np.repeat(approach_h, n_depth, axis=0), depth,
+                                      width[pair_rep], stroke if stroke is not None
+                                      else self.hand.max_opening, float(support_height))
+            stats['depths_fitted'] = int(np.count_nonzero(fitted != depth))
+            depth = fitted
+            # C_i of the nearest sampled offset
+            depth_id = np.abs(depth[:, None] - self.depth_offsets[None, :]).argmin(axis=1)
         c_i = probability[i[pair_rep], np.repeat(k_i, n_depth), depth_id]
         c_j = probability[j[pair_rep], np.repeat(k_j, n_depth), depth_id]
         w_i, w_j = s.finger_weights
@@ -238,14 +323,13 @@ class ContactPairing:
         stats['hypotheses'] = int(score.size)
         if order.size == 0:
             return None
-        pair_rep, depth_id = pair_rep[order], depth_id[order]
+        pair_rep, depth, midpoint = pair_rep[order], depth[order], midpoint[order]
         hyp = np.repeat(np.arange(pair_id.size), n_depth)[order]
         z_axis = approach_h[hyp]
         y_axis = direction[pair_rep]
         x_axis = np.cross(y_axis, z_axis)
         rotation = np.stack([x_axis, y_axis, z_axis], axis=2)
-        midpoint = 0.5 * (points[i[pair_rep]] + points[j[pair_rep]])
-        centre = midpoint - self.depth_offsets[depth_id][:, None] * z_axis
+        centre = midpoint - depth[:, None] * z_axis
         # distinct hypotheses only: the best of each (TCP cube, approach, closing) bin
         distinct = self._distinct(centre, z_axis, y_axis)
         stats['distinct_hypotheses'] = int(distinct.size)

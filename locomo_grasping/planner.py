@@ -62,6 +62,9 @@ class LocomoPlanner(ContactPairing, HandCollision):
     def __init__(self, settings: LocomoSettings, hand: Optional[HandGeometry] = None):
         self.settings = settings
         self.hand = hand if hand is not None else hand_profile(settings.hand_profile)
+        if settings.min_pad_engagement >= self.hand.pad_length / 2:
+            raise ValueError('min_pad_engagement must be below half the pad length '
+                             f'({self.hand.pad_length / 2 * 1000:.0f} mm)')
         if max(abs(d) for d in settings.depth_offsets) >= self.hand.pad_length / 2:
             raise ValueError('depth_offsets must stay within half the pad length '
                              f'({self.hand.pad_length / 2 * 1000:.0f} mm)')
@@ -173,7 +176,8 @@ class LocomoPlanner(ContactPairing, HandCollision):
         tick = time.perf_counter()
         hypotheses = None
         if pairs is not None:
-            hypotheses = self._rank(features, pairs, approach, max_tilt, stats)
+            hypotheses = self._rank(features, pairs, approach, max_tilt, stats, support,
+                                    stroke)
         times['finger_matching'] = time.perf_counter() - tick
         if hypotheses is None:
             raise NoGrasp(self._no_grasp_message(

@@ -31,6 +31,9 @@ class LocomoSettings:
                                      'count for C_i (d in Algorithm 1)', 0.0005, 0.05)
     contact_spacing: float = setting('m, spacing of the contact points finger poses are '
                                      'sampled around (sampling density)', 0.001, 0.05)
+    min_contacts: int = setting('contact points wanted at least: on objects that give fewer '
+                                'at contact_spacing, the spacing shrinks (down to the voxel '
+                                'size) until this many are sampled', 0, 100000)
     finger_angles: int = setting('finger poses per contact point (approach angles about the '
                                  'normal over 180 deg, 360 deg with depth offsets)', 1, 64)
     depth_offsets: Tuple[float, ...] = setting(
@@ -49,6 +52,17 @@ class LocomoSettings:
                                      'is an obstacle plane in the collision check')
     support_clearance: float = setting('m, smallest height of fingers and palm (swept to the '
                                        'pre-grasp) above the support plane', 0.0, 0.05)
+    fit_depth_to_support: bool = setting(
+        'move each hypothesis back along its approach until fingers and palm are '
+        'fitted_fingertip_height above the support (a finger depth per hypothesis; the '
+        'contact stays min_pad_engagement from the fingertip)')
+    fitted_fingertip_height: float = setting('m, height above the support the lowest corner '
+                                             'of fingers and palm is raised to when the '
+                                             'depth is fitted (at least support_clearance)',
+                                             0.0, 0.05)
+    min_pad_engagement: float = setting('m, smallest distance from the fingertip to the '
+                                        'contact along the pad when the depth is fitted',
+                                        0.0, 0.05)
     min_finger_probability: float = setting('C_i below which a finger pose is not paired',
                                             0.0, 1.0, dynamic=True)
     finger_weights: Tuple[float, ...] = setting('w_i of eq. 6 (two values, summing to 1)',
