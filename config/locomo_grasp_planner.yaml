@@ -28,6 +28,7 @@ locomo_grasp_planner:
     antipodal_exponent: 2.0
     max_tilt: 1.5708
     finger_clearance: 0.008
+    min_finger_clearance: 0.005
     min_grasp_width: 0.005
     pre_grasp_distance: 0.07
     check_approach_sweep: true

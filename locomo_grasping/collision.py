@@ -201,6 +201,11 @@ class HandCollision:
                 continue        # nothing on one side of the centre: no squeeze
             width = high - low
             opening = width + 2 * s.finger_clearance
+            if opening > stroke + 1e-9 and width + 2 * s.min_finger_clearance <= stroke:
+                # the raw points are a little wider than the contacts: open fully, the
+                # fingers still at least min_finger_clearance from the object (checked
+                # exactly below)
+                opening = stroke
             if opening > stroke + 1e-9 or width < s.min_grasp_width:
                 continue
             shift = 0.5 * (low + high)

@@ -76,6 +76,11 @@ class LocomoSettings:
                               'direction when the request does not say', 0.0, 3.1416, dynamic=True)
     finger_clearance: float = setting('m, added on each side of the contact width to get '
                                       'the opening before closing', 0.0, 0.03)
+    min_finger_clearance: float = setting('m, smallest clearance on each side the exact check '
+                                          'of a returned grasp accepts when the raw points are '
+                                          'wider than the contacts (the hand then opens its '
+                                          'full stroke); finger_clearance or more: off',
+                                          0.0, 0.03)
     min_grasp_width: float = setting('m, smallest contact width considered', 0.0, 0.1)
     pre_grasp_distance: float = setting('m, pre-grasp pose back along the approach (the '
                                         'swept volume checked for collisions)', 0.0, 0.3)

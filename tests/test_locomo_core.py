@@ -381,7 +381,12 @@ def _closes_across(grasp, scene, support: float = 0.0) -> None:
         & (np.abs(local[:, 1]) < grasp.opening_width / 2)
     assert between.sum() >= 5                                     # the object is in the jaw
     assert grasp.details['contact_width'] <= grasp.opening_width
-    assert grasp.details['contact_width'] >= 0.6 * scene['width']
+    width = scene['width']
+    if scene.get('taper'):
+        # a cone is narrower higher up: across it at the contacts' height
+        height = float(np.mean(np.asarray(grasp.details['contacts'])[:, 2]))
+        width *= max(0.0, 1.0 - height / scene['height'])
+    assert grasp.details['contact_width'] >= 0.6 * width
     for corner_z in (hand.fingertip_z, hand.palm_face_z - hand.palm_height):
         for x in (-hand.finger_width / 2, hand.finger_width / 2):
             for y in (-grasp.opening_width / 2 - hand.finger_thickness,
@@ -396,7 +401,8 @@ def _closes_across(grasp, scene, support: float = 0.0) -> None:
     ('cone', 0.022, 1)])
 def test_small_round_shapes_on_a_removed_table_get_a_grasp_across_them(planner, shape,
                                                                         size, seed):
-    scene = synthetic.single_view_on_table(shape, size, seed=seed)
+    scene = dict(synthetic.single_view_on_table(shape, size, seed=seed),
+                 taper=shape == 'cone')
     assert scene['points'][:, 2].min() > 0.008                     # the table is gone
     result = planner.plan(PlanRequest(scene['points'], max_tilt=math.radians(30),
                                       support_height=0.0))
@@ -445,3 +451,76 @@ def test_opposing_normals_pair_on_a_sphere_even_off_the_joining_line():
             feasible += result.extras['stats'].get('feasible_pairs', 0)
         counts.append(feasible)
     assert counts[1] > counts[0]
+
+
+# --- household shapes, second round (issue 14): depth per hypothesis, small objects, walls
+def _lowest_hand_corner(grasp, hand) -> float:
+    """z (m) of the lowest corner of palm and open fingers of ``grasp``."""
+    lowest = np.inf
+    for part in hand.collision_boxes(grasp.opening_width):
+        world = part.transformed(grasp.pose)
+        rotation = np.asarray(world.rotation)
+        lowest = min(lowest, float(np.asarray(world.centre)[2]
+                                   - np.abs(rotation[2]) @ np.asarray(world.half_extents)))
+    return lowest
+
+
+def test_finger_depth_is_fitted_per_hypothesis_above_the_support(planner):
+    # straight down onto contacts 8 mm and 4 mm above the support, at the sampled depths
+    # (contact at the pad centre, 10 and 17 mm towards the 20 mm-away tip)
+    s = planner.settings
+    hand = planner.hand
+    assert (s.fitted_fingertip_height, s.min_pad_engagement) == (0.003, 0.003)
+    support = 0.01
+    height = np.repeat([0.008, 0.004], 3)
+    midpoint = np.column_stack([np.zeros(6), np.zeros(6), support + height])
+    closing = np.tile([0.0, 1.0, 0.0], (6, 1))
+    approach = np.tile([0.0, 0.0, -1.0], (6, 1))
+    depth = np.tile([0.0, 0.01, 0.017], 2)
+    fitted = planner._fit_depths(midpoint, closing, approach, depth, np.full(6, 0.02),
+                                 hand.max_opening, support)
+    # 8 mm: tips at -12 and -2 mm are lifted to 3 mm (depth 15 mm), the 17 mm depth's tip
+    # at 5 mm stays; 4 mm: 3 mm would need the contact 1 mm from the tip (below the 3 mm
+    # engagement), so nothing moves and the collision check rejects those
+    np.testing.assert_allclose(fitted, [0.015, 0.015, 0.017, 0.0, 0.01, 0.017], atol=1e-9)
+    tips = midpoint[:, 2] - (hand.fingertip_z - fitted)
+    assert tips[:3].min() >= support + s.fitted_fingertip_height - 1e-9
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_lying_rod_gets_grasps_with_the_hand_above_the_support(seed):
+    # a 16 mm lying rod, the support cut away up to 5 mm (the basket detector's cut): with
+    # the fitted depths, denser contacts and the lower C_i threshold it gets more grasps
+    # than with the settings before (fixed depths, 8 mm contacts, C_i >= 0.1); no hand
+    # corner of any grasp is below the support plus the clearance
+    scene = synthetic.single_view_on_table('lying_cylinder', 0.008, seed=seed,
+                                           table_cut=0.005)
+    request = PlanRequest(scene['points'], max_tilt=math.radians(90), support_height=0.0)
+    fitted = LocomoPlanner(load_locomo_settings())
+    fixed = LocomoPlanner(load_locomo_settings(fit_depth_to_support=False, min_contacts=0,
+                                               min_finger_probability=0.1))
+    result = fitted.plan(request)
+    assert result.grasps, result.message
+    assert result.extras['stats']['depths_fitted'] > 0
+    for grasp in result.grasps:
+        assert _lowest_hand_corner(grasp, fitted.hand) >= \
+            fitted.settings.support_clearance - 1e-6
+        _closes_across(grasp, scene)
+    assert len(result.grasps) > len(fixed.plan(request).grasps)
+
+
+def test_small_objects_get_denser_contacts_and_a_grasp():
+    # a 28 mm ball seen from above gives about 90 points: one contact per 8 mm cube left
+    # 28 contacts and, with C_i >= 0.1 (a 20 x 40 mm pad on a 28 mm ball reaches about
+    # 0.1), no grasp; the spacing shrinks until min_contacts (or every usable point) are
+    # sampled, and C_i >= 0.04 lets the small object's pads pair
+    scene = synthetic.single_view_on_table('sphere', 0.014, seed=1, table_cut=0.005)
+    request = PlanRequest(scene['points'], max_tilt=math.radians(90), support_height=0.0)
+    sparse = LocomoPlanner(load_locomo_settings(min_contacts=0, min_finger_probability=0.1)
+                           ).plan(request)
+    dense = LocomoPlanner(load_locomo_settings()).plan(request)
+    assert dense.extras['stats']['contacts'] > 2 * sparse.extras['stats']['contacts']
+    assert not sparse.grasps
+    assert dense.grasps, dense.message
+    for grasp in dense.grasps[:3]:
+        _closes_across(grasp, scene)
