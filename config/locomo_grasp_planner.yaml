@@ -5,7 +5,7 @@ locomo_grasp_planner:
     hand_profile: pg70
     world_frame: world              # clouds in another frame are refused
     voxel_size: 0.004
-    normal_radius: 0.012
+    normal_radius: 0.008
     rho: 0.012
     sigma_normal: 0.0015
     sigma_tangential: 0.003
@@ -36,7 +36,7 @@ locomo_grasp_planner:
     palm_sample_spacing: 0.016
     hypothesis_bin: 0.004
     threads: 2
-    num_hypotheses: 300
+    num_hypotheses: 1500
     max_grasps: 10
     nms_distance: 0.01
     time_budget: 5.0
