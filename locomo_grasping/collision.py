@@ -166,8 +166,10 @@ class HandCollision:
 
     # ------------------------------------------------------------------------------------
     def _refine(self, hyp: Hypotheses, free: np.ndarray, features, raw: np.ndarray,
-                stroke: float, approach: np.ndarray, max_grasps: int) -> List[GraspCandidate]:
-        """Exact finger positions and checks on the raw points for the returned grasps."""
+                stroke: float, approach: np.ndarray, max_grasps: int,
+                basket: Optional[BasketModel] = None) -> List[GraspCandidate]:
+        """Exact finger positions and checks on the raw points for the returned grasps
+        (and, for a grasp opened wider than the collision check did, the basket's boxes)."""
         s = self.settings
         hand = self.hand
         tree = cKDTree(raw)
@@ -201,16 +203,22 @@ class HandCollision:
                 continue        # nothing on one side of the centre: no squeeze
             width = high - low
             opening = width + 2 * s.finger_clearance
+            widened = False
             if opening > stroke + 1e-9 and width + 2 * s.min_finger_clearance <= stroke:
                 # the raw points are a little wider than the contacts: open fully, the
                 # fingers still at least min_finger_clearance from the object (checked
-                # exactly below)
-                opening = stroke
+                # exactly below, the basket too)
+                opening, widened = stroke, True
             if opening > stroke + 1e-9 or width < s.min_grasp_width:
                 continue
             shift = 0.5 * (low + high)
             centre = centre + shift * rotation[:, 1]
             local[:, 1] -= shift
+            if widened and basket is not None and self._hits_basket(
+                    rotation[None], centre[None], np.array([opening]),
+                    s.pre_grasp_distance if s.check_approach_sweep else 0.0,
+                    basket.boxes())[0]:
+                continue
             fingers = hand.finger_boxes(opening)
             if any(box.contains(local).any() for box in fingers):
                 continue

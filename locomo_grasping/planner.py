@@ -200,7 +200,8 @@ class LocomoPlanner(ContactPairing, HandCollision):
 
         # 6. refine the returned grasps on the raw points ----------------------------------
         tick = time.perf_counter()
-        grasps = self._refine(hypotheses, free, features, solid, stroke, approach, max_grasps)
+        grasps = self._refine(hypotheses, free, features, solid, stroke, approach, max_grasps,
+                              request.basket)
         times['refine'] = time.perf_counter() - tick
         if not grasps:
             raise NoGrasp(self._no_grasp_message(
