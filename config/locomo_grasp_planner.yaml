@@ -5,7 +5,7 @@ locomo_grasp_planner:
     hand_profile: pg70
     world_frame: world              # clouds in another frame are refused
     voxel_size: 0.004
-    normal_radius: 0.008
+    normal_radius: 0.012
     rho: 0.012
     sigma_normal: 0.0015
     sigma_tangential: 0.003
