@@ -19,7 +19,7 @@ locomo_grasp_planner:
     contact_offset: 0.006
     support_obstacle: true
     support_clearance: 0.002
-    fit_depth_to_support: true
+    fit_depth_to_support: false
     fitted_fingertip_height: 0.003
     min_pad_engagement: 0.003
     min_finger_probability: 0.04

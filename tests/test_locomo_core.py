@@ -496,7 +496,7 @@ def test_lying_rod_gets_grasps_with_the_hand_above_the_support(seed):
     scene = synthetic.single_view_on_table('lying_cylinder', 0.008, seed=seed,
                                            table_cut=0.005)
     request = PlanRequest(scene['points'], max_tilt=math.radians(90), support_height=0.0)
-    fitted = LocomoPlanner(load_locomo_settings())
+    fitted = LocomoPlanner(load_locomo_settings(fit_depth_to_support=True))
     fixed = LocomoPlanner(load_locomo_settings(fit_depth_to_support=False, min_contacts=0,
                                                min_finger_probability=0.1))
     result = fitted.plan(request)
