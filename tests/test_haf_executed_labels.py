@@ -150,9 +150,10 @@ def test_score_command_reports_the_balanced_accuracy(tmp_path, capsys):
     assert main(['haf-score', '--dataset', str(bad)]) == 2
 
 
-def test_shipped_model_loads_and_classifies():
+@pytest.mark.parametrize('name', ['haf_model.npz', 'haf_model_executed.npz'])
+def test_shipped_models_load_and_classify(name):
     from bin_picking.haf_grasping.svm import HafModel, default_model_path
-    model = HafModel.load(default_model_path())
+    model = HafModel.load(default_model_path().with_name(name))
     assert len(model.features) == 300
     assert model.support_vectors.shape[1] == 300
     window = np.zeros((1, 14, 14), np.float32)
@@ -161,6 +162,11 @@ def test_shipped_model_loads_and_classifies():
     value = model.decision_function(model.scaled(window.reshape(1, -1) @ matrix))
     assert value.shape == (1,) and np.isfinite(value[0])
     assert model.metadata['svm']['cv_grouped_by'] == 'scene'
+    if name == 'haf_model_executed.npz':
+        roles = {d['role'] for d in model.metadata['datasets']}
+        assert roles == {'train', 'test'}
+        assert {d['labels'] for d in model.metadata['datasets']} == {'executed'}
+        assert 'household-eval' not in {d['object_set'] for d in model.metadata['datasets']}
 
 
 def test_train_refuses_the_evaluation_split(tmp_path, capsys):
