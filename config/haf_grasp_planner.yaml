@@ -34,7 +34,7 @@ haf_grasp_planner:
     widening_check_depth: 0.02      # m below the fingertips: wider there than between the pads = refused
     max_widening_below_pads: 0.003  # m per side
     closing_margin: 0.002           # m
-    tilt_penalty: 0.5               # per rad
+    tilt_penalty: 0.1               # per rad
     width_bonus: 0.2                # x (1 - closed width / opening)
     across_axis_penalty: 0.6        # x |cos(closing, long axis)| x elongation of the grasped part
     axis_radius: 0.04               # m, along the finger width: the grasped part's points
