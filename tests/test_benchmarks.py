@@ -192,21 +192,26 @@ def test_recovery_pushes_are_failed_attempts_and_reported_apart(tmp_path):
     push = dict(result.attempts[0], kind='push', planner='recovery', outcome='pushed',
                 failure_class=failure_class('pushed'), held_objects=[])
     result.attempts.insert(1, push)      # a push between the two grasps, as the loop logs it
+    stopped = dict(push, outcome='collision_on_approach', phase='push',
+                   failure_class=failure_class('collision_on_approach'))
+    result.attempts.append(stopped)      # a push that met an object on its way: no grasp
     result.summary = dict(result.summary,
-                          grasp_attempts=result.summary['grasp_attempts'] + 1,
-                          grasp_failures=result.summary['grasp_failures'] + 1)
+                          grasp_attempts=result.summary['grasp_attempts'] + 2,
+                          grasp_failures=result.summary['grasp_failures'] + 2)
     summary = summarise('empty-basket', 'fake', [result])
-    assert summary['grasp_attempts'] == 3 and summary['grasp_failures'] == 1
-    assert summary['grasp_success_rate'] == pytest.approx(2 / 3)
-    assert summary['recovery_pushes'] == 1
+    assert summary['grasp_attempts'] == 4 and summary['grasp_failures'] == 2
+    assert summary['grasp_success_rate'] == pytest.approx(2 / 4)
+    assert summary['recovery_pushes'] == 2
     assert summary['pushes_followed_by_a_removal'] == 1
+    assert summary['failure_causes']['recovery push (no feasible grasp)'] == 2
+    assert summary['failure_causes']['collision'] == 0 and not summary['collisions_with']
     assert summary['grasp_success_rate_without_pushes'] == pytest.approx(1.0)
     from bin_picking.benchmarks import report
     summary['settings'] = dict(runs=1, objects=2, object_set='scripted', seed=0,
                                table_top=True, hand='pg70', camera='kinect', workers=1)
     text = report.markdown_report('empty-basket', [summary], {}, 1.0)
     assert '| grasp success rate, pushes left out | 100.0 % |' in text
-    assert '/ followed by a removal | 1 / 1 |' in text
+    assert '/ followed by a removal | 2 / 1 |' in text
 
 
 def test_single_object_success_rate(tmp_path):

@@ -153,6 +153,9 @@ def summarise(protocol: str, planner: str, results: Sequence) -> Dict:
                 pushes_with_removal_after += int(any(
                     a.get('kind') != 'push' and not a['failure_class'] for a in later))
             _count(outcomes, attempt['outcome'])
+            if attempt.get('kind') == 'push':   # a push that hit something is no grasp
+                _count(causes, FailureClass.RECOVERY.value)     # collision: one class
+                continue
             if attempt['failure_class']:
                 _count(causes, attempt['failure_class'])
             if attempt.get('closes_on_basket') and attempt['failure_class']:
