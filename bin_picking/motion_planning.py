@@ -520,6 +520,31 @@ class ArmMotionPlanner:
         return JointTrajectory(name, np.concatenate(times), np.vstack(positions),
                                np.vstack(velocities))
 
+    def retrace(self, executed: Sequence[np.ndarray], name: str,
+                spacing: float = 0.02) -> JointTrajectory:
+        """Back along an executed joint path (rad, oldest sample first) to its newest
+        configuration that is collision-free in free-space mode without margins, as a
+        trajectory: the way out when the arm stopped in contact (e.g. a finger on a basket
+        wall) and no new path can start from where it stands. The arm came this way, so
+        the stretch is one it has just travelled. Samples closer than ``spacing`` rad
+        (largest joint change) are merged. Raises PlanningError(NO_PATH) when no sample
+        is free."""
+        self._mode(straight=False, margins=False)
+        samples = [np.clip(np.asarray(q, dtype=float), self.lower, self.upper)
+                   for q in executed]
+        free_index = next((i for i in range(len(samples) - 1, -1, -1)
+                           if not self._colliding(samples[i])), None)
+        if free_index is None:
+            raise PlanningError(PlanFailure.NO_PATH, f'{name}: no configuration of the '
+                                'executed path is collision-free')
+        backwards = samples[free_index:][::-1]
+        kept = [backwards[0]]
+        for joints in backwards[1:-1]:
+            if np.max(np.abs(joints - kept[-1])) >= spacing:
+                kept.append(joints)
+        kept.append(backwards[-1])
+        return self._parametrize(name, np.vstack(kept))
+
     def plan_straight(self, start_joints: Sequence[float], start_pose: np.ndarray,
                       end_pose: np.ndarray, speed: float, name: str) -> JointTrajectory:
         """The TCP on a straight line (fixed orientation) from ``start_pose`` (reached at

@@ -436,8 +436,14 @@ class GraspExecutor:
                                            margins=False)
         except PlanningError:
             motion.update_world(with_objects=False)    # stuck in the pile: only the boxes
-            back = planner.plan_joint_path(joints, [np.asarray(PARK_JOINTS)], 'return',
-                                           margins=False)
+            try:
+                back = planner.plan_joint_path(joints, [np.asarray(PARK_JOINTS)], 'return',
+                                               margins=False)
+            except PlanningError:     # touching the basket or table: back the way it came
+                self._follow(planner.retrace(record.positions, 'retrace'), record,
+                             watch=False)
+                back = planner.plan_joint_path(cell.arm.joints(), [np.asarray(PARK_JOINTS)],
+                                               'return', margins=False)
         self._follow(back, record, watch=False)
 
     def _arm_abort(self, outcome: GraspOutcome, phase: GraspPhase, reason: str,

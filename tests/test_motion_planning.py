@@ -236,3 +236,27 @@ def test_bad_settings_are_refused():
         MotionSettings(planning_time=0.0)
     with pytest.raises(ValueError, match='drop_off_position'):
         MotionSettings(drop_off_position=(0.1, float('nan'), 0.3))
+
+
+def test_retrace_backs_out_of_a_wall_along_the_executed_path(planner):
+    """An arm that stopped with its hand in the basket floor cannot start a new path from
+    there; retrace returns along the executed samples to the newest free one."""
+    planner.set_world(MotionWorld(basket=BASKET, table=table_slab(0.0)))
+    park = np.asarray(PARK_JOINTS, dtype=float)
+    above, _ = planner.grasp_configurations(top_down_pose([0.6, 0.0, 0.08]), park)
+    from bin_picking.motion_planning import PlanningError
+    stuck = planner._ik(top_down_pose([0.6, 0.0, -0.005]), above[0])   # fingers in the floor
+    assert stuck is not None
+    executed = [park + (stuck - park) * k / 200 for k in range(201)]
+    with pytest.raises(PlanningError, match='start configuration collides'):
+        planner.plan_joint_path(stuck, [park], 'return', margins=False)
+    way_out = planner.retrace(executed, 'retrace')
+    assert np.allclose(way_out.positions[0], stuck)
+    end = way_out.positions[-1]
+    assert not planner.collisions(end)
+    assert planner.plan_joint_path(end, [park], 'return', margins=False).positions.size
+    # every configuration it passes was executed before (within the merge spacing)
+    nearest = [min(np.max(np.abs(q - e)) for e in executed) for q in way_out.positions]
+    assert max(nearest) < 0.03
+    with pytest.raises(PlanningError, match='no configuration of the executed path'):
+        planner.retrace(executed[-3:], 'retrace')
