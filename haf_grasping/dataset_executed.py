@@ -6,7 +6,9 @@ from the observed object points for a few hand rolls. Candidate grasp centres ar
 vertices the planner would classify (something under the centre, ``feasible_windows``), and
 each becomes the pose the planner would return for it, by the planner's own geometry code
 (:meth:`HafGeometry.grasp_height`, :meth:`HafGeometry._pose_of`,
-:meth:`HafGeometry.check_and_close`); a vertex the planner would refuse is not labelled.
+:meth:`HafGeometry.check_and_close`). A vertex whose pose the planner would refuse (no grasp
+height, or its point check fails) is not executed; up to ``refused_per_roll`` of them per
+scene and roll are kept as negatives (label source ``planner_refused``).
 
 Labels, one real trial each unless geometrically certain:
 
@@ -23,6 +25,8 @@ Labels, one real trial each unless geometrically certain:
   true surface samples lie inside the finger boxes shrunk by ``collision_depth`` on every
   side (swept from the pre-grasp down) or inside the palm box: the hand goes into the
   object by more than that depth.
+- **``planner_refused``** (negative, not executed): the planner classifies the vertex but
+  refuses its pose (see above), so it can never be returned.
 
 What the benchmarks do differently: they move the arm along planned paths to the pre-grasp
 (a floating hand is placed there), and they release the object at a drop-off; the approach,
@@ -34,7 +38,7 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
-from typing import Dict, List
+from typing import Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
@@ -62,8 +66,10 @@ class TrialRules:
     collision_depth: float = 0.003     # m, finger/palm boxes shrunk by this for 'collision'
     collision_points: int = 3          # true samples inside the shrunk boxes for 'collision'
     pre_grasp_distance: float = 0.07   # m, as the planner's GraspCandidate default
-    refused_per_roll: int = 0          # classified vertices the planner's pose check refuses,
-    #                                    kept per scene and roll as negatives at most
+    refused_per_roll: int = 8          # classified vertices the planner's pose check refuses,
+    #                                    kept per scene and roll as negatives at most (8, as
+    #                                    `haf-dataset --refused-per-roll` and the shipped
+    #                                    executed-label model's planner_refused files)
 
 
 def outcome_index(name: str) -> int:
@@ -141,22 +147,27 @@ class SceneTrials:
 
 
 def planner_candidates(geometry: HafGeometry, grid: RollGrid, vi: np.ndarray, vj: np.ndarray,
-                       obstacle: np.ndarray, obstacle_only: np.ndarray, opening: float):
-    """(index into vi/vj, pose, closed width) of every vertex in the order given: the pose
-    and width the planner would return (its grasp height, pose and point check), or None
-    and None for a vertex whose pose the planner refuses."""
-    out = []
+                       obstacle: np.ndarray, obstacle_only: np.ndarray, opening: float
+                       ) -> Iterator[Tuple[int, Optional[np.ndarray], Optional[float]]]:
+    """Yields (index into vi/vj, pose, closed width) of each vertex in the order given,
+    lazily (a caller that stops early does not pay for the point check of the rest): the
+    pose (4x4 world_T_grasp) and closed width (m) the planner would return (its grasp
+    height, pose and point check), or None and None for a vertex whose pose the planner
+    refuses. ``obstacle`` is in the world frame (m), ``opening`` in m."""
+    # points farther than the open hand's footprint corner (x-y, world) cannot be in it
+    reach = float(np.hypot(*geometry.footprint_half_extents(opening))) + 1e-3
     for n in range(len(vi)):
         height = geometry.grasp_height(grid, int(vi[n]), int(vj[n]), opening)
         if height is None:
-            out.append((n, None, None))
+            yield n, None, None
             continue
         pose = geometry._pose_of(grid, int(vi[n]), int(vj[n]), height[0])
-        reach = float(np.hypot(*geometry.footprint_half_extents(opening))) + 1e-3
         close = np.hypot(obstacle[:, 0] - pose[0, 3], obstacle[:, 1] - pose[1, 3]) <= reach
         width = geometry.check_and_close(pose, obstacle[close], opening, obstacle_only[close])
-        out.append((n, None, None) if width is None else (n, pose, width))
-    return out
+        if width is None:
+            yield n, None, None
+        else:
+            yield n, pose, width
 
 
 def executed_scene_examples(cell, geometry: HafGeometry, seed: int, rolls_per_scene: int,
