@@ -183,9 +183,11 @@ class HafGeometry:
 
     def feasible_windows(self, windows: np.ndarray, opening: float, cell: float) -> np.ndarray:
         """Mask of height windows (n, 14, 14; m above a flat support) where the hand can go
-        down: something between the fingers, and the fingertips reach ``min_pad_overlap``
-        below its top while clearing both finger footprints and keeping the palm above
-        everything (the rule of :meth:`grasp_height`, read from the window alone)."""
+        down: something between the fingers, and the fingertips reach
+        :meth:`required_pad_overlap` of its height below its top (``min_pad_overlap``, or
+        ``min_pad_overlap_fraction`` of the height for a thinner object) while clearing both
+        finger footprints and keeping the palm above everything (the rule of
+        :meth:`grasp_height`, read from the window alone)."""
         settings, hand = self.settings, self.hand
         regions = self.window_footprints(opening, cell)
 
@@ -214,8 +216,10 @@ class HafGeometry:
 
     def grasp_height(self, grid: RollGrid, vi: int, vj: int,
                      opening: float) -> Optional[Tuple[float, float]]:
-        """z_G of the TCP for a grasp at vertex (vi, vj), and the object top; None when the
-        fingers cannot reach ``min_pad_overlap`` below the top without touching anything."""
+        """z_G of the TCP for a grasp at vertex (vi, vj), and the object top (m, grid frame);
+        None when the fingertips cannot reach :meth:`required_pad_overlap` below the top
+        (``min_pad_overlap``, or ``min_pad_overlap_fraction`` of the object's height above
+        the support under the centre when that is less) without touching anything."""
         hand, settings = self.hand, self.settings
         top_abs = grid.grid.heights + grid.support_g
         fw, half_open, thick = hand.finger_width / 2, opening / 2, hand.finger_thickness

@@ -399,8 +399,8 @@ def _closes_across(grasp, scene, support: float = 0.0) -> None:
     ('sphere', 0.02, 0), ('sphere', 0.02, 1), ('lying_cylinder', 0.012, 0),
     ('lying_cylinder', 0.012, 1), ('lying_cylinder', 0.02, 0), ('cone', 0.022, 0),
     ('cone', 0.022, 1)])
-def test_small_round_shapes_on_a_removed_table_get_a_grasp_across_them(planner, shape,
-                                                                        size, seed):
+def test_small_round_shapes_on_a_removed_table_get_a_grasp_across_them(
+        planner, shape, size, seed):
     scene = dict(synthetic.single_view_on_table(shape, size, seed=seed),
                  taper=shape == 'cone')
     assert scene['points'][:, 2].min() > 0.008                     # the table is gone
