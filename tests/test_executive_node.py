@@ -55,8 +55,12 @@ def run_goal(node, executor, goal, timeout: float, on_feedback=None
     """Send an EmptyBasket goal from ``node``; return (status, result, feedback list)."""
     from rclpy.action import ActionClient
 
+    from bin_picking.node_support import SERVICE_CLIENT_QOS
     from bin_picking_interfaces.action import EmptyBasket
-    client = ActionClient(node, EmptyBasket, '/executive/empty_basket')
+    client = ActionClient(node, EmptyBasket, '/executive/empty_basket',
+                          goal_service_qos_profile=SERVICE_CLIENT_QOS,
+                          result_service_qos_profile=SERVICE_CLIENT_QOS,
+                          cancel_service_qos_profile=SERVICE_CLIENT_QOS)
     deadline = time.monotonic() + 60.0
     while not client.server_is_ready():
         executor.spin_once(timeout_sec=0.1)

@@ -101,9 +101,13 @@ def _send_short_goal(node, executor, log_directory, timeout=300.0):
     from action_msgs.msg import GoalStatus
     from rclpy.action import ActionClient
 
+    from bin_picking.node_support import SERVICE_CLIENT_QOS
     from bin_picking.outcomes import StopReason
     from bin_picking_interfaces.action import EmptyBasket
-    client = ActionClient(node, EmptyBasket, '/executive/empty_basket')
+    client = ActionClient(node, EmptyBasket, '/executive/empty_basket',
+                          goal_service_qos_profile=SERVICE_CLIENT_QOS,
+                          result_service_qos_profile=SERVICE_CLIENT_QOS,
+                          cancel_service_qos_profile=SERVICE_CLIENT_QOS)
     deadline = time.monotonic() + timeout
     try:
         while not client.server_is_ready():

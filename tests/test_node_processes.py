@@ -131,6 +131,7 @@ def test_concurrent_requests_are_all_answered_within_their_budget(planner, start
     from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
     from visualization_msgs.msg import MarkerArray
 
+    from bin_picking.node_support import SERVICE_CLIENT_QOS
     from bin_picking_interfaces.srv import PlanGrasps
     # HAF searches 48 rolls here: plans of about a second, like LoCoMo's
     extra = ['roll_count:=48'] if planner.startswith('haf') else []
@@ -143,7 +144,8 @@ def test_concurrent_requests_are_all_answered_within_their_budget(planner, start
     warm = call_service(client_node, ros_executor, PlanGrasps, name,
                         good_request(planner, budget))
     assert warm.success, warm.message
-    clients = [client_node.create_client(PlanGrasps, name) for _ in range(8)]
+    clients = [client_node.create_client(PlanGrasps, name, qos_profile=SERVICE_CLIENT_QOS)
+               for _ in range(8)]
     for client in clients:
         # one cheap call each (an empty cloud, refused at once): the server has matched
         # this client, so the timing below is the node's, not DDS discovery's
@@ -193,8 +195,12 @@ def _send_goal(node, executor, goal, timeout: float = 30.0):
     """(ActionClient, goal handle) of a sent EmptyBasket goal (handle None: not answered)."""
     from rclpy.action import ActionClient
 
+    from bin_picking.node_support import SERVICE_CLIENT_QOS
     from bin_picking_interfaces.action import EmptyBasket
-    client = ActionClient(node, EmptyBasket, '/executive/empty_basket')
+    client = ActionClient(node, EmptyBasket, '/executive/empty_basket',
+                          goal_service_qos_profile=SERVICE_CLIENT_QOS,
+                          result_service_qos_profile=SERVICE_CLIENT_QOS,
+                          cancel_service_qos_profile=SERVICE_CLIENT_QOS)
     deadline = time.monotonic() + 60.0
     while not client.server_is_ready():
         executor.spin_once(timeout_sec=0.1)
@@ -206,6 +212,7 @@ def test_sigint_ends_every_node_cleanly_also_mid_plan_and_mid_goal(start_node, c
                                                                    ros_executor, tmp_path):
     from action_msgs.msg import GoalStatus
 
+    from bin_picking.node_support import SERVICE_CLIENT_QOS
     from bin_picking_interfaces.action import EmptyBasket
     from bin_picking_interfaces.srv import PlanGrasps, ResetScene
     processes = {name: start_node(name, node_args(name)) for name in NODES[:4]}
@@ -247,7 +254,8 @@ def test_sigint_ends_every_node_cleanly_also_mid_plan_and_mid_goal(start_node, c
     slow = plan_request(box_scene((0.06, 0.13, 0.08), floor_half=0.12, spacing=0.006),
                         budget=30.0)
     slow.max_tilt = math.radians(40)
-    planning = client_node.create_client(PlanGrasps, '/haf_grasp_planner/plan_grasps')
+    planning = client_node.create_client(PlanGrasps, '/haf_grasp_planner/plan_grasps',
+                                         qos_profile=SERVICE_CLIENT_QOS)
     assert planning.wait_for_service(timeout_sec=10.0)
     first = planning.call_async(slow)
     time.sleep(0.5)
@@ -265,6 +273,7 @@ def test_sigint_ends_every_node_cleanly_also_mid_plan_and_mid_goal(start_node, c
 def test_sigterm_ends_every_node_cleanly(start_node, client_node, ros_executor, tmp_path):
     from rcl_interfaces.srv import ListParameters
 
+    from bin_picking.node_support import SERVICE_CLIENT_QOS
     from bin_picking_interfaces.srv import PlanGrasps
     processes = {name: start_node(name, node_args(name)) for name in NODES
                  if name != 'haf_grasp_planner'}
@@ -277,7 +286,8 @@ def test_sigterm_ends_every_node_cleanly(start_node, client_node, ros_executor, 
     slow = plan_request(box_scene((0.06, 0.13, 0.08), floor_half=0.12, spacing=0.006),
                         budget=30.0)
     slow.max_tilt = math.radians(40)
-    planning = client_node.create_client(PlanGrasps, '/haf_grasp_planner/plan_grasps')
+    planning = client_node.create_client(PlanGrasps, '/haf_grasp_planner/plan_grasps',
+                                         qos_profile=SERVICE_CLIENT_QOS)
     assert planning.wait_for_service(timeout_sec=10.0)
     # one plan takes 0.8 s on an idle machine: four in the queue (1 planning + 3 waiting)
     # keep the node busy well past the signal on a fast machine as on a loaded one

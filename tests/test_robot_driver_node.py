@@ -193,12 +193,14 @@ def test_bad_reset_requests_leave_the_scene_and_serve_on(driver, ros_executor, f
 
 
 def test_capture_of_an_unknown_camera_is_refused(driver, ros_executor):
+    from bin_picking.node_support import SERVICE_CLIENT_QOS
     from bin_picking_interfaces.srv import Capture
     node, client = driver
     reply = call_service(client, ros_executor, Capture, '/robot_driver/capture',
                          Capture.Request(camera='left'))
     assert not reply.success and 'unknown camera' in reply.message
-    future = client.create_client(Capture, '/robot_driver/capture').call_async(
+    future = client.create_client(Capture, '/robot_driver/capture',
+                                  qos_profile=SERVICE_CLIENT_QOS).call_async(
         Capture.Request(camera='primary'))
     assert spin_until_done(ros_executor, future, 30.0).success
 
