@@ -154,9 +154,14 @@ class SimPipeline:
                                plan_failure=str(outcome.plan_failure))
 
     def push_reachable(self, push: PushCandidate):
-        """Whether the cell plans the push (``push`` with ``check_only``)."""
-        outcome = self.cell.push(push.pose, push.direction, push.distance, push.opening,
-                                 push.descent, check_only=True)
+        """Whether the cell plans the push (``push`` with ``check_only``); a request the
+        cell refuses (ValueError, as in :meth:`execute_push`) is not reachable, with the
+        cell's reason."""
+        try:
+            outcome = self.cell.push(push.pose, push.direction, push.distance, push.opening,
+                                     push.descent, check_only=True)
+        except ValueError as error:
+            return False, f'invalid push request: {error}'
         return bool(outcome.reachable), outcome.message
 
     def identify(self, grasp: GraspCandidate, result: ExecutionResult) -> str:

@@ -67,6 +67,7 @@ robot_driver:
     hold_time: 2.0                 # s
     held_lift_fraction: 0.75       # an object is lifted when it rose by this x lift_height
     collision_force: 5.0           # N, summed contact force that stops an approach
+    max_push_distance: 0.3         # m, longest push of a recovery push request
     hand_drive_force: 300.0        # N, floating-hand constraint strength
     reach_position_tolerance: 0.005    # m, IK / reached pose check
     reach_orientation_tolerance: 0.05  # rad

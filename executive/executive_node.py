@@ -31,7 +31,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
@@ -434,12 +434,7 @@ class ExecutiveNode(Node):
         response = self.execute_grasp.call(request, s.execute_timeout, s.service_wait,
                                            DriverFailure)
         duration = float(response.execution_time) or time.perf_counter() - started
-        try:
-            outcome = GraspOutcome(response.outcome or GraspOutcome.INVALID_REQUEST)
-            phase = GraspPhase(response.phase) if response.phase else None
-        except ValueError as error:
-            raise DriverFailure(f'the driver replied with an unknown outcome or phase: '
-                                f'{error}') from error
+        outcome, phase = _outcome_and_phase(response)
         if not response.success:
             return ExecutionResult(outcome, [], response.message, duration,
                                    bool(response.reachable), phase=phase)
@@ -469,12 +464,7 @@ class ExecutiveNode(Node):
         response = self.execute_grasp.call(self._push_request(push, False),
                                            s.execute_timeout, s.service_wait, DriverFailure)
         duration = float(response.execution_time) or time.perf_counter() - started
-        try:
-            outcome = GraspOutcome(response.outcome or GraspOutcome.INVALID_REQUEST)
-            phase = GraspPhase(response.phase) if response.phase else None
-        except ValueError as error:
-            raise DriverFailure(f'the driver replied with an unknown outcome or phase: '
-                                f'{error}') from error
+        outcome, phase = _outcome_and_phase(response)
         return ExecutionResult(outcome, [], response.message, duration,
                                bool(response.reachable), list(response.touched_objects), phase,
                                plan_failure=str(response.plan_failure))
@@ -508,6 +498,18 @@ class ExecutiveNode(Node):
             if distance < best:
                 best, name = distance, item.name
         return name
+
+
+def _outcome_and_phase(response) -> Tuple[GraspOutcome, Optional[GraspPhase]]:
+    """The outcome and phase of an ExecuteGrasp reply (grasp or push); an empty outcome is
+    invalid_request. DriverFailure for a value this executive does not know."""
+    try:
+        outcome = GraspOutcome(response.outcome or GraspOutcome.INVALID_REQUEST)
+        phase = GraspPhase(response.phase) if response.phase else None
+    except ValueError as error:
+        raise DriverFailure(f'the driver replied with an unknown outcome or phase: '
+                            f'{error}') from error
+    return outcome, phase
 
 
 def main(args: Optional[list] = None) -> int:

@@ -350,13 +350,11 @@ class EmptyBasketLoop:
                         perception = self._perception()
                         continue
                     recovered = self._recover(request, perception, failures, consecutive)
-                    if recovered is not None:
-                        if isinstance(recovered, Perception):
-                            perception, replans_left = recovered, self.settings.replan_captures
-                            continue
-                        stop_reason, message = recovered
-                        break
-                    stop_reason, cause = self._no_grasp_stop(), NoGraspCause.PLANNER_FOUND_NONE
+                    if isinstance(recovered, Perception):
+                        perception, replans_left = recovered, self.settings.replan_captures
+                        continue
+                    stop_reason, message, cause = self._stop_after_recovery(
+                        recovered, message, NoGraspCause.PLANNER_FOUND_NONE)
                     break
                 if self._should_stop():
                     stop_reason = StopReason.CANCELED
@@ -371,13 +369,11 @@ class EmptyBasketLoop:
                         perception = self._perception()
                         continue
                     recovered = self._recover(request, perception, failures, consecutive)
-                    if recovered is not None:
-                        if isinstance(recovered, Perception):
-                            perception, replans_left = recovered, self.settings.replan_captures
-                            continue
-                        stop_reason, message = recovered
-                        break
-                    stop_reason, cause = self._no_grasp_stop(), check_info['cause']
+                    if isinstance(recovered, Perception):
+                        perception, replans_left = recovered, self.settings.replan_captures
+                        continue
+                    stop_reason, message, cause = self._stop_after_recovery(
+                        recovered, message, check_info['cause'])
                     break
                 replans_left = self.settings.replan_captures
                 if self._should_stop():
@@ -442,6 +438,17 @@ class EmptyBasketLoop:
         return self._finish(request, stop_reason, message, objects_initial, truth_start, cause)
 
     # ------------------------------------------------------------------------------------
+    def _stop_after_recovery(self, recovered: Optional[Tuple[StopReason, str]], message: str,
+                             cause: NoGraspCause
+                             ) -> Tuple[StopReason, str, Optional[NoGraspCause]]:
+        """(stop reason, message, no-grasp cause) when no recovery push let the run go on:
+        ``recovered`` is _recover's (stop reason, message) when a limit came first (no
+        cause), None when no push was possible (no_grasps / recoveries_exhausted with
+        ``message`` and ``cause``)."""
+        if recovered is not None:
+            return recovered[0], recovered[1], None
+        return self._no_grasp_stop(), message, cause
+
     def _no_grasp_stop(self) -> StopReason:
         """no_grasps, or recoveries_exhausted when the pushes of the run are used up."""
         if self._recovery is not None and self.settings.max_recoveries > 0 \
@@ -470,13 +477,18 @@ class EmptyBasketLoop:
             self._event('no_feasible_push', f'no recovery push designed: {error}', 'recovery')
             return None
         chosen: Optional[PushCandidate] = None
+        chosen_reason = ''
         rejections: List[str] = []
         checked = 0
         for candidate in candidates[:self.settings.recovery_max_candidates]:
             checked += 1
-            verdict = self._recovery.check(candidate, perception)
+            try:
+                verdict = self._recovery.check(candidate, perception)
+            except ValueError as error:     # as _choose does for grasp hypotheses
+                rejections.append(f'invalid push candidate: {error}')
+                continue
             if verdict.feasible:
-                chosen = candidate
+                chosen, chosen_reason = candidate, verdict.reason
                 break
             rejections.append(verdict.reason)
         check_time = self._clock() - started
@@ -503,7 +515,7 @@ class EmptyBasketLoop:
             type='attempt', kind='push', attempt=self._attempt, planner='recovery',
             requested_planner=request.planner, score=0.0, merged_score=0.0,
             push=chosen.to_dict(), recovery=self._recoveries,
-            feasibility=dict(reason='collision-free and planned', candidates=len(candidates),
+            feasibility=dict(reason=chosen_reason, candidates=len(candidates),
                              hypotheses_checked=checked, rejections=rejections[:5],
                              check_time=check_time),
             timings=dict(perceive=perception.duration,

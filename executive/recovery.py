@@ -36,6 +36,21 @@ from bin_picking.hand_geometry import HandGeometry
 from bin_picking.outcomes import FeasibilityRejection
 
 WALLS = ('wall_x_neg', 'wall_x_pos', 'wall_y_neg', 'wall_y_pos')
+# a to-centre push is added only when the cluster is this far from the basket centre (m)
+# and its direction differs this much from the from-wall push (rad): otherwise the two
+# pushes are the same motion and the second one only doubles the checks
+TO_CENTRE_MIN_OFFSET = 0.02
+TO_CENTRE_MIN_ANGLE = np.radians(20.0)
+# a candidate starting within this distance (m) and direction angle (rad) of a push done
+# in the run repeats it (the perception noise of one cluster's edges is below 1 cm)
+REPEAT_RADIUS = 0.02
+REPEAT_ANGLE = np.radians(30.0)
+# the check of the swept push: one hand pose every PUSH_CHECK_STEP m (below the 15 mm
+# finger width of the smallest hand, so no wall between two poses is missed)
+PUSH_CHECK_STEP = 0.01
+# the executive's pre_grasp_distance 0 means the driver's default: the descent of a push
+# then is the driver's shipped pre_grasp_distance (config/robot_driver.yaml), m
+DRIVER_PRE_GRASP_DISTANCE = 0.07
 
 
 @dataclass
@@ -122,8 +137,9 @@ def push_candidates(points: np.ndarray, basket: Optional[BasketModel], floor_hei
                     done: Sequence[Tuple[np.ndarray, np.ndarray]] = ()) -> List[PushCandidate]:
     """Recovery pushes for the (N, 3) world object ``points`` in ``basket`` (floor at
     ``floor_height`` m), best first (see the module docstring). ``done``: (start position,
-    direction) of pushes already executed in this run; a candidate within 2 cm and 30
-    degrees of one of them is left out (a push that moved nothing is not repeated).
+    direction) of pushes already executed in this run; a candidate within REPEAT_RADIUS
+    and REPEAT_ANGLE of one of them is left out (a push that moved nothing is not
+    repeated).
     Without a basket there are no walls: no candidates."""
     if basket is None:
         return []
@@ -152,9 +168,9 @@ def push_candidates(points: np.ndarray, basket: Optional[BasketModel], floor_hei
         centroid_local = local.mean(axis=0)
         directions = [('from_wall', inward_local[nearest])]
         to_centre = -centroid_local[:2]
-        if np.linalg.norm(to_centre) > 0.02:
+        if np.linalg.norm(to_centre) > TO_CENTRE_MIN_OFFSET:
             to_centre = to_centre / np.linalg.norm(to_centre)
-            if float(np.dot(to_centre, inward_local[nearest])) < np.cos(np.radians(20)):
+            if float(np.dot(to_centre, inward_local[nearest])) < np.cos(TO_CENTRE_MIN_ANGLE):
                 directions.append(('to_centre', to_centre))
         push_height = float(np.clip(0.5 * height, settings.min_push_height,
                                     settings.max_push_height))
@@ -194,8 +210,8 @@ def push_candidates(points: np.ndarray, basket: Optional[BasketModel], floor_hei
 def _repeats(start: np.ndarray, direction: np.ndarray,
              done: Sequence[Tuple[np.ndarray, np.ndarray]]) -> bool:
     for position, previous in done:
-        if np.linalg.norm(np.asarray(position)[:2] - start[:2]) < 0.02 \
-                and float(np.dot(previous, direction)) > np.cos(np.radians(30)):
+        if np.linalg.norm(np.asarray(position)[:2] - start[:2]) < REPEAT_RADIUS \
+                and float(np.dot(previous, direction)) > np.cos(REPEAT_ANGLE):
             return True
     return False
 
@@ -219,7 +235,7 @@ class PushChecker:
     """
 
     def __init__(self, scene_for: Callable, plan: Optional[Callable] = None,
-                 push_step: float = 0.01) -> None:
+                 push_step: float = PUSH_CHECK_STEP) -> None:
         self.scene_for = scene_for
         self.plan = plan
         self.push_step = float(push_step)
@@ -247,15 +263,20 @@ class PushChecker:
 
 def push_settings_from(settings) -> PushSettings:
     """PushSettings from ExecutiveSettings (``recovery_*``, ``pre_grasp_distance``,
-    ``cluster_*``)."""
+    ``cluster_*``); pre_grasp_distance 0 (the driver's default) gives
+    DRIVER_PRE_GRASP_DISTANCE."""
     tilt = float(settings.recovery_max_tilt)
     tilts = (0.0,) if tilt <= 0 else (0.0, tilt / 2.0, tilt)
     return PushSettings(push_distance=float(settings.recovery_push_distance),
                         push_clearance=float(settings.recovery_push_clearance),
-                        max_push_height=float(settings.recovery_push_height),
-                        descent=float(settings.pre_grasp_distance) or 0.07, tilts=tilts,
+                        min_push_height=float(settings.recovery_min_push_height),
+                        max_push_height=max(float(settings.recovery_push_height),
+                                            float(settings.recovery_min_push_height)),
+                        descent=float(settings.pre_grasp_distance)
+                        or DRIVER_PRE_GRASP_DISTANCE, tilts=tilts,
                         cluster_voxel=float(settings.cluster_voxel),
-                        cluster_min_points=int(settings.cluster_min_points))
+                        cluster_min_points=int(settings.cluster_min_points),
+                        max_clusters=int(settings.recovery_max_clusters))
 
 
 @dataclass

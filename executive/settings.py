@@ -138,8 +138,14 @@ class ExecutiveSettings:
                                              'where the push starts, m', 0.0, 0.05,
                                              dynamic=True)
     recovery_push_height: float = setting('highest fingertip height above the floor of a '
-                                          'push (half the cluster height, at least 8 mm), m',
-                                          0.008, 0.1, dynamic=True)
+                                          'push (half the cluster height, at least '
+                                          'recovery_min_push_height), m', 0.002, 0.1,
+                                          dynamic=True)
+    recovery_min_push_height: float = setting('lowest fingertip height above the floor of a '
+                                              'push (clear of the floor), m', 0.002, 0.05,
+                                              dynamic=True)
+    recovery_max_clusters: int = setting('object clusters (nearest a wall first) a recovery '
+                                         'designs pushes for', 1, 50, dynamic=True)
     recovery_max_tilt: float = setting('largest tilt of the push approach away from the wall '
                                        '(0, half and this are tried), rad', 0.0, 1.0,
                                        dynamic=True)

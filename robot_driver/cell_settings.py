@@ -96,6 +96,8 @@ class CellSettings:
     held_lift_fraction: float = setting('lifted = rose by this fraction of lift_height',
                                         0.05, 1.0)
     collision_force: float = setting('contact force that stops an approach, N', 0.01, 1000.0)
+    max_push_distance: float = setting('longest straight push of a recovery push request '
+                                       '(ExecuteGrasp mode push), m', 0.01, 0.5)
     hand_drive_force: float = setting('floating-hand constraint force limit, N', 1.0, 10000.0)
     reach_position_tolerance: float = setting('reached-pose position tolerance, m',
                                               1e-5, 0.1)

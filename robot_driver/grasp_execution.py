@@ -31,6 +31,13 @@ from bin_picking.robot_driver.arm_motion import ExecutedMotion
 from bin_picking.robot_driver.cell_settings import PARK_POSITION
 from bin_picking.transforms import is_rigid_transform, make_transform, rot_x
 
+# an object counts as pushed when it moved more than this (m): above the pile's settling
+# jitter after a motion nearby, below any push worth reporting
+MOVED_THRESHOLD = 0.005
+# the push direction's horizontal part must be at least this fraction of its length: the
+# push is designed horizontal (recovery.py), a mostly vertical request is a caller's error
+MIN_HORIZONTAL_FRACTION = 0.5
+
 
 @dataclass
 class GraspExecutionResult:
@@ -104,30 +111,32 @@ class GraspExecutor:
         """Push objects with the hand: a planned transit to ``descent`` m (None or 0 = the
         settings' pre-grasp distance) back along the approach of ``push_pose`` (4x4
         world_T_tcp where the push starts), a contact-watched straight approach to it, a
-        straight push of the TCP by ``distance`` m along ``direction`` (world, made
-        horizontal), a straight rise and a planned return to park. The pads are held
-        ``opening`` m apart (0 = closed). During the push only contacts with the basket or
-        the table stop the arm (touching objects is the point); everything moves through
+        straight push of the TCP by ``distance`` m (at most the settings'
+        ``max_push_distance``) along ``direction`` (world; its horizontal part is used and
+        must be most of it), a straight rise and a planned return to park. The pads are held
+        ``opening`` m apart (0 = closed, unlike a grasp where 0 is the full stroke). During
+        the push only contacts with the basket or the table stop the arm (touching objects
+        is the point); after such a stop the hand rises from where it stopped (not along the
+        planned rise, which starts at the planned end of the push). Everything moves through
         the joint servos, nothing is placed. Outcome ``pushed`` with the objects that moved
-        more than 5 mm in ``touched_objects``; ``unreachable`` when no motion is planned,
-        collisions as for grasps. ValueError for invalid input (or without an arm)."""
+        more than MOVED_THRESHOLD in ``touched_objects``; ``unreachable`` when no motion is
+        planned, collisions as for grasps. ValueError for invalid input or without an arm
+        (floating hand), before anything moves."""
         started = time.perf_counter()
+        if self.cell.arm is None:
+            raise ValueError('push mode needs the arm: this cell runs the floating hand '
+                             '(floating_hand true), which has no arm to push with')
         pose = validate_grasp_pose(push_pose)
-        vector = np.asarray(direction, dtype=float).reshape(-1)
-        if vector.shape != (3,) or not np.all(np.isfinite(vector)):
-            raise ValueError(f'push direction must be 3 finite numbers, got {direction!r}')
-        vector[2] = 0.0
-        if np.linalg.norm(vector) < 1e-6:
-            raise ValueError('push direction has no horizontal component')
-        vector /= np.linalg.norm(vector)
-        if not np.isfinite(distance) or not 0.0 < distance <= 0.3:
-            raise ValueError(f'push distance must be in (0, 0.3] m, got {distance}')
+        vector = self._validate_push_direction(direction)
+        distance = self._validate_push_distance(distance)
+        if isinstance(opening, bool) or not isinstance(opening, (int, float, np.floating)) \
+                or not np.isfinite(opening) or opening < 0:
+            raise ValueError(f'push opening must be a finite number >= 0 m (0 = closed), '
+                             f'got {opening!r}')
         width = self.cell.hand.validate_opening(float(opening)) if opening else \
             self.cell.hand.min_opening
         descent = self._validate_pre_grasp_distance(descent)
         cell = self.cell
-        if cell.arm is None:
-            raise ValueError('a push needs the arm (the floating hand has none)')
         motion = cell.motion
         clock = time.perf_counter()
         motion.update_world()
@@ -184,18 +193,26 @@ class GraspExecutor:
         if pushed.contact:       # the basket or the table: stop pushing, go back up
             note = (f'; stopped at {pushed.fraction * 100:.0f} % of the push: contact force '
                     f'{pushed.force:.1f} N with {", ".join(pushed.touched)}')
-        retreat = self._follow(plan.segments['retreat'], record, watch=False)
-        times['retreat'] = retreat.steps * dt
-        self._return_to_park(record)
+            # the planned rise starts at the planned end of the push, beyond what was hit:
+            # rise from where the hand stopped instead (_return_to_park goes straight up
+            # from the measured pose first)
+            first = len(record.segments)
+            self._return_to_park(record)
+            times['retreat'] = sum(end - begin for name, begin, end
+                                   in record.segments[first:] if name == 'retreat')
+        else:
+            retreat = self._follow(plan.segments['retreat'], record, watch=False)
+            times['retreat'] = retreat.steps * dt
+            self._return_to_park(record)
         cell.settle(240)
         moved = []
         for body, position in before.items():
             shift = float(np.linalg.norm(cell.object_pose(body)[:3, 3] - position))
-            if shift > 0.005:
+            if shift > MOVED_THRESHOLD:
                 moved.append((cell.objects[body], shift))
         moved.sort(key=lambda item: -item[1])
         detail = ', '.join(f'{name} {shift * 1000:.0f} mm' for name, shift in moved) \
-            or 'nothing moved more than 5 mm'
+            or f'nothing moved more than {MOVED_THRESHOLD * 1000:.0f} mm'
         outcome = GraspOutcome.COLLISION_ON_APPROACH if pushed.contact and not moved \
             else GraspOutcome.PUSHED
         return GraspExecutionResult(outcome, True, [], f'pushed: {detail}{note}', 0.0,
@@ -475,6 +492,42 @@ class GraspExecutor:
         if opening_width == 0:
             return self.cell.hand.max_opening
         return self.cell.hand.validate_opening(float(opening_width))
+
+    def _validate_push_direction(self, direction) -> np.ndarray:
+        """The unit horizontal push direction (world) from ``direction`` (3 numbers, any
+        scale); ValueError when it is not finite, has no horizontal part or is mostly
+        vertical (the push is designed horizontal, only its horizontal part is used)."""
+        try:
+            vector = np.asarray(direction, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ValueError(f'push direction must be 3 numbers, got {direction!r}') from None
+        if vector.shape != (3,) or not np.all(np.isfinite(vector)):
+            raise ValueError(f'push direction must be 3 finite numbers, got {direction!r}')
+        scale = float(np.max(np.abs(vector)))
+        if scale == 0.0:
+            raise ValueError('push direction is the zero vector')
+        vector = vector / scale                 # no overflow in the norm below
+        length = float(np.linalg.norm(vector))
+        horizontal = np.array([vector[0], vector[1], 0.0])
+        if float(np.linalg.norm(horizontal)) < MIN_HORIZONTAL_FRACTION * length:
+            raise ValueError(
+                f'push direction {direction!r} is (almost) vertical: a push moves the hand '
+                f'horizontally, at least {MIN_HORIZONTAL_FRACTION:.0%} of the direction must '
+                f'be horizontal')
+        unit = horizontal / float(np.linalg.norm(horizontal))
+        if not np.all(np.isfinite(unit)):
+            raise ValueError(f'push direction {direction!r} gives no finite unit vector')
+        return unit
+
+    def _validate_push_distance(self, distance) -> float:
+        """The push length in m; ValueError unless a finite number in (0, the settings'
+        max_push_distance]."""
+        limit = self.cell.settings.max_push_distance
+        if isinstance(distance, bool) or not isinstance(distance, (int, float, np.floating)) \
+                or not np.isfinite(distance) or not 0.0 < distance <= limit:
+            raise ValueError(f'push distance must be a number in (0, {limit:g}] m '
+                             f'(robot_driver parameter max_push_distance), got {distance!r}')
+        return float(distance)
 
     def _validate_pre_grasp_distance(self, distance: Optional[float]) -> float:
         if distance is None or distance == 0:

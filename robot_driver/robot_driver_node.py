@@ -5,6 +5,11 @@ Services (all in the node's namespace):
 - ``~/capture`` (Capture): render the camera(s); the world-frame cloud is returned and also
   published on ``~/points`` (PointCloud2) with ``~/camera_info`` (CameraInfo);
 - ``~/execute_grasp`` (ExecuteGrasp): pre-grasp, approach, close, lift, hold, verdict;
+  ``opening_width`` 0 means the full stroke. With ``mode`` ``push`` (a recovery push, arm
+  only: refused with the floating hand) it descends to ``grasp_pose``, pushes straight along
+  the horizontal ``push_direction`` by ``push_distance`` m (at most the parameter
+  ``max_push_distance``), rises and returns to park; there ``opening_width`` is the pad
+  distance held during the push and 0 means closed fingers. An unknown mode is refused;
 - ``~/scene_state`` (SceneState): ground truth, for evaluation only.
 
 Topics: ``~/points`` and ``~/camera_info`` (the last capture) and ``~/camera_pose``

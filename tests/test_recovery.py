@@ -7,7 +7,10 @@
 - the loop with fake stages in a toy world: a push when nothing is graspable, recorded as
   an attempt (outcome ``pushed``) with a feedback event, then the grasp; a bounded number
   of pushes and the stop reason ``recoveries_exhausted``; ``max_recoveries: 0`` stops with
-  ``no_grasps`` as before.
+  ``no_grasps`` as before;
+- review fixes: a push check that raises is a rejection (loop), the chosen check's reason
+  is recorded, the design settings are used; the real cell refuses invalid push requests
+  before anything moves, and a push stopped by a wall rises from where it stopped.
 """
 from __future__ import annotations
 
@@ -232,3 +235,169 @@ def test_in_process_the_arm_pushes_an_object_when_no_grasp_is_feasible(tmp_path)
     assert result.summary.grasp_attempts == 1 and state.objects_removed == 0
     shifts = [float(np.linalg.norm(a - b)) for a, b in zip(after, before)]
     assert max(shifts) > 0.01, shifts          # ground truth: an object really moved
+
+
+# --- review fixes: checks that raise, the recorded reason, the new settings ---------------
+def test_a_push_check_that_raises_is_a_rejection_not_an_aborted_run(tmp_path):
+    """A ValueError from the push check of one candidate refuses that candidate (as
+    _choose does for grasp hypotheses); the next candidate is checked and pushed, and the
+    attempt record carries the chosen check's own reason."""
+    from bin_picking.executive.recovery import PushCheck, RecoveryStages
+    s = settings(max_recoveries=1)
+    world = WallWorld(gap=0.045)
+    feasibility = feasibility_from_settings(s, HAND, reachable=None)
+    real = recovery_stages(s, HAND, feasibility, world.push)
+
+    def design(perception, done):       # the most tilted first: only the upright one fits
+        return sorted(real.design(perception, done), key=lambda c: -c.tilt)
+
+    def check(candidate, perception):
+        if candidate.tilt == max(s.recovery_max_tilt, 0.0):
+            raise ValueError('the pose of this candidate is not a rigid transform')
+        verdict = real.check(candidate, perception)
+        return PushCheck(verdict.feasible, f'checked by the test: {verdict.reason}',
+                         verdict.rejection)
+
+    loop = EmptyBasketLoop(s, world.perceive, world.plan, feasibility, world.execute,
+                           AttemptLog.new_run(tmp_path),
+                           recovery=RecoveryStages(design, check, world.push))
+    result = loop.run(RunRequest.from_goal(s, 'locomo'))
+    loop.log.close()
+    assert result.stop_reason == 'emptied', result.message
+    push = [r for r in read_log(result.log_file) if r['type'] == 'attempt'][0]
+    assert push['kind'] == 'push'
+    assert push['feasibility']['reason'] == 'checked by the test: collision-free'
+    assert 'invalid push candidate: the pose of this candidate' in \
+        push['feasibility']['rejections'][0]
+
+
+def test_push_checks_that_all_raise_end_the_run_with_no_grasps(tmp_path):
+    from bin_picking.executive.recovery import RecoveryStages
+    s = settings(max_recoveries=1)
+    world = WallWorld(gap=0.045, graspable_gap=1.0)
+    feasibility = feasibility_from_settings(s, HAND, reachable=None)
+    real = recovery_stages(s, HAND, feasibility, world.push)
+
+    def check(candidate, perception):
+        raise ValueError('no basket frame')
+
+    records: List[dict] = []
+    loop = EmptyBasketLoop(s, world.perceive, world.plan, feasibility, world.execute,
+                           AttemptLog.new_run(tmp_path), feedback=records.append,
+                           recovery=RecoveryStages(real.design, check, world.push))
+    result = loop.run(RunRequest.from_goal(s, 'locomo'))
+    loop.log.close()
+    assert result.stop_reason == 'no_grasps', result.message
+    assert not world.pushes
+    events = [r for r in read_log(result.log_file) if r.get('event') == 'no_feasible_push']
+    assert events and 'invalid push candidate: no basket frame' in events[0]['reason']
+
+
+def test_the_push_design_settings_are_used():
+    points = np.vstack([box_cloud((WALL_X - 0.02 - 0.03, 0.0), 0.02, 0.05, seed=1),
+                        box_cloud((0.4, 0.08), 0.02, 0.01, seed=2),
+                        box_cloud((0.45, -0.08), 0.02, 0.03, seed=3)])
+    all_three = push_candidates(points, BASKET, FLOOR, HAND, push_settings_from(settings()))
+    assert len({tuple(np.round(c.cluster_centroid, 3)) for c in all_three}) == 3
+    one = push_candidates(points, BASKET, FLOOR, HAND,
+                          push_settings_from(settings(recovery_max_clusters=1)))
+    assert len({tuple(np.round(c.cluster_centroid, 3)) for c in one}) == 1
+    low = [c for c in all_three if c.details['cluster_height'] < 0.015]
+    assert low and all(abs(c.details['push_height'] - 0.008) < 1e-9 for c in low)
+    higher = push_candidates(points, BASKET, FLOOR, HAND, push_settings_from(
+        settings(recovery_min_push_height=0.012)))
+    low = [c for c in higher if c.details['cluster_height'] < 0.015]
+    assert low and all(abs(c.details['push_height'] - 0.012) < 1e-9 for c in low)
+
+
+# --- review fixes: the cell's push (real SimCell) -------------------------------------------
+@pytest.fixture(scope='module')
+def arm_cell():
+    from bin_picking.robot_driver.sim_cell import load_cell_settings, SimCell
+    with SimCell(load_cell_settings()) as cell:
+        cell.reset(3, 1, 'cube')
+        yield cell
+
+
+def wall_push_pose(cell, x: float) -> np.ndarray:
+    """Top-down push start at world x (m) on the basket's centre line, fingertips 2 cm over
+    the floor, +x of the hand along world +x (towards the far wall)."""
+    from bin_picking.executive.recovery import push_pose
+    floor = float(cell.basket.pose[2, 3])
+    start = np.array([x, float(cell.basket.pose[1, 3]), floor + 0.02
+                      + cell.hand.pad_length / 2.0])
+    return push_pose(start, np.array([1.0, 0.0, 0.0]), 0.0)
+
+
+@pytest.mark.parametrize('direction, distance, message', [
+    ((np.nan, 0.0, 0.0), 0.05, 'push direction must be 3 finite numbers'),
+    ((np.inf, 1.0, 0.0), 0.05, 'push direction must be 3 finite numbers'),
+    ((0.0, 0.0, 0.0), 0.05, 'push direction is the zero vector'),
+    ((1e-300, 0.0, -1.0), 0.05, '(almost) vertical'),
+    ((0.1, 0.0, -1.0), 0.05, '(almost) vertical'),
+    ((1.0, 0.0, 0.0), 0.0, 'push distance must be a number in (0, 0.3] m'),
+    ((1.0, 0.0, 0.0), np.nan, 'push distance must be a number in (0, 0.3] m'),
+    ((1.0, 0.0, 0.0), 0.31, 'push distance must be a number in (0, 0.3] m'),
+    ((1.0, 0.0, 0.0), -0.05, 'push distance must be a number in (0, 0.3] m'),
+])
+def test_invalid_push_requests_are_refused_before_anything_moves(arm_cell, direction,
+                                                                 distance, message):
+    joints = arm_cell.arm.joints().copy()
+    with pytest.raises(ValueError) as error:
+        arm_cell.push(wall_push_pose(arm_cell, 0.63), direction, distance, check_only=True)
+    assert message in str(error.value)
+    np.testing.assert_allclose(arm_cell.arm.joints(), joints)
+
+
+def test_a_huge_push_direction_is_scaled_not_lost(arm_cell):
+    """(1e200, 1e200, 0) overflowed the norm to inf and became the zero vector."""
+    unit = arm_cell.grasping._validate_push_direction((1e200, 1e200, 1e199))
+    np.testing.assert_allclose(unit, [np.sqrt(0.5), np.sqrt(0.5), 0.0], atol=1e-12)
+    unit = arm_cell.grasping._validate_push_direction((-3e-310, 0.0, 0.0))  # subnormal
+    np.testing.assert_allclose(unit, [-1.0, 0.0, 0.0])
+
+
+def test_the_floating_hand_refuses_a_push():
+    from bin_picking.robot_driver.sim_cell import load_cell_settings, SimCell
+    with SimCell(load_cell_settings(floating_hand=True)) as cell:
+        cell.reset(3, 1, 'cube')
+        with pytest.raises(ValueError, match='push mode needs the arm'):
+            cell.push(np.eye(4), (1.0, 0.0, 0.0), 0.05)
+
+
+def test_a_push_stopped_by_a_wall_rises_from_where_it_stopped():
+    """The basket is bumped 4 cm towards the arm after the reset: the driver's basket model
+    (where the push is planned) no longer matches, so the planned push runs into the real
+    far wall and stops on contact. The hand must then rise from where it stopped: the
+    planned rise starts at the planned end of the push, 4 cm inside the wall, and driving
+    the servos to it pushed the fingers on through the wall (2.4 cm further and 1 cm
+    lower)."""
+    from bin_picking.robot_driver.sim_cell import load_cell_settings, SimCell
+    with SimCell(load_cell_settings()) as cell:
+        cell.reset(3, 1, 'cube')
+        for body in list(cell.objects):
+            cell.remove_object(body)        # only the wall stops the push
+        pb, client = cell.pb, cell.client
+        position, orientation = pb.getBasePositionAndOrientation(cell.basket_id,
+                                                                 physicsClientId=client)
+        pb.resetBasePositionAndOrientation(cell.basket_id, [position[0] - 0.04, position[1],
+                                                            position[2]], orientation,
+                                           physicsClientId=client)
+        pose = wall_push_pose(cell, 0.63)
+        result = cell.push(pose, (1.0, 0.0, 0.0), 0.08)
+        planner = cell.motion.planner
+        record = result.executed
+        tcp = np.array([planner.tcp_pose(q)[:3, 3] for q in record.positions])
+        times = np.array(record.times)
+        end_of_push = [end for name, _, end in record.segments if name == 'push'][0]
+        parked = np.allclose(cell.arm.joints(), 0.0, atol=0.05)
+    assert result.outcome == 'collision_on_approach', result.message
+    assert 'stopped at' in result.message and 'basket' in result.message
+    stopped = tcp[times <= end_of_push][-1]
+    assert stopped[0] < pose[0, 3] + 0.08 - 0.02       # really stopped early
+    after = tcp[times > end_of_push]
+    low = after[after[:, 2] < stopped[2] + 0.05]         # until the hand is out of the basket
+    assert len(low) > 3
+    assert float(low[:, 0].max()) < stopped[0] + 0.003, (stopped, low[:, 0].max())
+    assert float(low[:, 2].min()) > stopped[2] - 0.003, (stopped, low[:, 2].min())
+    assert result.motion_times['retreat'] > 0 and parked

@@ -176,6 +176,35 @@ def test_bad_grasp_requests_are_refused_and_the_node_keeps_serving(driver, ros_e
     assert ok.success and ok.reachable
 
 
+@pytest.mark.parametrize('mode, direction, distance, message', [
+    ('push', (math.nan, 0.0, 0.0), 0.05, 'push direction must be 3 finite numbers'),
+    ('push', (0.0, 0.0, 0.0), 0.05, 'push direction is the zero vector'),
+    ('push', (math.inf, 0.0, 0.0), 0.05, 'push direction must be 3 finite numbers'),
+    ('push', (1.0, 0.0, 0.0), 0.0, 'push distance must be a number in (0, 0.3] m'),
+    ('push', (1.0, 0.0, 0.0), math.nan, 'push distance must be a number in (0, 0.3] m'),
+    ('push', (1.0, 0.0, 0.0), 0.5, 'push distance must be a number in (0, 0.3] m'),
+    ('shove', (1.0, 0.0, 0.0), 0.05, "unknown execute_grasp mode 'shove'"),
+])
+def test_bad_push_requests_are_refused_and_the_node_keeps_serving(driver, ros_executor, mode,
+                                                                  direction, distance,
+                                                                  message):
+    from geometry_msgs.msg import Vector3
+    node, client = driver
+    assert reset(client, ros_executor, seed=3).success
+    before = poses_of(scene(client, ros_executor))
+    request = grasp_request((0.63, 0.0, 0.05), quaternion=(0.0, 1.0, 0.0, 0.0), width=0.0)
+    request.mode = mode
+    request.push_direction = Vector3(x=float(direction[0]), y=float(direction[1]),
+                                     z=float(direction[2]))
+    request.push_distance = float(distance)
+    reply = execute(client, ros_executor, request)
+    assert not reply.success and reply.outcome == 'invalid_request'
+    assert message in reply.message, reply.message
+    assert poses_of(scene(client, ros_executor)) == before
+    ok = execute(client, ros_executor, grasp_request((0.6, 0.0, 0.3), check_only=True))
+    assert ok.success and ok.reachable
+
+
 @pytest.mark.parametrize('fields, message', [
     (dict(object_set='/no/such/folder'), 'unknown object set'),
     (dict(camera_profile='realsense'), 'unknown camera profile'),
