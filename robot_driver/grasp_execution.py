@@ -143,20 +143,29 @@ class GraspExecutor:
         plan = motion.planner.plan_push(pose, width, descent, vector * float(distance),
                                         descent, start=cell.arm.joints())
         times = {'plan': time.perf_counter() - clock}
+        return self._run_plan(plan, times, started, check_only, 'the push',
+                              lambda record: self._arm_push(plan, width, record, times))
+
+    def _run_plan(self, plan, times: Dict[str, float], started: float, check_only: bool,
+                  what: str, run) -> GraspExecutionResult:
+        """The result of a motion ``plan`` of ``what`` ('' for a pick): unreachable when it
+        is infeasible, reachable with ``check_only``, else ``run(record)`` executes it and
+        the durations, simulated time, motion ``times`` and the executed record are
+        filled in (``started``: perf_counter s at the request)."""
         if not plan.feasible:
             return GraspExecutionResult(
-                GraspOutcome.UNREACHABLE, False, [], f'no motion plan for the push '
-                f'({plan.failure.value}): {plan.reason}', time.perf_counter() - started,
-                phase=GraspPhase.REACHABILITY, plan_failure=plan.failure.value,
-                motion_times=times)
+                GraspOutcome.UNREACHABLE, False, [],
+                f'no motion plan{" for " + what if what else ""} ({plan.failure.value}): '
+                f'{plan.reason}', time.perf_counter() - started, phase=GraspPhase.REACHABILITY,
+                plan_failure=plan.failure.value, motion_times=times)
         if check_only:
             return GraspExecutionResult(GraspOutcome.SUCCESS, True, [],
-                                        'push planned (check only, nothing moved)',
-                                        time.perf_counter() - started,
+                                        f'{"push " if what else ""}planned (check only, '
+                                        'nothing moved)', time.perf_counter() - started,
                                         phase=GraspPhase.REACHABILITY, motion_times=times)
         record = ExecutedMotion()
         self._clock = 0.0
-        result = self._arm_push(plan, width, record, times)
+        result = run(record)
         result.duration = time.perf_counter() - started
         result.simulated_time = self._clock
         result.motion_times = times
@@ -173,19 +182,15 @@ class GraspExecutor:
         transit = self._follow(plan.segments['transit'], record)
         times['transit'] = transit.steps * dt
         if transit.contact:
-            return self._arm_abort(GraspOutcome.COLLISION_IN_TRANSIT, GraspPhase.TRANSIT,
-                                   f'contact force {transit.force:.1f} N with '
-                                   f'{", ".join(transit.touched)} on the way to the push '
-                                   f'start ({transit.fraction * 100:.0f} % of the path)',
-                                   transit.touched, record)
+            return self._contact_abort(transit, GraspOutcome.COLLISION_IN_TRANSIT,
+                                       GraspPhase.TRANSIT, 'on the way to the push start '
+                                       f'({transit.fraction * 100:.0f} % of the path)', record)
         approach = self._follow(plan.segments['approach'], record)
         times['approach'] = approach.steps * dt
         if approach.contact:
-            return self._arm_abort(GraspOutcome.COLLISION_ON_APPROACH, GraspPhase.APPROACH,
-                                   f'contact force {approach.force:.1f} N with '
-                                   f'{", ".join(approach.touched)} on the way down to the '
-                                   f'push start ({approach.fraction * 100:.0f} %)',
-                                   approach.touched, record)
+            return self._contact_abort(approach, GraspOutcome.COLLISION_ON_APPROACH,
+                                       GraspPhase.APPROACH, 'on the way down to the push '
+                                       f'start ({approach.fraction * 100:.0f} %)', record)
         pushed = self._follow(plan.segments['push'], record,
                               ignore=frozenset(cell.objects))
         times['push'] = pushed.steps * dt
@@ -234,24 +239,9 @@ class GraspExecutor:
                                         start=cell.arm.joints(), drop_off=drop_off,
                                         with_return=False)
         times = {'plan': time.perf_counter() - clock}
-        if not plan.feasible:
-            return GraspExecutionResult(
-                GraspOutcome.UNREACHABLE, False, [], f'no motion plan ({plan.failure.value}): '
-                f'{plan.reason}', time.perf_counter() - started, phase=GraspPhase.REACHABILITY,
-                plan_failure=plan.failure.value, motion_times=times)
-        if check_only:
-            return GraspExecutionResult(GraspOutcome.SUCCESS, True, [],
-                                        'planned (check only, nothing moved)',
-                                        time.perf_counter() - started,
-                                        phase=GraspPhase.REACHABILITY, motion_times=times)
-        record = ExecutedMotion()
-        self._clock = 0.0
-        result = self._arm_attempt(plan, width, drop_off, record, times)
-        result.duration = time.perf_counter() - started
-        result.simulated_time = self._clock
-        result.motion_times = times
-        result.executed = record
-        return result
+        return self._run_plan(plan, times, started, check_only, '',
+                              lambda record: self._arm_attempt(plan, width, drop_off, record,
+                                                               times))
 
     def _follow(self, trajectory, record, watch: bool = True, ignore=frozenset()):
         outcome = self.cell.motion.follow(trajectory, record, self._clock, watch, ignore)
@@ -268,22 +258,19 @@ class GraspExecutor:
         transit = self._follow(plan.segments['transit'], record)
         times['transit'] = transit.steps * dt
         if transit.contact:
-            return self._arm_abort(GraspOutcome.COLLISION_IN_TRANSIT, GraspPhase.TRANSIT,
-                                   f'contact force {transit.force:.1f} N with '
-                                   f'{", ".join(transit.touched)} on the way to the pre-grasp '
-                                   f'pose ({transit.fraction * 100:.0f} % of the path)',
-                                   transit.touched, record)
+            return self._contact_abort(transit, GraspOutcome.COLLISION_IN_TRANSIT,
+                                       GraspPhase.TRANSIT, 'on the way to the pre-grasp pose '
+                                       f'({transit.fraction * 100:.0f} % of the path)', record)
         approach_segment = plan.segments['approach']
         approach = self._follow(approach_segment, record)
         times['approach'] = approach.steps * dt
         if approach.contact:
             start = cell.motion.planner.tcp_pose(approach_segment.positions[0])
             distance = float(np.linalg.norm(plan.grasp_pose[:3, 3] - start[:3, 3]))
-            return self._arm_abort(GraspOutcome.COLLISION_ON_APPROACH, GraspPhase.APPROACH,
-                                   f'contact force {approach.force:.1f} N with '
-                                   f'{", ".join(approach.touched)} during the approach, '
-                                   f'{(1 - approach.fraction) * distance * 1000:.0f} mm before '
-                                   'the grasp pose', approach.touched, record)
+            return self._contact_abort(approach, GraspOutcome.COLLISION_ON_APPROACH,
+                                       GraspPhase.APPROACH, 'during the approach, '
+                                       f'{(1 - approach.fraction) * distance * 1000:.0f} mm '
+                                       'before the grasp pose', record)
         reason = self._missed(plan.grasp_pose)
         if reason:
             force, touched = self._contact_force()
@@ -475,6 +462,14 @@ class GraspExecutor:
         cell.settle(240)
         return GraspExecutionResult(outcome, True, [], reason, 0.0, touched_objects=list(touched),
                                     phase=phase)
+
+    def _contact_abort(self, followed, outcome: GraspOutcome, phase: GraspPhase, where: str,
+                       record: ExecutedMotion) -> GraspExecutionResult:
+        """_arm_abort after a contact-watched segment ``followed`` (a FollowResult) stopped:
+        the message says the force, what was touched and ``where``."""
+        return self._arm_abort(outcome, phase, f'contact force {followed.force:.1f} N with '
+                               f'{", ".join(followed.touched)} {where}', followed.touched,
+                               record)
 
     def _record_still(self, record: ExecutedMotion, steps: int) -> None:
         """Account for ``steps`` physics steps with the arm holding still."""

@@ -357,6 +357,21 @@ def test_a_huge_push_direction_is_scaled_not_lost(arm_cell):
     np.testing.assert_allclose(unit, [-1.0, 0.0, 0.0])
 
 
+def test_the_in_process_push_check_refuses_an_invalid_push_without_raising(arm_cell):
+    """SimPipeline.push_reachable (the loop's motion check of a push) answers an invalid
+    push as not reachable with the cell's reason, as execute_push does."""
+    from bin_picking.executive.recovery import PushCandidate
+    from bin_picking.sim_pipeline import SimPipeline
+    pipeline = SimPipeline(arm_cell, settings(), planners={})
+    push = PushCandidate(pose=wall_push_pose(arm_cell, 0.63), direction=np.zeros(3),
+                         distance=0.05, opening=0.0, descent=0.07,
+                         cluster_centroid=np.zeros(3), cluster_points=1, wall='wall_x_pos',
+                         wall_gap=0.0, tilt=0.0, kind='from_wall')
+    feasible, message = pipeline.push_reachable(push)
+    assert not feasible and 'invalid push request: push direction is the zero vector' in message
+    assert pipeline.execute_push(push).outcome == 'invalid_request'
+
+
 def test_the_floating_hand_refuses_a_push():
     from bin_picking.robot_driver.sim_cell import load_cell_settings, SimCell
     with SimCell(load_cell_settings(floating_hand=True)) as cell:
