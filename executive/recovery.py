@@ -29,9 +29,9 @@ from dataclasses import dataclass, field
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-from scipy import ndimage
 
 from bin_picking.basket_model import BasketModel
+from bin_picking.executive.scene_analysis import object_clusters
 from bin_picking.hand_geometry import HandGeometry
 from bin_picking.outcomes import FeasibilityRejection
 
@@ -97,23 +97,12 @@ class PushSettings:
 
 
 def clusters(points: np.ndarray, voxel: float, min_points: int) -> List[np.ndarray]:
-    """Point clusters (index arrays into ``points``) of 26-connected ``voxel`` m cells with
-    at least ``min_points`` points, largest first."""
-    points = np.asarray(points, dtype=float).reshape(-1, 3)
-    valid = np.flatnonzero(np.isfinite(points).all(axis=1))
-    if len(valid) < max(1, min_points):
+    """The cloud's :func:`~bin_picking.executive.scene_analysis.object_clusters` (index
+    arrays, largest first); none for a cloud too large to grid."""
+    try:
+        return object_clusters(points, voxel, min_points)
+    except ValueError:
         return []
-    cells = np.floor((points[valid] - points[valid].min(axis=0)) / voxel).astype(np.int64)
-    shape = cells.max(axis=0) + 1
-    if int(np.prod(shape)) > 50_000_000:
-        return []
-    grid = np.zeros(shape, dtype=bool)
-    grid[cells[:, 0], cells[:, 1], cells[:, 2]] = True
-    labels, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), dtype=bool))
-    point_labels = labels[cells[:, 0], cells[:, 1], cells[:, 2]]
-    groups = [valid[point_labels == label] for label in np.unique(point_labels)]
-    groups = [group for group in groups if len(group) >= min_points]
-    return sorted(groups, key=len, reverse=True)
 
 
 def push_pose(start: np.ndarray, direction: np.ndarray, tilt: float) -> np.ndarray:
