@@ -323,10 +323,7 @@ def scene_examples(cell, geometry: HafGeometry, seed: int, rolls_per_scene: int,
                                     pivot, support_normal, base)
         grid, support_g, vi, vj = built
         heights = grid.heights
-        centre = np.maximum.reduce([heights[vi - 1, vj - 1], heights[vi - 1, vj],
-                                    heights[vi, vj - 1], heights[vi, vj]])
-        occupied = centre >= settings.min_object_height
-        vi, vj = vi[occupied], vj[occupied]
+        vi, vj = geometry.occupied_vertices(heights, vi, vj)
         if not len(vi):
             continue
         roll_grid = RollGrid(0.0, roll, world_r_g, pivot, grid, support_g, vi, vj,

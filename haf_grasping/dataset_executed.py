@@ -209,10 +209,7 @@ def executed_scene_examples(cell, geometry: HafGeometry, seed: int, rolls_per_sc
                 continue
             grid, support_g, vi, vj = built
             heights = grid.heights
-            centre = np.maximum.reduce([heights[vi - 1, vj - 1], heights[vi - 1, vj],
-                                        heights[vi, vj - 1], heights[vi, vj]])
-            keep = centre >= settings.min_object_height
-            vi, vj = vi[keep], vj[keep]
+            vi, vj = geometry.occupied_vertices(heights, vi, vj)
             if len(vi):
                 feasible = geometry.feasible_windows(extract_windows(heights, vi, vj),
                                                      opening, cell_size)

@@ -181,6 +181,16 @@ class HafGeometry:
                 'palm': (span(-hand.palm_width / 2, hand.palm_width / 2),
                          span(-hand.palm_depth / 2, hand.palm_depth / 2))}
 
+    def occupied_vertices(self, heights: np.ndarray, vi: np.ndarray,
+                          vj: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """The grid vertices (row, column index arrays) with something under the centre: the
+        highest of the four cells around the vertex at least ``min_object_height`` m above
+        the support (``heights``: the grid's heights above the support, m)."""
+        centre_height = np.maximum.reduce([heights[vi - 1, vj - 1], heights[vi - 1, vj],
+                                           heights[vi, vj - 1], heights[vi, vj]])
+        occupied = centre_height >= self.settings.min_object_height
+        return vi[occupied], vj[occupied]
+
     def feasible_windows(self, windows: np.ndarray, opening: float, cell: float) -> np.ndarray:
         """Mask of height windows (n, 14, 14; m above a flat support) where the hand can go
         down: something between the fingers, and the fingertips reach

@@ -234,12 +234,8 @@ class HafPlanner(HafGeometry):
         if built is None:
             return None
         grid, support_g, vi, vj = built
-        # something under the centre: the highest of the four cells around the vertex
         heights = grid.heights
-        centre_height = np.maximum.reduce([heights[vi - 1, vj - 1], heights[vi - 1, vj],
-                                           heights[vi, vj - 1], heights[vi, vj]])
-        occupied = centre_height >= self.settings.min_object_height
-        vi, vj = vi[occupied], vj[occupied]
+        vi, vj = self.occupied_vertices(heights, vi, vj)
         if self.settings.prefilter_feasible and len(vi):
             # the SVM only decides where the hand can geometrically go down at all
             feasible = self.feasible_windows(extract_windows(heights, vi, vj), opening, cell)
