@@ -22,6 +22,8 @@ COMMANDS: Dict[str, Tuple[str, str]] = {
                   'select HAF features and train the RBF SVM'),
     'haf-score': ('bin_picking.haf_grasping.score_cli',
                   'balanced accuracy of a HAF model on labelled haf-dataset files'),
+    'merge-calibration': ('bin_picking.benchmarks.merge_calibration',
+                          "fit the score calibration of `both` on benchmark results"),
     'objects': ('bin_picking.object_world_cli',
                 'generate, list and picture the procedural household objects'),
 }

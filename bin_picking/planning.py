@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Dict, List, Optional, Protocol, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Protocol, Sequence, Tuple
 
 import numpy as np
 
@@ -322,19 +322,70 @@ def timed(planner_name: str, started: float, result: PlanResult) -> PlanResult:
     return result
 
 
+ScoreCalibration = Mapping[str, Tuple[float, float]]
+"""planner name -> (offset, slope): P(grasp holds) = 1 / (1 + exp(-(offset + slope * score)))."""
+
+
+def calibrated_probability(score: float, offset: float, slope: float) -> float:
+    """The logistic estimate of the chance that a grasp of this ``score`` holds, in [0, 1]
+    (``offset`` and ``slope`` from :func:`fit_score_calibration`); 0 for a non-finite score."""
+    if not np.isfinite(score):
+        return 0.0
+    return float(0.5 * (1.0 + math.tanh(0.5 * (offset + slope * score))))
+
+
+def fit_score_calibration(scores: Sequence[float], held: Sequence[bool],
+                          regularisation: float = 1e-3) -> Tuple[float, float]:
+    """Logistic regression of executed outcomes on a planner's scores: (offset, slope) of
+    P(held) = sigmoid(offset + slope * score). ``held`` is one bool per executed grasp (the
+    benchmarks' judge: lifted and held). A small L2 ``regularisation`` keeps the fit finite
+    when the outcomes are separable. Raises ValueError with fewer than 10 trials, non-finite
+    scores, or outcomes that are all alike (nothing to calibrate)."""
+    x = np.asarray(scores, dtype=float).ravel()
+    y = np.asarray(held, dtype=float).ravel()
+    if x.shape != y.shape or x.size < 10:
+        raise ValueError(f'a calibration needs at least 10 scored trials, got {x.size}')
+    if not np.all(np.isfinite(x)):
+        raise ValueError('scores must be finite')
+    if y.min() == y.max():
+        raise ValueError('every trial has the same outcome: nothing to calibrate')
+    centre, spread = float(x.mean()), float(x.std()) or 1.0
+    z_scores = (x - centre) / spread
+    weights = np.zeros(2)
+    for _ in range(100):     # Newton's method on the penalised log-likelihood
+        logits = weights[0] + weights[1] * z_scores
+        probability = 0.5 * (1.0 + np.tanh(0.5 * logits))
+        design = np.column_stack([np.ones_like(z_scores), z_scores])
+        gradient = design.T @ (probability - y) + regularisation * np.array([0.0, weights[1]])
+        curvature = (design.T * (probability * (1 - probability))) @ design \
+            + regularisation * np.diag([1e-9, 1.0])
+        step = np.linalg.solve(curvature, gradient)
+        weights -= step
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    slope = weights[1] / spread
+    return float(weights[0] - slope * centre), float(slope)
+
+
 def merge_ranked(results: Sequence[PlanResult],
-                 failures_by_planner: Optional[Dict[str, int]] = None) -> List[GraspCandidate]:
+                 failures_by_planner: Optional[Dict[str, int]] = None,
+                 calibration: Optional[ScoreCalibration] = None) -> List[GraspCandidate]:
     """All planners' grasps in one list, re-ranked on a common scale.
 
     Scores of different planners are not comparable (HAF's are weighted vote counts,
-    LoCoMo's products of probabilities), so each grasp gets a merged score in [0, 1]: half
-    its score divided by its planner's best score (when that is positive), half its rank
-    within its planner (1 for the best, towards 0 for the last). Sorted by merged score;
-    ties go to the planner with fewer failed executions in this run
-    (``failures_by_planner``), then keep the planners' order. The merged score is stored in
-    ``details['merged_score']``.
+    LoCoMo's products of probabilities). With a ``calibration`` for every planner that has
+    grasps (planner -> (offset, slope), fitted on executed trials by
+    ``bin-picking merge-calibration``), a grasp's merged score is its estimated chance of
+    holding (:func:`calibrated_probability`), never above that of a grasp its own planner
+    ranked higher. Otherwise it is half its score divided by its planner's best score (when
+    that is positive) and half its rank within its planner (1 for the best, towards 0 for
+    the last). Sorted by merged score; ties go to the planner with fewer failed executions
+    in this run (``failures_by_planner``), then keep the planners' order. The merged score
+    is stored in ``details['merged_score']``.
     """
     failures_by_planner = failures_by_planner or {}
+    calibration = dict(calibration or {})
+    calibrated = all(result.planner in calibration for result in results if result.grasps)
     scored: List[Tuple[float, int, int, int, GraspCandidate]] = []
     for planner_index, result in enumerate(results):
         grasps = list(result.grasps)
@@ -343,9 +394,15 @@ def merge_ranked(results: Sequence[PlanResult],
         scores = np.array([g.score for g in grasps], dtype=float)
         best = float(np.max(scores))
         count = len(grasps)
+        ceiling = 1.0
         for rank, grasp in enumerate(grasps):
-            relative = grasp.score / best if best > 0 and np.isfinite(grasp.score) else 0.0
-            merged = 0.5 * float(np.clip(relative, 0.0, 1.0)) + 0.5 * (1.0 - rank / count)
+            if calibrated:
+                offset, slope = calibration[result.planner]
+                merged = min(ceiling, calibrated_probability(grasp.score, offset, slope))
+                ceiling = merged
+            else:
+                relative = grasp.score / best if best > 0 and np.isfinite(grasp.score) else 0.0
+                merged = 0.5 * float(np.clip(relative, 0.0, 1.0)) + 0.5 * (1.0 - rank / count)
             grasp.details = dict(grasp.details, merged_score=merged)
             scored.append((merged, failures_by_planner.get(result.planner, 0), rank,
                            planner_index, grasp))
@@ -362,19 +419,21 @@ class CombinedPlanner:
     invalid (the members share one validation, so they agree on what is invalid).
     """
 
-    def __init__(self, members: Sequence[GraspPlanner], name: str = 'both') -> None:
+    def __init__(self, members: Sequence[GraspPlanner], name: str = 'both',
+                 calibration: Optional[ScoreCalibration] = None) -> None:
         if not members:
             raise ValueError('a combined planner needs at least one member')
         self.name = name
         self.members = list(members)
         self.hand = self.members[0].hand
+        self.calibration = dict(calibration or {})
 
     def plan(self, request: PlanRequest) -> PlanResult:
         """Every member's grasps on ``request``, merged and cut to the request's max_grasps
         (or the sum of what the members return)."""
         started = time.perf_counter()
         results = [member.plan(request) for member in self.members]
-        grasps = merge_ranked(results)
+        grasps = merge_ranked(results, calibration=self.calibration)
         if request.max_grasps:
             grasps = grasps[:int(request.max_grasps)]
         stage_times = {f'{r.planner}.{stage}': seconds for r in results
@@ -433,8 +492,11 @@ def make_planner(name: str, hand: HandGeometry, time_budget: float = 0.0,
     """
     overrides = overrides or {}
     if name in COMBINATIONS:
+        # the merge of the executive's settings (config/executive.yaml), as the loop merges
+        from bin_picking.executive.settings import load_executive_settings, merge_calibration
         return CombinedPlanner([make_planner(member, hand, time_budget, overrides)
-                                for member in COMBINATIONS[name]], name)
+                                for member in COMBINATIONS[name]], name,
+                               merge_calibration(load_executive_settings()))
     if name not in PLANNER_FACTORIES:
         raise ValueError(f'unknown planner {name!r}: use one of {list(PLANNER_NAMES)}')
     values = overrides.get(name, {})

@@ -53,6 +53,11 @@ executive:
     failure_near_radius: 0.04        # m: near a recent failure = on the object that failed
     failure_retry_angle: 0.5         # rad: same roll/approach + planner = near-identical retry
     failure_recent_attempts: 3       # failures of the last 3 attempts order the next (0 = off)
+    # `both`: rank HAF's and LoCoMo's grasps by an estimated chance of holding, a logistic of
+    # each planner's score fitted on executed household-train trials (bin-picking
+    # merge-calibration); a slope of 0 = rank by relative score and rank instead
+    merge_haf_calibration: [0.0, 0.0]
+    merge_locomo_calibration: [0.0, 0.0]
     max_recoveries: 3                # recovery pushes per run (0 = off)
     recovery_push_distance: 0.06     # m past the pushed cluster's near edge
     recovery_push_clearance: 0.006   # m, closed fingers to the cluster at the push start

@@ -27,7 +27,7 @@ from bin_picking.executive.feasibility import FeasibilityResult
 from bin_picking.executive.records import AttemptLog, RunSummary, summarise_attempts
 from bin_picking.executive.recovery import PushCandidate, RecoveryStages
 from bin_picking.executive.scene_analysis import basket_is_empty, count_objects
-from bin_picking.executive.settings import ExecutiveSettings, PLANNERS
+from bin_picking.executive.settings import ExecutiveSettings, merge_calibration, PLANNERS
 from bin_picking.grasp import GraspCandidate
 from bin_picking.outcomes import FeasibilityRejection, GraspOutcome, GraspPhase
 from bin_picking.outcomes import no_grasp_cause, NoGraspCause, REMOVAL_OUTCOMES, StopReason
@@ -259,7 +259,8 @@ class EmptyBasketLoop:
             if record['outcome'] not in REMOVAL_OUTCOMES:
                 failures_by_planner[record['planner']] = \
                     failures_by_planner.get(record['planner'], 0) + 1
-        return merge_ranked(results, failures_by_planner), results, self._clock() - started
+        merged = merge_ranked(results, failures_by_planner, merge_calibration(self.settings))
+        return merged, results, self._clock() - started
 
     def _choose(self, candidates: List[GraspCandidate], perception: Perception
                 ) -> Tuple[Optional[GraspCandidate], Optional[FeasibilityResult], Dict]:

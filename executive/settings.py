@@ -7,7 +7,7 @@ Pure Python (no rclpy): the node declares these fields as ROS parameters with
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Tuple
+from typing import Any, Dict, Tuple
 
 from bin_picking.settings import load_settings, setting
 
@@ -151,6 +151,15 @@ class ExecutiveSettings:
                                        dynamic=True)
     recovery_max_candidates: int = setting('push candidates checked per recovery', 1, 100,
                                            dynamic=True)
+    # --- merging the planners of `both` ------------------------------------------------------
+    merge_haf_calibration: Tuple[float, ...] = setting(
+        'offset and slope of the logistic P(hold) = 1 / (1 + exp(-(offset + slope * score))) '
+        'of a HAF grasp score, fitted on executed trials (bin-picking merge-calibration); '
+        'with both planners calibrated, `both` ranks their grasps by this estimate, else by '
+        'relative score and rank', -1000.0, 1000.0, size=2, dynamic=True)
+    merge_locomo_calibration: Tuple[float, ...] = setting(
+        'offset and slope of the same logistic for a LoCoMo grasp score (see '
+        'merge_haf_calibration)', -1000.0, 1000.0, size=2, dynamic=True)
     # --- records ---------------------------------------------------------------------------
     log_directory: str = setting('folder for the JSON Lines attempt logs and summaries; empty '
                                  '= $ROS_LOG_DIR/bin_picking_runs (or ~/.ros/log/...)')
@@ -160,6 +169,16 @@ class ExecutiveSettings:
                                'empty = no recording',
                                fixed_reason='the recorder subscribes to the marker topics at '
                                             'start-up')
+
+
+def merge_calibration(settings: ExecutiveSettings) -> Dict[str, Tuple[float, float]]:
+    """planner -> (offset, slope) of the score calibration of ``both`` (empty when a slope is
+    0: then the merge falls back to relative scores and ranks)."""
+    pairs = {'haf': settings.merge_haf_calibration,
+             'locomo': settings.merge_locomo_calibration}
+    if any(len(pair) != 2 or pair[1] == 0 for pair in pairs.values()):
+        return {}
+    return {name: (float(pair[0]), float(pair[1])) for name, pair in pairs.items()}
 
 
 def load_executive_settings(**overrides: Any) -> ExecutiveSettings:
