@@ -191,6 +191,28 @@ class HafGeometry:
         occupied = centre_height >= self.settings.min_object_height
         return vi[occupied], vj[occupied]
 
+    @staticmethod
+    def off_wall_vertices(grid: HeightGrid, wall_points_g: np.ndarray, vi: np.ndarray,
+                          vj: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """The grid vertices (row, column index arrays) none of whose four cells holds a
+        point of the basket's walls (``wall_points_g``: (N, 3) in the grid frame G, m).
+
+        The walls are in the height grid so that the features see them as obstacles, but a
+        grasp centre on a wall grasps the basket: the SVM likes a wall top (a long ridge) and
+        its candidates can fill the whole refinement pool while the objects' wait below it.
+        """
+        if not len(wall_points_g) or not len(vi):
+            return vi, vj
+        cells = np.floor((np.asarray(wall_points_g)[:, :2] - np.asarray(grid.origin))
+                         / grid.cell_size).astype(int)
+        rows, cols = grid.shape
+        inside = (cells[:, 0] >= 0) & (cells[:, 1] >= 0) & (cells[:, 0] < rows) & \
+            (cells[:, 1] < cols)
+        wall = np.zeros(grid.shape, dtype=bool)
+        wall[cells[inside, 0], cells[inside, 1]] = True
+        on_wall = wall[vi - 1, vj - 1] | wall[vi - 1, vj] | wall[vi, vj - 1] | wall[vi, vj]
+        return vi[~on_wall], vj[~on_wall]
+
     def feasible_windows(self, windows: np.ndarray, opening: float, cell: float) -> np.ndarray:
         """Mask of height windows (n, 14, 14; m above a flat support) where the hand can go
         down: something between the fingers, and the fingertips reach

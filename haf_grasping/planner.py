@@ -190,7 +190,8 @@ class HafPlanner(HafGeometry):
                 world_r_g = grid_frame_rotation(base_rotation, roll, tilt)
                 roll_grid = self._classify(obstacle, centre, world_r_g, region_size, cell,
                                            opening, support_point, support_normal,
-                                           base_rotation, timings, roll, tilt)
+                                           base_rotation, timings, roll, tilt,
+                                           obstacle[obstacle_only])
                 if roll_grid is not None:
                     grids.append(roll_grid)
             if truncated:
@@ -227,7 +228,8 @@ class HafPlanner(HafGeometry):
         return np.array([0.0, 0.0, z]), np.array([0.0, 0.0, 1.0])
 
     def _classify(self, points, pivot, world_r_g, region_size, cell, opening, support_point,
-                  support_normal, base_rotation, timings, roll, tilt) -> Optional[RollGrid]:
+                  support_normal, base_rotation, timings, roll, tilt,
+                  wall_points: Optional[np.ndarray] = None) -> Optional[RollGrid]:
         started = time.perf_counter()
         built = self.build_grid(points, pivot, world_r_g, region_size, cell, support_point,
                                 support_normal, base_rotation)
@@ -236,6 +238,8 @@ class HafPlanner(HafGeometry):
         grid, support_g, vi, vj = built
         heights = grid.heights
         vi, vj = self.occupied_vertices(heights, vi, vj)
+        if wall_points is not None and len(wall_points):
+            vi, vj = self.off_wall_vertices(grid, (wall_points - pivot) @ world_r_g, vi, vj)
         if self.settings.prefilter_feasible and len(vi):
             # the SVM only decides where the hand can geometrically go down at all
             feasible = self.feasible_windows(extract_windows(heights, vi, vj), opening, cell)

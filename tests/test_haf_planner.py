@@ -14,7 +14,8 @@ from bin_picking.haf_grasping.planner import HafPlanner
 from bin_picking.haf_grasping.settings import load_haf_settings
 from bin_picking.haf_grasping.svm import HafModel, default_model_path
 from bin_picking.hand_geometry import hand_profile
-from bin_picking.planning import PlanRequest, region_from_pose_and_size, UNBOUNDED_HEIGHT
+from bin_picking.planning import (PlanRequest, region_from_pose_and_size, search_region,
+                                  UNBOUNDED_HEIGHT)
 from bin_picking.transforms import make_transform, rot_z
 
 
@@ -214,3 +215,28 @@ def test_basket_walls_are_obstacles_never_grasped(planner):
             assert not box.contains(local).any(), box.name
     best = result.grasps[0]
     assert np.linalg.norm(best.position[:2] - [0.6, 0.0]) < 0.03
+
+
+def test_a_low_object_is_found_although_the_basket_walls_look_like_ridges(model):
+    # Vertices on the walls' tops look like great grasps to the SVM (a long ridge between
+    # two drops); when they filled the refinement pool, a basket with only low objects
+    # left ended "no grasp found" (household-train empty-basket, seed 200). A grasp centre
+    # on a wall is never a candidate.
+    basket = BasketModel(pose=make_transform(None, [0.6, 0.0, 0.01]), inner_length=0.4,
+                         inner_width=0.3, wall_height=0.1, wall_thickness=0.0085)
+    points = box_scene((0.03, 0.05, 0.03), (0.66, 0.08), floor_half=0.0)
+    points = points[points[:, 2] > 0.004] + np.array([0.0, 0.0, 0.01])
+    pg70 = HafPlanner(load_haf_settings(time_budget=600.0, max_refined=60), model=model)
+    request = PlanRequest(points=points, region=search_region(basket), basket=basket,
+                          max_grasps=5, max_tilt=0.0)
+    result = pg70.plan(request)
+    assert result.grasps, result.message
+    assert all(np.linalg.norm(g.position[:2] - [0.66, 0.08]) < 0.03 for g in result.grasps)
+    # the candidates classified are the object's, not the walls': no candidate vertex
+    # within half a cell of a wall point (in each grid's frame)
+    walls = basket_wall_points(basket, pg70.settings.basket_point_spacing)
+    for grid in result.extras['grids'][:6]:
+        xy = grid.grid.vertex_xy(grid.vertex_i, grid.vertex_j)
+        walls_g = ((walls - grid.pivot) @ grid.world_r_g)[:, :2]
+        gap = np.min(np.linalg.norm(xy[:, None, :] - walls_g[None, :, :], axis=2), axis=1)
+        assert gap.min() > 0.5 * grid.grid.cell_size
