@@ -89,6 +89,13 @@ class FailureMemory:
         tiers[identical.any(axis=1)] = 2
         return tiers
 
+    def recent_positions(self, attempt: int) -> np.ndarray:
+        """(F, 3) world TCP positions (m) of the failures of the last ``recent_attempts``
+        attempts before attempt number ``attempt`` (empty when off)."""
+        recent = [f.pose[:3, 3] for f in self.failures
+                  if self.recent_attempts and attempt - f.attempt <= self.recent_attempts]
+        return np.asarray(recent, dtype=float).reshape(-1, 3)
+
     def retry_order(self, poses: np.ndarray, planners: Sequence[str],
                     attempt: int) -> np.ndarray:
         """Indices of the hypotheses in the order to try them (see ``retry_tiers``; stable:

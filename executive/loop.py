@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
@@ -27,6 +27,7 @@ from bin_picking.executive.feasibility import FeasibilityResult
 from bin_picking.executive.records import AttemptLog, RunSummary, summarise_attempts
 from bin_picking.executive.recovery import PushCandidate, RecoveryStages
 from bin_picking.executive.scene_analysis import basket_is_empty, count_objects
+from bin_picking.executive.scene_analysis import object_clusters
 from bin_picking.executive.settings import ExecutiveSettings, merge_calibration, PLANNERS
 from bin_picking.grasp import GraspCandidate
 from bin_picking.outcomes import FeasibilityRejection, GraspOutcome, GraspPhase
@@ -307,6 +308,61 @@ class EmptyBasketLoop:
                        cause=no_grasp_cause(kinds, blocked_count))
         return None, None, summary
 
+    def _focused_choice(self, request: RunRequest, perception: Perception):
+        """Plan on each object cluster alone when the whole cloud gave nothing feasible.
+
+        The planners rank the whole cloud, so their few best grasps can all lie on objects
+        that cannot be taken (near-identical repeats of failures, refused by the checks)
+        while another object has grasps that never make their list. Up to
+        ``focus_max_clusters`` clusters of the cloud (1 cm connected voxels; clusters away
+        from the recent failures first, then the larger) are planned on one at a time,
+        each as a cloud of its own, and the hypotheses are checked in the *whole*
+        perception (collisions with every other object, motion plan, failure memory).
+        Returns (grasp, feasibility, check info, plan time s, plan results) of the first
+        feasible one, or None (off, a single object, nothing feasible)."""
+        limit = self.settings.focus_max_clusters
+        points = np.asarray(perception.object_points, dtype=float).reshape(-1, 3)
+        if limit <= 0 or len(points) == 0:
+            return None
+        groups = object_clusters(points, self.settings.cluster_voxel,
+                                 self.settings.cluster_min_points)
+        if len(groups) < 2:
+            return None     # one object: its own cloud is the cloud already planned on
+        recent = self.memory.recent_positions(self._attempt + 1)
+
+        def order(group: np.ndarray) -> Tuple[bool, int]:
+            centre = points[group].mean(axis=0)
+            near = bool(len(recent)) and bool(np.min(np.linalg.norm(
+                recent - centre, axis=1)) <= self.settings.failure_near_radius
+                + 0.5 * float(np.ptp(points[group], axis=0)[:2].max()))
+            return near, -len(group)
+        groups = sorted(groups, key=order)[:limit]
+        started = self._clock()
+        results: List[PlanResult] = []
+        tried = 0
+        for index, group in enumerate(groups):
+            if self._should_stop():
+                return None
+            tried += 1
+            focus = replace(perception, object_points=points[group], objects_seen=1)
+            candidates, plan_results, _ = self._plan_all(request, focus)
+            results.extend(plan_results)
+            if not candidates:
+                continue
+            grasp, feasibility, check_info = self._choose(candidates, perception)
+            if grasp is not None:
+                check_info = dict(check_info, focused_cluster=index,
+                                  focused_points=int(len(group)),
+                                  focused_clusters_tried=tried)
+                self._event('focused_plan', f'cluster {index + 1} of {len(groups)} planned '
+                            f'alone ({len(group)} points): a feasible '
+                            f'{grasp.planner} grasp', request.planner,
+                            focused_cluster=index, focused_points=int(len(group)))
+                return grasp, feasibility, check_info, self._clock() - started, results
+        self._event('no_feasible_grasp', f'none of the {tried} object clusters planned alone '
+                    'has a feasible grasp', request.planner, focused_clusters_tried=tried)
+        return None
+
     # ------------------------------------------------------------------------------------
     def run(self, request: RunRequest) -> RunResult:
         """Empty the basket; returns how the run ended. Never raises for a stage failure:
@@ -324,6 +380,7 @@ class EmptyBasketLoop:
                             time_limit=request.time_limit, ground_truth=truth_start))
         objects_initial = 0
         replans_left = self.settings.replan_captures
+        focus_tried = False
         try:
             perception = self._perception()
             objects_initial = perception.objects_seen
@@ -341,41 +398,47 @@ class EmptyBasketLoop:
                     stop_reason, message = stop
                     break
                 candidates, plan_results, plan_time = self._plan_all(request, perception)
-                if not candidates:
-                    message = 'the planners found no grasp: ' + '; '.join(
-                        f'{r.planner}: {r.message or "nothing"}' for r in plan_results)
-                    self._event('no_grasp', message, request.planner,
-                                cause=NoGraspCause.PLANNER_FOUND_NONE)
-                    if replans_left > 0:      # a fresh capture may show what noise hid
-                        replans_left -= 1
-                        perception = self._perception()
-                        continue
-                    recovered = self._recover(request, perception, failures, consecutive)
-                    if isinstance(recovered, Perception):
-                        perception, replans_left = recovered, self.settings.replan_captures
-                        continue
-                    stop_reason, message, cause = self._stop_after_recovery(
-                        recovered, message, NoGraspCause.PLANNER_FOUND_NONE)
-                    break
-                if self._should_stop():
-                    stop_reason = StopReason.CANCELED
-                    message = 'canceled before the next motion'
-                    break
-                grasp, feasibility, check_info = self._choose(candidates, perception)
+                grasp, feasibility, check_info = None, None, {}
+                if candidates:
+                    if self._should_stop():
+                        stop_reason = StopReason.CANCELED
+                        message = 'canceled before the next motion'
+                        break
+                    grasp, feasibility, check_info = self._choose(candidates, perception)
                 if grasp is None:
-                    message = self._no_feasible_message(len(candidates), check_info)
-                    self._event('no_feasible_grasp', message, request.planner, **check_info)
-                    if replans_left > 0:
-                        replans_left -= 1
-                        perception = self._perception()
-                        continue
-                    recovered = self._recover(request, perception, failures, consecutive)
-                    if isinstance(recovered, Perception):
-                        perception, replans_left = recovered, self.settings.replan_captures
-                        continue
-                    stop_reason, message, cause = self._stop_after_recovery(
-                        recovered, message, check_info['cause'])
-                    break
+                    if not candidates:
+                        stuck_cause = NoGraspCause.PLANNER_FOUND_NONE
+                        message = 'the planners found no grasp: ' + '; '.join(
+                            f'{r.planner}: {r.message or "nothing"}' for r in plan_results)
+                        self._event('no_grasp', message, request.planner,
+                                    cause=stuck_cause)
+                    else:
+                        stuck_cause = check_info['cause']
+                        message = self._no_feasible_message(len(candidates), check_info)
+                        self._event('no_feasible_grasp', message, request.planner,
+                                    **check_info)
+                    focused = None
+                    if not focus_tried:     # once per capture episode (fresh captures next)
+                        focus_tried = True
+                        focused = self._focused_choice(request, perception)
+                    if focused is not None:
+                        grasp, feasibility, check_info, focus_time, focus_results = focused
+                        plan_time += focus_time
+                        plan_results = list(plan_results) + focus_results
+                    else:
+                        if replans_left > 0:      # a fresh capture may show what noise hid
+                            replans_left -= 1
+                            perception = self._perception()
+                            continue
+                        recovered = self._recover(request, perception, failures, consecutive)
+                        if isinstance(recovered, Perception):
+                            perception, replans_left = recovered, self.settings.replan_captures
+                            focus_tried = False
+                            continue
+                        stop_reason, message, cause = self._stop_after_recovery(
+                            recovered, message, stuck_cause)
+                        break
+                focus_tried = False
                 replans_left = self.settings.replan_captures
                 if self._should_stop():
                     stop_reason = StopReason.CANCELED

@@ -128,6 +128,11 @@ class ExecutiveSettings:
                                          'retry, tried last, rad', 0.0, 3.2)
     failure_recent_attempts: int = setting('failures of the last N attempts order the next '
                                            'hypotheses this way (0 = off)', 0, 1000)
+    focus_max_clusters: int = setting('when the whole cloud gives no feasible grasp, plan on '
+                                      'up to this many object clusters one at a time (each '
+                                      'alone; checked in the whole scene) before fresh '
+                                      'captures and recovery pushes (0 = off)', 0, 50,
+                                      dynamic=True)
     # --- recovery motion (issue 14 item 4) -------------------------------------------------
     max_recoveries: int = setting('recovery pushes per run when objects are seen but no grasp '
                                   'is feasible (0 = stop with no_grasps at once)', 0, 100,

@@ -26,8 +26,13 @@ from bin_picking.robot_driver.cell_settings import TABLE_CENTRE_XY, TABLE_SIZE
 from bin_picking.transforms import invert_transform
 
 RAY_BATCH = 8000          # rays per pybullet rayTestBatch call
-DROP_OFF_GRID = ((0.0, 0.0), (0.08, 0.0), (-0.08, 0.0), (0.0, -0.08), (0.08, -0.08),
-                 (-0.08, -0.08))   # m, offsets of the successive drop-off positions
+# m, offsets of the successive drop-off positions from ``drop_off_position``: all of them
+# towards -x and -y, away from the camera's view of the work area (a top view 1 m above the
+# basket centre sees the table down to x 0.205 m and y -0.527 m): with the earlier +8 cm in
+# x the second removed object lay at (0.23, -0.55) m, in view, and in table-top scenes the
+# loop saw it and tried to pick it again (issue 14, household-train pile)
+DROP_OFF_GRID = ((-0.04, 0.0), (-0.12, 0.0), (-0.04, -0.08), (-0.12, -0.08), (-0.20, 0.0),
+                 (-0.20, -0.08))
 
 
 @dataclass
@@ -92,7 +97,9 @@ class CellMotion:
             x, y = cell.settings.basket_position[:2]
             regions.append((np.array([x - 0.4, y - 0.4]), np.array([x + 0.4, y + 0.4])))
         drop = np.asarray(self.settings.drop_off_position[:2])
-        regions.append((drop - 0.2, drop + 0.2))      # the six drop-off places +- 12 cm
+        offsets = np.asarray(DROP_OFF_GRID)
+        regions.append((drop + offsets.min(axis=0) - 0.12,   # the six places +- 12 cm
+                        drop + offsets.max(axis=0) + 0.12))
         top = cell.settings.table_height + 1.2
         bottom = cell.settings.table_height - 0.01
         starts, ends = [], []

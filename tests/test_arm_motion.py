@@ -167,3 +167,18 @@ def test_an_empty_grasp_goes_back_to_park_without_jumps(cell):
     assert watcher.largest < JUMP_LIMIT, watcher.where
     np.testing.assert_allclose(cell.arm.joints(), PARK_JOINTS, atol=0.01)
     assert cell.scene_state().objects_in_basket == 1
+
+
+def test_drop_off_places_are_outside_the_camera_view():
+    """Removed objects are released where the work-area camera does not see them: no point
+    of a table-top capture lies within 5 cm of any of the six drop-off places (an object
+    released at the earlier (0.23, -0.55) m place lay in view and was picked again)."""
+    from bin_picking.robot_driver.arm_motion import DROP_OFF_GRID
+    with SimCell(load_cell_settings(floating_hand=False, table_top=True)) as table_cell:
+        table_cell.reset(seed=1, object_count=1, object_set='cube', table_top=True)
+        points = table_cell.capture().points
+        base = np.asarray(table_cell.motion.settings.drop_off_position[:2])
+        for offset in DROP_OFF_GRID:
+            place = base + np.asarray(offset)
+            near = np.linalg.norm(points[:, :2] - place, axis=1) < 0.05
+            assert not near.any(), f'drop-off place {place.tolist()} is in the camera view'

@@ -245,8 +245,10 @@ def test_a_fresh_capture_is_tried_before_giving_up(tmp_path):
             return PlanResult(planner, [], 'no grasp found')
         return world.plan(planner, perception)
 
-    loop, feedback = make_loop(world, tmp_path, plan=flaky_plan)
-    result = loop.run(request())
+    # without planning the clusters alone first (that would succeed on the same capture)
+    settings = toy_settings(focus_max_clusters=0)
+    loop, feedback = make_loop(world, tmp_path, settings=settings, plan=flaky_plan)
+    result = loop.run(request(settings))
     assert result.stop_reason == 'emptied'
     assert calls[:2] == [1, 2]
     assert feedback[0]['outcome'] == 'no_grasp'
@@ -424,3 +426,52 @@ def test_after_a_failure_another_object_goes_first_then_another_roll(tmp_path):
                 zip([r['object_name'] for r in loop.attempt_records], world.executed)]
     # obj0 fails; obj1 next (other object); then obj0 again, at its other roll
     assert sequence == [('obj0', 0), ('obj1', 0), ('obj0', 90)]
+
+
+class TopOnlyPlanner:
+    """A planner that ranks the whole cloud and returns only its best grasp: the tallest
+    object seen in the cloud it is given (as HAF's and LoCoMo's short lists do when one
+    object dominates them)."""
+
+    def __init__(self, world: ToyWorld) -> None:
+        self.world = world
+        self.clouds: List[int] = []
+
+    def __call__(self, planner: str, perception: Perception) -> PlanResult:
+        points = perception.object_points
+        self.clouds.append(len(points))
+        seen = [name for name, obj in self.world.objects.items()
+                if np.any(np.max(np.abs(points[:, :2] - obj['centre']), axis=1)
+                          <= obj['half'] + 0.002)]
+        if not seen:
+            return PlanResult(planner, [], 'no points', planning_time=0.01)
+        tallest = max(seen, key=lambda name: self.world.objects[name]['height'])
+        return PlanResult(planner, [self.world.grasp_for(tallest, planner, 1.0)], '',
+                          planning_time=0.01)
+
+
+@pytest.mark.parametrize('focus', [0, 4])
+def test_objects_the_planners_leave_off_their_list_are_planned_alone(tmp_path, focus):
+    """Issue 14 (household-train basket, seed 101): the planners' short list held only the
+    object that had failed, and the run ended with four objects left. With
+    focus_max_clusters the loop plans each object cluster alone and takes the others."""
+    world = ToyWorld(3, seed=4)
+    tallest = max(world.objects, key=lambda name: world.objects[name]['height'])
+    world.hard = {tallest: 100}                  # never held
+    planner = TopOnlyPlanner(world)
+    settings = toy_settings(focus_max_clusters=focus, max_recoveries=0)
+    loop, feedback = make_loop(world, tmp_path, settings=settings, plan=planner)
+    result = loop.run(request(settings))
+    assert result.stop_reason == 'no_grasps', result.message
+    if focus == 0:          # the old loop: the repeat is blocked, nothing else is proposed
+        assert result.summary.objects_removed == 0
+        assert set(world.objects) == {'obj0', 'obj1', 'obj2'}
+        return
+    assert set(world.objects) == {tallest}, result.message
+    assert result.summary.objects_removed == 2
+    assert result.summary.grasp_failures == 1           # the one failure, never repeated
+    assert min(planner.clouds) < max(planner.clouds)    # clusters were planned alone
+    records = [r for r in read_log(loop.log.path) if r['type'] == 'attempt']
+    assert all(r['feasibility']['focused_points'] > 0 for r in records[1:])
+    events = [r['event'] for r in read_log(loop.log.path) if r['type'] == 'event']
+    assert 'focused_plan' in events
