@@ -11,6 +11,7 @@ executive:
     empty_height: 0.01
     empty_point_tolerance: 30
     empty_confirmations: 1
+    drop_off_ignore_radius: 0.2    # m around motion_drop_off_position: removed objects
     cluster_voxel: 0.01
     cluster_min_points: 30
     capture_service: /robot_driver/capture

@@ -184,6 +184,16 @@ class EmptyBasketLoop:
 
     def _perception(self) -> Perception:
         perception = self._perceive()
+        radius = self.settings.drop_off_ignore_radius
+        points = np.asarray(perception.object_points, dtype=float).reshape(-1, 3)
+        if radius > 0 and len(points):
+            # removed objects released at the drop-off bounce and roll (up to 22 cm
+            # measured): in table-top scenes the camera sees some of them again
+            drop = np.asarray(self.settings.motion_drop_off_position, dtype=float)[:2]
+            keep = np.linalg.norm(points[:, :2] - drop, axis=1) >= radius
+            if not keep.all():
+                perception.object_points = perception.object_points[keep]
+                perception.objects_seen = -1
         if perception.objects_seen < 0:
             perception.objects_seen = count_objects(
                 perception.object_points, self.settings.cluster_voxel,

@@ -39,6 +39,11 @@ class ExecutiveSettings:
                                          'object points left', 0, 100000)
     empty_confirmations: int = setting('fresh captures that must agree that the basket is '
                                        'empty before the run ends', 1, 10)
+    drop_off_ignore_radius: float = setting('object points within this horizontal distance '
+                                            'of motion_drop_off_position are left out of '
+                                            'every perception (objects already removed, '
+                                            'bounced or rolled from the drop-off into view; '
+                                            '0 = keep all), m', 0.0, 0.5, dynamic=True)
     cluster_voxel: float = setting('voxel size of the connected-component count of objects '
                                    'seen, m', 0.002, 0.05)
     cluster_min_points: int = setting('smallest point cluster counted as an object', 1, 100000)

@@ -475,3 +475,41 @@ def test_objects_the_planners_leave_off_their_list_are_planned_alone(tmp_path, f
     assert all(r['feasibility']['focused_points'] > 0 for r in records[1:])
     events = [r['event'] for r in read_log(loop.log.path) if r['type'] == 'event']
     assert 'focused_plan' in events
+
+
+@pytest.mark.parametrize('radius', [0.0, 0.2])
+def test_objects_lying_at_the_drop_off_are_not_picked_again(tmp_path, radius):
+    """Household-train pile (seed 103): a removed object bounced from the drop-off into the
+    camera's view and the loop failed on it twice. Points within drop_off_ignore_radius of
+    the drop-off are left out of every perception, so the run ends emptied."""
+    world = ToyWorld(1, seed=2)
+    floor = BASKET.pose[2, 3]
+    settings = toy_settings(drop_off_ignore_radius=radius, max_recoveries=0)
+    drop = np.asarray(settings.motion_drop_off_position)[:2] + [0.03, 0.02]
+    grid = np.linspace(-0.02, 0.02, 9)
+    gx, gy = np.meshgrid(grid, grid)
+    removed_object = np.column_stack([gx.ravel() + drop[0], gy.ravel() + drop[1],
+                                      np.full(gx.size, floor + 0.03)])
+    planned_near_drop = []
+
+    def perceive():
+        seen = world.perceive()
+        return Perception(object_points=np.vstack([seen.object_points, removed_object]),
+                          basket=None, support_height=floor, duration=0.001)
+
+    def plan(planner, perception):
+        near = np.linalg.norm(perception.object_points[:, :2] - drop, axis=1) < 0.05
+        planned_near_drop.append(bool(near.any()))
+        return world.plan(planner, perception)
+
+    loop = EmptyBasketLoop(settings, perceive, plan,
+                           feasibility_from_settings(settings, HAND, reachable=None),
+                           world.execute, AttemptLog.new_run(tmp_path))
+    result = loop.run(request(settings))
+    assert result.summary.objects_removed == 1
+    if radius == 0.0:       # the removed object's points keep the run going
+        assert result.stop_reason == 'no_grasps' and all(planned_near_drop)
+    else:
+        assert result.stop_reason == 'emptied', result.message
+        assert not any(planned_near_drop)
+        assert result.summary.objects_initial == 1
