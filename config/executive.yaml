@@ -66,7 +66,6 @@ executive:
     recovery_push_height: 0.03       # m, highest fingertip height above the floor
     recovery_min_push_height: 0.008  # m, lowest fingertip height above the floor
     recovery_max_clusters: 6         # clusters a recovery designs pushes for
-    recovery_max_wall_gap: 0.06      # m: clusters farther from every wall are not pushed
     recovery_max_tilt: 0.6           # rad, push approach tilted away from the wall
     recovery_max_candidates: 12      # push candidates checked per recovery
     log_directory: ''

@@ -8,9 +8,7 @@ ground truth):
 1. the object cloud is split into clusters (26-connected voxels, as the object count);
 2. each cluster's gap to the four basket walls is measured in the basket frame; clusters
    nearest a wall come first (they are the ones the planners cannot reach around), ties
-   broken by the higher cluster; a cluster farther than ``max_wall_gap`` from every wall
-   is not pushed (the wall is not what blocks its grasps: on household-train, 4 of 4
-   pushes of clusters 7-9 cm from the walls were followed by no removal);
+   broken by the higher cluster;
 3. for each cluster, the push goes horizontally away from its nearest wall (the wall's
    inward normal) and, as a second choice, from its centroid towards the basket centre;
    the hand (fingers closed) starts just behind the cluster on the wall side, its
@@ -96,7 +94,6 @@ class PushSettings:
     cluster_voxel: float = 0.01
     cluster_min_points: int = 30
     max_clusters: int = 6
-    max_wall_gap: float = 0.06       # m: clusters farther from every wall are not pushed
 
 
 def clusters(points: np.ndarray, voxel: float, min_points: int) -> List[np.ndarray]:
@@ -149,8 +146,6 @@ def push_candidates(points: np.ndarray, basket: Optional[BasketModel], floor_hei
         gaps = np.array([low[0] + half[0], half[0] - high[0], low[1] + half[1],
                          half[1] - high[1]])
         nearest = int(np.argmin(gaps))
-        if gaps[nearest] > settings.max_wall_gap:
-            continue    # room for the fingers on every side: a wall is not what blocks it
         top = float(local[:, 2].max())
         ranked.append((float(gaps[nearest]), -top, group, local, nearest, gaps))
     ranked.sort(key=lambda item: (round(item[0], 2), item[1]))
@@ -270,8 +265,7 @@ def push_settings_from(settings) -> PushSettings:
                         or DRIVER_PRE_GRASP_DISTANCE, tilts=tilts,
                         cluster_voxel=float(settings.cluster_voxel),
                         cluster_min_points=int(settings.cluster_min_points),
-                        max_clusters=int(settings.recovery_max_clusters),
-                        max_wall_gap=float(settings.recovery_max_wall_gap))
+                        max_clusters=int(settings.recovery_max_clusters))
 
 
 @dataclass

@@ -156,9 +156,6 @@ class ExecutiveSettings:
                                               dynamic=True)
     recovery_max_clusters: int = setting('object clusters (nearest a wall first) a recovery '
                                          'designs pushes for', 1, 50, dynamic=True)
-    recovery_max_wall_gap: float = setting('clusters farther than this from every basket wall '
-                                           'are not pushed (the wall is not what blocks '
-                                           'them), m', 0.0, 0.5, dynamic=True)
     recovery_max_tilt: float = setting('largest tilt of the push approach away from the wall '
                                        '(0, half and this are tried), rad', 0.0, 1.0,
                                        dynamic=True)

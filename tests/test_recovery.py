@@ -180,9 +180,7 @@ def test_the_loop_pushes_when_nothing_is_graspable_then_grasps(tmp_path):
 
 def test_pushes_are_bounded_and_the_run_stops_when_they_are_used_up(tmp_path):
     world = WallWorld(gap=0.045, graspable_gap=1.0)    # never graspable
-    # pushed clusters soon lie far from the walls: pushed anyway, to reach the bound
-    result, feedback, records = run_world(world, tmp_path, settings(
-        max_recoveries=2, recovery_max_wall_gap=0.5))
+    result, feedback, records = run_world(world, tmp_path, settings(max_recoveries=2))
     assert result.stop_reason == 'recoveries_exhausted', result.message
     assert 'recovery pushes' in result.message
     attempts = [r for r in records if r['type'] == 'attempt']
@@ -190,8 +188,8 @@ def test_pushes_are_bounded_and_the_run_stops_when_they_are_used_up(tmp_path):
     assert result.summary.grasp_attempts == 2
     # pushes that moved nothing are not repeated identically
     world = WallWorld(gap=0.045, graspable_gap=1.0)
-    result, _, records = run_world(world, tmp_path / 'stuck', settings(
-        max_recoveries=3, recovery_max_wall_gap=0.5), stuck=True)
+    result, _, records = run_world(world, tmp_path / 'stuck', settings(max_recoveries=3),
+                                   stuck=True)
     pushes = [r['push'] for r in records if r['type'] == 'attempt']
     starts = {(round(p['pose'][0][3], 3), round(p['pose'][1][3], 3), p['tilt'])
               for p in pushes}
@@ -418,17 +416,3 @@ def test_a_push_stopped_by_a_wall_rises_from_where_it_stopped():
     assert float(low[:, 0].max()) < stopped[0] + 0.003, (stopped, low[:, 0].max())
     assert float(low[:, 2].min()) > stopped[2] - 0.003, (stopped, low[:, 2].min())
     assert result.motion_times['retreat'] > 0 and parked
-
-
-def test_a_cluster_far_from_every_wall_is_not_pushed():
-    """Household-train basket (seed 100): four pushes of clusters 7-9 cm from the nearest
-    wall, none followed by a removal; a wall is not what blocks such an object."""
-    far = box_cloud((WALL_X - 0.02 - 0.08, 0.0), 0.02, 0.05, seed=3)      # 8 cm gap
-    near = box_cloud((WALL_X - 0.02 - 0.03, 0.10), 0.02, 0.05, seed=4)    # 3 cm gap
-    design = push_settings_from(settings())
-    assert design.max_wall_gap == pytest.approx(0.06)
-    assert push_candidates(far, BASKET, FLOOR, HAND, design) == []
-    kept = push_candidates(np.vstack([far, near]), BASKET, FLOOR, HAND, design)
-    assert kept and all(abs(c.wall_gap - 0.03) < 0.005 for c in kept)
-    wide = push_settings_from(settings(recovery_max_wall_gap=0.5))
-    assert any(c.wall_gap > 0.07 for c in push_candidates(far, BASKET, FLOOR, HAND, wide))
