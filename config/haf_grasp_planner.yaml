@@ -21,14 +21,15 @@ haf_grasp_planner:
     support_z: 0.0                  # m, table/floor height without a basket
     support_from_lowest_point: false
     min_points: 30
-    min_object_height: 0.01         # m
+    min_object_height: 0.006        # m (8-9 mm pens lying down are objects)
     prefilter_feasible: true        # SVM only where the hand can go down geometrically
     # classification and selection
     svm_threshold: 0.0
     svm_precision: float32
     blas_threads: 1                 # 1 is fastest here (small products; a shared machine); 0 = library default
     grasp_depth: 0.025              # m, TCP below the top between the fingers
-    clearance: 0.004                # m
+    clearance: 0.004                # m, fingertips and palm above anything observed
+    support_clearance: 0.002        # m, fingertips above the bare table / floor, low objects only
     min_pad_overlap: 0.01           # m
     min_pad_overlap_fraction: 0.6   # of the object height, when less than min_pad_overlap (thin objects)
     widening_check_depth: 0.02      # m below the fingertips: wider there than between the pads = refused
@@ -39,6 +40,8 @@ haf_grasp_planner:
     across_axis_penalty: 0.6        # x |cos(closing, long axis)| x elongation of the grasped part
     axis_radius: 0.04               # m, along the finger width: the grasped part's points
     min_axis_points: 20
+    low_object_height: 0.02         # m, lower grasped parts are low objects (pens, flat parts):
+    low_object_tilt_penalty: 0.6    # support_clearance below them; tilted grasps lose this per rad
     nms_distance: 0.02              # m
     nms_angle_deg: 20.0
     max_grasps: 10

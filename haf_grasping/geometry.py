@@ -27,6 +27,7 @@ G_R_GRASP = np.diag([-1.0, 1.0, -1.0])
 WIDENING_SLICE = 0.003   # m, slices in which a grasped part is followed below the fingertips
 AXIS_CELL = 0.003        # m, footprint cells of the grasped part for its principal axis
 WIDENING_JUMP = 0.006    # m, a slice reaching this much further out (or in) is something else
+FINGER_ON_SUPPORT = 1e-4  # m, a finger footprint no higher than this holds only the support
 
 
 @dataclass
@@ -228,12 +229,33 @@ class HafGeometry:
             return windows[:, rows, cols].max(axis=(1, 2))
         centre = top('centre')
         fingers = np.maximum(top('finger_pos'), top('finger_neg'))
+        low = centre < settings.low_object_height
         fingertip = np.maximum.reduce([
             centre - settings.grasp_depth - hand.pad_length / 2,
-            fingers + settings.clearance, np.full(len(windows), settings.clearance),
+            self.finger_bound(fingers, low), self.support_bound(low),
             top('palm') + settings.clearance - hand.finger_length])
         return (centre >= settings.min_object_height) & \
             (fingertip <= centre - self.required_pad_overlap(centre))
+
+    def support_bound(self, low):
+        """Lowest fingertip height (m above the bare support): ``support_clearance`` under
+        a low object (``low``: its top between the fingers below ``low_object_height``; a
+        pen, a plate), else ``clearance`` (scalar or array, as ``low``)."""
+        settings = self.settings
+        return np.where(low, min(settings.support_clearance, settings.clearance),
+                        settings.clearance)
+
+    def finger_bound(self, finger_height, low):
+        """Lowest fingertip height (m above the support) over finger footprints whose
+        highest observed point is ``finger_height`` m above the support (scalar or array):
+        ``clearance`` above anything observed there; over the bare support (no point
+        higher than ``FINGER_ON_SUPPORT``) :meth:`support_bound`, so that the pads of a
+        thin object lying on the support (``low``) reach below its widest section."""
+        settings = self.settings
+        height = np.asarray(finger_height, dtype=float)
+        bare = self.support_bound(low)
+        return np.maximum(np.where(height > FINGER_ON_SUPPORT, height + settings.clearance,
+                                   bare), bare)
 
     def required_pad_overlap(self, height):
         """How far (m) the pads must reach below the top of an object ``height`` m above
@@ -264,10 +286,13 @@ class HafGeometry:
                    self._footprint(grid, vi, vj, -fw, fw, -half_open - thick, -half_open)]
         finger_top = max(float(top_abs[f].max()) for f in fingers)
         finger_support = max(float(grid.support_g[f].max()) for f in fingers)
+        finger_height = max(float(grid.grid.heights[f].max()) for f in fingers)
         pad_half = hand.pad_length / 2
         fingertip = top - settings.grasp_depth - pad_half
-        fingertip = max(fingertip, finger_top + settings.clearance,
-                        finger_support + settings.clearance)
+        low = top - support_centre < settings.low_object_height
+        fingertip = max(fingertip, finger_support + float(self.support_bound(low)))
+        if finger_height > FINGER_ON_SUPPORT:
+            fingertip = max(fingertip, finger_top + settings.clearance)
         palm = self._footprint(grid, vi, vj, -hand.palm_width / 2, hand.palm_width / 2,
                                -hand.palm_depth / 2, hand.palm_depth / 2)
         palm_top = float(top_abs[palm].max())
@@ -369,6 +394,30 @@ class HafGeometry:
             if outer >= half_open - 1e-3:
                 return math.inf
         return outer - reach
+
+    def grasped_height(self, pose: np.ndarray, points: np.ndarray, width: float,
+                       support_point: np.ndarray, support_normal: np.ndarray,
+                       obstacle_only: Optional[np.ndarray] = None) -> float:
+        """Height (m, along ``support_normal`` above the support plane through
+        ``support_point``; cloud frame) of the highest observed point between the closed
+        pads of a grasp ``pose`` (4x4, cloud frame) closed to ``width`` m: the
+        part's ``|x| <= finger_width / 2``, ``|y| <= width / 2``, below the fingertips and
+        at most one finger length above them. Basket-wall points (``obstacle_only``) do not
+        count. 0 when nothing is there."""
+        hand = self.hand
+        offset = np.asarray(points) - pose[:3, 3]
+        reach = hand.finger_length + width / 2.0 + hand.finger_width
+        close = np.abs(offset).max(axis=1) <= reach
+        if obstacle_only is not None:
+            close &= ~np.asarray(obstacle_only, dtype=bool)
+        local = offset[close] @ pose[:3, :3]
+        part = ((np.abs(local[:, 0]) <= hand.finger_width / 2.0)
+                & (np.abs(local[:, 1]) <= width / 2.0) & (local[:, 2] <= hand.fingertip_z)
+                & (local[:, 2] >= hand.palm_face_z))
+        if not part.any():
+            return 0.0
+        world = offset[close][part] + pose[:3, 3]
+        return float(((world - support_point) @ support_normal).max())
 
     def closing_axis_alignment(self, pose: np.ndarray, points: np.ndarray, width: float,
                                obstacle_only: Optional[np.ndarray] = None

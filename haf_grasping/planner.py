@@ -197,7 +197,8 @@ class HafPlanner(HafGeometry):
             if truncated:
                 break
         refine_started = time.perf_counter()
-        grasps = self._select(grids, obstacle, obstacle_only, opening, cell, max_grasps)
+        grasps = self._select(grids, obstacle, obstacle_only, opening, cell, max_grasps,
+                              support_point, support_normal)
         timings['refine'] = time.perf_counter() - refine_started
         evaluated = int(sum(len(g.decision) for g in grids))
         positive = int(sum(int((g.decision > settings.svm_threshold).sum()) for g in grids))
@@ -265,7 +266,9 @@ class HafPlanner(HafGeometry):
                         weight=weight)
 
     def _select(self, grids: List[RollGrid], points: np.ndarray, obstacle_only: np.ndarray,
-                opening: float, cell: float, max_grasps: int) -> List[GraspCandidate]:
+                opening: float, cell: float, max_grasps: int,
+                support_point: np.ndarray, support_normal: np.ndarray
+                ) -> List[GraspCandidate]:
         settings = self.settings
         entries = []
         for index, grid in enumerate(grids):
@@ -316,6 +319,14 @@ class HafPlanner(HafGeometry):
                 along, elongation = self.closing_axis_alignment(pose, nearby, width,
                                                                 nearby_fixed)
                 final -= settings.across_axis_penalty * along * elongation
+            grasped_height = math.nan
+            if settings.low_object_tilt_penalty > 0 and abs(grid.tilt) > 1e-6:
+                # a tilted hand on a low object (a pen, a flat part) closes with one pad
+                # higher than the other on its rounded flank: prefer the straight grasp
+                grasped_height = self.grasped_height(pose, nearby, width, support_point,
+                                                     support_normal, nearby_fixed)
+                if grasped_height < settings.low_object_height:
+                    final -= settings.low_object_tilt_penalty * abs(grid.tilt)
             refined.append(GraspCandidate(
                 pose=pose, opening_width=opening, score=final, planner=PLANNER_NAME,
                 finger_points=finger_points, roll=float(grid.roll), tilt=float(grid.tilt),
@@ -324,6 +335,7 @@ class HafPlanner(HafGeometry):
                          'classification_score': float(score),
                          'closed_width': width, 'object_top_g': height[1],
                          'closing_along_axis': along, 'elongation': elongation,
+                         'grasped_height': grasped_height,
                          'grid_index': int(index), 'vertex': (vi, vj), 'cell_size': cell}))
             per_grid[int(index)] += 1
             if len(refined) >= pool and settings.refine_per_grid <= 0:

@@ -55,6 +55,11 @@ class HafSettings:
     grasp_depth: float = setting('m, TCP below the top of what lies between the fingers',
                                  0.0, 0.2)
     clearance: float = setting('m, fingertip/palm clearance above obstacles', 0.0, 0.05)
+    support_clearance: float = setting(
+        'm, fingertip clearance above the bare support (table, basket floor) where nothing '
+        'is observed under a finger, for low objects (top between the fingers below '
+        'low_object_height; at most clearance): thin objects lying down are grasped below '
+        'their widest section', 0.0, 0.05)
     min_pad_overlap: float = setting('m, the pads must reach this far below the object top',
                                      0.0, 0.1)
     min_pad_overlap_fraction: float = setting(
@@ -80,6 +85,13 @@ class HafSettings:
                                  dynamic=True)
     min_axis_points: int = setting('fewest points between the pads for an axis (fewer: no '
                                    'across_axis_penalty)', 3, 100000, dynamic=True)
+    low_object_height: float = setting(
+        'm, a grasped part whose highest point between the pads is lower than this above '
+        'the support is a low object (pens, flat parts): its fingertips may go down to '
+        'support_clearance, and tilted grasps on it lose low_object_tilt_penalty', 0.0, 0.3)
+    low_object_tilt_penalty: float = setting(
+        'score subtracted per rad of tilt on a low object (in addition to tilt_penalty); '
+        '0 = off', 0.0, 10.0, dynamic=True)
     nms_distance: float = setting('m, grasps closer than this to a better one are dropped',
                                   0.0, 0.2, dynamic=True)
     nms_angle_deg: float = setting('deg, ... if their orientations differ by less', 0.0, 180.0,

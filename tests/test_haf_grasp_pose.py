@@ -55,7 +55,8 @@ def test_required_pad_overlap_is_relative_only_for_thin_objects():
 def test_a_thin_lying_rod_is_feasible_below_its_axis_only_with_the_relative_overlap():
     """A 12 mm rod across the window: the fingertips stop at the support clearance (4 mm),
     8 mm below its top, past its axis (6 mm). The fixed 10 mm overlap refuses it."""
-    settings = dict(hand_profile='pg70', min_pad_overlap=0.01, clearance=0.004)
+    settings = dict(hand_profile='pg70', min_pad_overlap=0.01, clearance=0.004,
+                    support_clearance=0.004)
     window = np.zeros((1, WINDOW, WINDOW), dtype=np.float32)
     window[0, :, 6:8] = 0.012                    # the rod runs along x, across the closing y
     cell = 0.0068
@@ -135,7 +136,8 @@ def test_thin_lying_rod_gets_straight_grasps_below_its_axis(model):
             grasp.pose[2, 2])
         assert fingertip_z < 0.006                   # below the pen's axis
     old = HafPlanner(load_haf_settings(hand_profile='pg70', time_budget=600.0,
-                                       min_pad_overlap_fraction=0.0), model=model)
+                                       min_pad_overlap_fraction=0.0, support_clearance=0.004),
+                     model=model)
     before = plan_on_table(old, points)
     assert all(g.tilt > 0.1 for g in before.grasps)
 
@@ -161,3 +163,77 @@ def test_a_lying_cylinder_wider_than_the_stroke_is_not_pinched_above_its_widest_
     assert pinched and all(float(g.position[2]) - new.hand.pad_length / 2 > radius
                            for g in pinched)
     assert across(new) == []
+
+
+def test_finger_bound_lowers_the_clearance_only_over_bare_support_next_to_low_objects():
+    geometry = HafGeometry(load_haf_settings(hand_profile='pg70', clearance=0.004,
+                                             support_clearance=0.002))
+    heights = np.array([0.0, 0.003, 0.02])
+    assert geometry.finger_bound(heights, True).tolist() == pytest.approx(
+        [0.002, 0.007, 0.024])
+    # beside a taller object (a bowl, whose flank may hide under its rim) as before
+    assert geometry.finger_bound(heights, False).tolist() == pytest.approx(
+        [0.004, 0.007, 0.024])
+    same = HafGeometry(load_haf_settings(hand_profile='pg70', clearance=0.004,
+                                         support_clearance=0.004))
+    assert same.finger_bound(heights[:2], True).tolist() == pytest.approx([0.004, 0.007])
+
+
+def test_a_9mm_pen_is_feasible_only_with_fingertips_close_to_the_bare_support():
+    """A 9 mm pen (household-train rod_000, rod_005; 8-9 mm, below the former 10 mm
+    min_object_height): the pads must reach 0.6 x 9 = 5.4 mm
+    below its top, so the fingertips at most 3.6 mm above the table. With 4 mm above the
+    bare support only tilted grasps were left (they slipped in the cell); 2 mm allows a
+    straight grasp. Something observed under a finger still keeps the 4 mm clearance."""
+    window = np.zeros((1, WINDOW, WINDOW), dtype=np.float32)
+    window[0, :, 6:8] = 0.009                    # the pen runs along x, across the closing y
+    cell = 0.0068
+    settings = dict(hand_profile='pg70', clearance=0.004, min_pad_overlap_fraction=0.6)
+    low = HafGeometry(load_haf_settings(support_clearance=0.002, min_object_height=0.006,
+                                        **settings))
+    old = HafGeometry(load_haf_settings(support_clearance=0.004, min_object_height=0.006,
+                                        **settings))
+    assert low.feasible_windows(window, 0.068, cell).tolist() == [True]
+    assert old.feasible_windows(window, 0.068, cell).tolist() == [False]
+    # a 9 mm pen is not even a candidate with the former 10 mm min_object_height
+    unseen = HafGeometry(load_haf_settings(support_clearance=0.002, min_object_height=0.01,
+                                           **settings))
+    assert unseen.feasible_windows(window, 0.068, cell).tolist() == [False]
+    regions = low.window_footprints(0.068, cell)
+    blocked = window.copy()
+    blocked[0][regions['finger_pos']] = 0.001    # a 1 mm flat thing under one finger
+    assert low.feasible_windows(blocked, 0.068, cell).tolist() == [False]
+
+
+def test_grasped_height_is_the_top_between_the_pads_above_the_support():
+    geometry = HafGeometry(load_haf_settings(hand_profile='pg70'))
+    points = lying_cylinder(0.0055, 0.12, 0.0, seed=3) + np.array([0.0, 0.0, 0.1])
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
+    pose[:3, 3] = [0.0, 0.0, 0.1 + 0.022]        # straight down, fingertips 2 mm up
+    height = geometry.grasped_height(pose, points, 0.02, np.array([0.0, 0.0, 0.1]),
+                                     np.array([0.0, 0.0, 1.0]))
+    assert height == pytest.approx(0.011, abs=0.0015)
+    away = pose.copy()
+    away[:3, 3] = [0.0, 0.1, 0.122]              # nothing between the pads
+    assert geometry.grasped_height(away, points, 0.02, np.array([0.0, 0.0, 0.1]),
+                                   np.array([0.0, 0.0, 1.0])) == 0.0
+
+
+def test_an_11mm_pen_is_grasped_straight_not_tilted(model):
+    """An 11 mm pen (household-train rod_004, rod_006): HAF ranked 40 deg tilted grasps
+    first (they slipped in the cell; the straight one held). On a low object a tilted
+    grasp now loses low_object_tilt_penalty per rad, so the straight one is first."""
+    points = lying_cylinder(0.0055, 0.14, math.radians(20.0), spacing=0.0015, seed=5)
+
+    def best(penalty):
+        planner = HafPlanner(load_haf_settings(hand_profile='pg70', time_budget=600.0,
+                                               low_object_tilt_penalty=penalty), model=model)
+        result = plan_on_table(planner, points)
+        assert result.grasps, result.message
+        return result.grasps
+    assert best(0.0)[0].tilt > 0.3
+    grasps = best(0.6)
+    assert grasps[0].tilt == pytest.approx(0.0)
+    tilted = [g for g in grasps if g.tilt > 0.1]
+    assert all(g.details['grasped_height'] < 0.02 for g in tilted)
