@@ -21,7 +21,7 @@ haf_grasp_planner:
     support_z: 0.0                  # m, table/floor height without a basket
     support_from_lowest_point: false
     min_points: 30
-    min_object_height: 0.006        # m (8-9 mm pens lying down are objects)
+    min_object_height: 0.01         # m (6 mm also took noise by the basket walls: docs/haf.md)
     prefilter_feasible: true        # SVM only where the hand can go down geometrically
     # classification and selection
     svm_threshold: 0.0
