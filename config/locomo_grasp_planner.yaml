@@ -17,6 +17,10 @@ locomo_grasp_planner:
     approach_step: 0.2618
     friction_angle: 0.35
     contact_offset: 0.006
+    wall_pairing: true
+    max_wall_thickness: 0.012
+    max_wall_incline: 0.7854
+    min_wall_width: 0.0015
     support_obstacle: true
     support_clearance: 0.002
     fit_depth_to_support: false
@@ -29,6 +33,7 @@ locomo_grasp_planner:
     max_tilt: 1.5708
     finger_clearance: 0.008
     min_finger_clearance: 0.005
+    pairing_clearance: 0.005
     min_grasp_width: 0.005
     pre_grasp_distance: 0.07
     check_approach_sweep: true

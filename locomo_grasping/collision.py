@@ -209,7 +209,8 @@ class HandCollision:
                 # fingers still at least min_finger_clearance from the object (checked
                 # exactly below, the basket too)
                 opening, widened = stroke, True
-            if opening > stroke + 1e-9 or width < s.min_grasp_width:
+            smallest = s.min_wall_width if hyp.first[h] == hyp.second[h] else s.min_grasp_width
+            if opening > stroke + 1e-9 or width < smallest:
                 continue
             shift = 0.5 * (low + high)
             centre = centre + shift * rotation[:, 1]

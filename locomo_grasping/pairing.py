@@ -176,9 +176,13 @@ class ContactPairing:
         return np.where(features.valid, probability, 0.0)
 
     def _candidate_pairs(self, features, contact_index: np.ndarray, approach: np.ndarray,
-                         max_tilt: float, stroke: float, stats: Dict[str, int]
-                         ) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-        """Contact pairs the parallel jaw allows: (i, j, width, closing direction i -> j).
+                         max_tilt: float, stroke: float, stats: Dict[str, int],
+                         observed: Optional[np.ndarray] = None,
+                         support_height: Optional[float] = None
+                         ) -> Optional[Tuple[np.ndarray, ...]]:
+        """Contact pairs the parallel jaw allows: (i, j, width, closing direction i -> j,
+        centre between the contacts); with ``wall_pairing`` also thin-wall pairs (i == j,
+        :meth:`_wall_pairs`).
 
         Opposing contacts have n_i close to -n_j. Searching (p, lam * n) against
         (p, -lam * n) in one 6-D k-d tree with radius sqrt(2) * max width and
@@ -189,7 +193,8 @@ class ContactPairing:
         s = self.settings
         if contact_index.size < 2:
             return None
-        max_width = stroke - 2 * s.finger_clearance
+        # wider pairs than the full clearance allows: the opening is clipped to the stroke
+        max_width = stroke - 2 * s.pairing_clearance
         if max_width <= s.min_grasp_width:
             return None
         points = features.points[contact_index]
@@ -238,10 +243,110 @@ class ContactPairing:
         # the closing axis must allow an approach within max_tilt of the requested one
         lateral = np.sqrt(np.clip(1 - (direction @ approach) ** 2, 0, 1))
         ok &= lateral >= np.cos(max_tilt) - 1e-9
-        stats['feasible_pairs'] = int(ok.sum())
-        if not ok.any():
+        first, second = contact_index[i[ok]], contact_index[j[ok]]
+        width, direction = width[ok], direction[ok]
+        middle = 0.5 * (features.points[first] + features.points[second])
+        if s.wall_pairing:
+            # contacts still without a partner may lie on a thin wall (a rim): the finger
+            # on the far face is paired with them (the same contact index twice)
+            alone = np.ones(points.shape[0], dtype=bool)
+            alone[i[ok]] = False
+            alone[j[ok]] = False
+            wall, wall_width, wall_direction, wall_middle = self._wall_pairs(
+                features, contact_index[alone], observed, support_height)
+            wall_lateral = np.sqrt(np.clip(1 - (wall_direction @ approach) ** 2, 0, 1))
+            keep = wall_lateral >= np.cos(max_tilt) - 1e-9
+            stats['wall_pairs'] = int(keep.sum())
+            first = np.concatenate([first, wall[keep]])
+            second = np.concatenate([second, wall[keep]])
+            width = np.concatenate([width, wall_width[keep]])
+            direction = np.vstack([direction, wall_direction[keep]])
+            middle = np.vstack([middle, wall_middle[keep]])
+        stats['feasible_pairs'] = int(first.size)
+        if first.size == 0:
             return None
-        return contact_index[i[ok]], contact_index[j[ok]], width[ok], direction[ok]
+        return first, second, width, direction, middle
+
+    def _wall_pairs(self, features, candidates: np.ndarray,
+                    observed: Optional[np.ndarray] = None,
+                    support_height: Optional[float] = None
+                    ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Thin-wall pairs of the contacts ``candidates`` (indices into the features).
+
+        Along the contact's inward normal u = -n (a line with a radius of 1.5 voxels), the
+        down-sampled points (observed and hidden walls) are material; the wall is the run of
+        points from the contact on whose steps are at most 1.5 voxels, its thickness t the
+        last one's distance along u. A wall pair needs t <= ``max_wall_thickness`` and no
+        point farther along the line before t + finger_clearance + finger thickness (room
+        for the finger on the far side, e.g. inside a bowl), a closing axis at most
+        ``max_wall_incline`` from the horizontal, and where the far finger goes (a vertical
+        column of the finger's thickness, beyond the wall by the clearance) points of
+        ``observed`` (the camera's, (M, 3), z up; default: the features' points), all lower
+        than the contact by 1.5 voxels: the camera saw free space there (a box's side is no
+        wall: its top is as high); a column without points is at ``support_height`` (z, m;
+        the table is often cut from the cloud, as for the hidden walls), or not free when
+        that is not given. Returns (contact index,
+        width = max(t, ``min_wall_width``), closing direction u (m, unit, from this finger
+        to the far one), centre between the faces (m)), one row per wall pair; the collision
+        check then decides whether the hand fits."""
+        s = self.settings
+        empty = (np.zeros(0, dtype=np.intp), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+        if candidates.size == 0 or s.max_wall_thickness <= 0:
+            return empty
+        points = features.points
+        step = 1.5 * s.voxel_size
+        gap = s.finger_clearance + self.hand.finger_thickness
+        reach = s.max_wall_thickness + step + gap
+        tree = cKDTree(points)
+        centres = points[candidates]
+        inward = -features.normals[candidates]
+        lists = tree.query_ball_point(centres, np.hypot(reach, step))
+        counts = np.fromiter((len(x) for x in lists), dtype=np.intp, count=len(lists))
+        if counts.sum() == 0:
+            return empty
+        owner = np.repeat(np.arange(candidates.size), counts)
+        neighbour = np.concatenate([np.asarray(x, dtype=np.intp) for x in lists])
+        rel = points[neighbour] - centres[owner]
+        along = np.einsum('ij,ij->i', rel, inward[owner])
+        across = np.linalg.norm(rel - along[:, None] * inward[owner], axis=1)
+        line = (across <= step) & (along >= -step)
+        owner, along = owner[line], along[line]
+        order = np.lexsort((along, owner))
+        owner, along = owner[order], along[order]
+        # per owner, sorted along u: the wall ends at the first step wider than ``step``
+        # at or beyond the contact (along >= 0)
+        last = np.r_[owner[1:] != owner[:-1], True]
+        following = np.r_[along[1:], np.inf]
+        following[last] = np.inf
+        breaks = (following - along > step) & (along >= -1e-9)
+        # the first break of each owner (every owner has one: its last point breaks)
+        index = np.flatnonzero(breaks)
+        first_break = index[np.r_[True, owner[index[1:]] != owner[index[:-1]]]]
+        who = owner[first_break]
+        thickness = np.maximum(along[first_break], 0.0)
+        free = following[first_break] - thickness > gap
+        horizontal = inward[who].copy()
+        horizontal[:, 2] = 0.0
+        level = np.linalg.norm(horizontal, axis=1)
+        ok = free & (thickness <= s.max_wall_thickness) \
+            & (level >= np.cos(s.max_wall_incline) - 1e-9) & (level > 1e-6)
+        who, thickness = who[ok], thickness[ok]
+        horizontal = horizontal[ok] / level[ok, None]
+        # the far finger's column: observed, and lower than the contact
+        seen = points if observed is None else np.asarray(observed, dtype=np.float64)
+        half = 0.5 * self.hand.finger_thickness
+        probe = centres[who, :2] + (thickness + s.finger_clearance + half)[:, None] \
+            * horizontal[:, :2]
+        columns = cKDTree(seen[:, :2]).query_ball_point(probe, half)
+        heights = seen[:, 2]
+        limit = centres[who, 2] - step
+        unseen = np.inf if support_height is None else float(support_height)
+        lower = np.fromiter((heights[c].max() <= z if len(c) else unseen <= z
+                             for c, z in zip(columns, limit)), dtype=bool, count=who.size)
+        who, thickness = who[lower], thickness[lower]
+        direction = inward[who]
+        middle = centres[who] + 0.5 * thickness[:, None] * direction
+        return (candidates[who], np.maximum(thickness, s.min_wall_width), direction, middle)
 
     def _rank(self, features, pairs, approach: np.ndarray, max_tilt: float,
               stats: Dict[str, int], support_height: Optional[float] = None,
@@ -252,7 +357,7 @@ class ContactPairing:
         is fitted so the fingertips stay above the support (:meth:`_fit_depths`); its C_i
         are those of the nearest sampled depth offset."""
         s = self.settings
-        first_point, second_point, width, direction = pairs
+        first_point, second_point, width, direction, middle = pairs
         used, inverse = np.unique(np.concatenate([first_point, second_point]),
                                   return_inverse=True)
         stats['matched_contacts'] = int(used.size)
@@ -264,6 +369,7 @@ class ContactPairing:
         if not usable.any():
             return None
         i, j, width, direction = i[usable], j[usable], width[usable], direction[usable]
+        middle = middle[usable]
         points = features.points[used]
         normals = features.normals[used]
         lateral = np.sqrt(np.clip(1 - (direction @ approach) ** 2, 0, 1))
@@ -294,7 +400,7 @@ class ContactPairing:
         pair_rep = np.repeat(pair_id, n_depth)
         depth_id = np.tile(np.arange(n_depth), pair_id.size)
         depth = self.depth_offsets[depth_id]
-        midpoint = 0.5 * (points[i[pair_rep]] + points[j[pair_rep]])
+        midpoint = middle[pair_rep]
         if support_height is not None and s.support_obstacle and s.fit_depth_to_support:
             fitted = self._fit_depths(midpoint, direction[pair_rep],
                                       np.repeat(approach_h, n_depth, axis=0), depth,
@@ -312,6 +418,8 @@ class ContactPairing:
         # k of eq. 6: a preference for the requested approach and for antipodal contacts
         antipodal = -np.einsum('ij,ij->i', normals[i], direction) \
             * np.einsum('ij,ij->i', normals[j], direction)
+        # a wall pair (one contact, both faces): the far face's normal is taken as -n
+        antipodal = np.where(i == j, 1.0, antipodal)
         score = ranking * np.power(np.cos(tilt_rep), s.tilt_exponent) \
             * np.power(np.clip(antipodal[pair_rep], 0.0, 1.0), s.antipodal_exponent)
         # keep only what the collision stage can use: the best few times num_hypotheses

@@ -168,7 +168,8 @@ class LocomoPlanner(ContactPairing, HandCollision):
         contact_index = self._contacts(features, approach, max_tilt, region, support)
         stats['contacts'] = int(contact_index.size)
         pairs = self._candidate_pairs(features, contact_index, approach, max_tilt, stroke,
-                                      stats)
+                                      stats, observed=raw[near[:raw.shape[0]]],
+                                      support_height=support)
         times['pairing'] = time.perf_counter() - tick
         extras['point_probability'] = self._point_probability(features)
 

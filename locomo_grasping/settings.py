@@ -48,6 +48,17 @@ class LocomoSettings:
         '(axis = bisector of the opposing normals, both within the friction cone; what flat '
         'pads do on smooth convex surfaces); 0 = only pairs whose joining line lies in both '
         'cones', 0.0, 0.03)
+    wall_pairing: bool = setting(
+        'pair a contact left without a partner with the far face of the thin wall it lies '
+        'on (rims and walls of bowls, cups, tubs, tape rolls: one finger inside); its normal '
+        'is the closing axis, the wall at most max_wall_thickness thick along it, free '
+        'beyond for a finger (finger_clearance + finger thickness), and where that finger '
+        'goes the camera saw only points lower than the contact (needs z up)')
+    max_wall_thickness: float = setting('m, thickest wall the wall pairing grasps', 0.0, 0.05)
+    max_wall_incline: float = setting('rad, largest angle of a wall pair\'s closing axis '
+                                      'from the horizontal', 0.0, 1.5708)
+    min_wall_width: float = setting('m, smallest width the exact check accepts for a wall '
+                                    'pair (min_grasp_width for the others)', 0.0, 0.05)
     support_obstacle: bool = setting('the request\'s support height (table or basket floor) '
                                      'is an obstacle plane in the collision check')
     support_clearance: float = setting('m, smallest height of fingers and palm (swept to the '
@@ -81,6 +92,11 @@ class LocomoSettings:
                                           'wider than the contacts (the hand then opens its '
                                           'full stroke); finger_clearance or more: off',
                                           0.0, 0.03)
+    pairing_clearance: float = setting(
+        'm, clearance per side the kinematic pairing reserves: contacts up to the stroke less '
+        'twice this apart are paired (the hand opens to the width plus finger_clearance, at '
+        'most its stroke, and the exact check needs min_finger_clearance); finger_clearance: '
+        'pairs only as wide as the opening with the full clearance', 0.0, 0.03)
     min_grasp_width: float = setting('m, smallest contact width considered', 0.0, 0.1)
     pre_grasp_distance: float = setting('m, pre-grasp pose back along the approach (the '
                                         'swept volume checked for collisions)', 0.0, 0.3)
