@@ -29,6 +29,21 @@ def plane(size_x: float, size_y: float, spacing: float, z: float = 0.0,
                             np.full(len(uv), z)])
 
 
+def tub(size: Sequence[float], wall: float, spacing: float) -> np.ndarray:
+    """Surface of an open rectangular container standing on z = 0 (outer size x, y, z;
+    walls and floor ``wall`` m thick): outer and inner walls, rim, inner floor (m)."""
+    sx, sy, sz = size
+    outer = box((sx, sy, sz), spacing, centre=(0.0, 0.0, sz / 2))
+    outer = outer[outer[:, 2] < sz - 1e-9]                 # no lid
+    inner_size = (sx - 2 * wall, sy - 2 * wall, sz - wall)
+    inner = box(inner_size, spacing, centre=(0.0, 0.0, wall + inner_size[2] / 2),
+                bottom=True)
+    inner = inner[inner[:, 2] < sz - 1e-9]
+    rim = _grid(sx, sy, spacing)
+    rim = rim[(np.abs(rim[:, 0]) > sx / 2 - wall) | (np.abs(rim[:, 1]) > sy / 2 - wall)]
+    return np.concatenate([outer, inner, np.column_stack([rim, np.full(len(rim), sz)])])
+
+
 def box(size: Sequence[float], spacing: float, centre: Sequence[float] = (0, 0, 0),
         yaw: float = 0.0, bottom: bool = False) -> np.ndarray:
     """Surface of a box (size x, y, z) standing on z = centre z - size z / 2, rotated by yaw."""
@@ -148,9 +163,12 @@ def single_view_on_table(shape: str, size: float, spacing: float = 0.003,
     above the table; 0 keeps the table).
 
     ``shape``: 'sphere' (radius ``size``), 'lying_cylinder' (radius ``size``, 10 cm long,
-    axis along x rotated by ``yaw``) or 'cone' (upright, base radius ``size``, height
-    2.5 x ``size``). Returns {'points', 'object' (the object's visible points), 'width'
-    (the object's graspable width across, m), 'height' (its top, m)}.
+    axis along x rotated by ``yaw``), 'cone' (upright, base radius ``size``, height
+    2.5 x ``size``), 'can' (upright cylinder of radius ``size``, 6 cm tall, closed) or
+    'tub' (an open rectangular container 8 x 10 cm, 4 cm tall, walls and floor ``size``
+    thick, not rotated; 'width' is then the wall thickness). Returns {'points', 'object'
+    (the object's visible points), 'width' (the object's graspable width across, m),
+    'height' (its top, m)}.
     """
     dense = spacing / 3
     if shape == 'sphere':
@@ -163,6 +181,12 @@ def single_view_on_table(shape: str, size: float, spacing: float = 0.003,
     elif shape == 'cone':
         body = cone(size, 2.5 * size, dense)
         width, top = 2 * size, 2.5 * size
+    elif shape == 'can':
+        body = cylinder(size, 0.06, dense, centre=(0.0, 0.0, 0.03))
+        width, top = 2 * size, 0.06
+    elif shape == 'tub':
+        body = tub((0.08, 0.10, 0.04), size, dense)
+        width, top = size, 0.04
     else:
         raise ValueError(f'unknown shape {shape!r}')
     table = plane(0.3, 0.3, dense)

@@ -438,8 +438,11 @@ def test_hidden_walls_reach_down_to_a_removed_table():
 def test_opposing_normals_pair_on_a_sphere_even_off_the_joining_line():
     # two contacts on a sphere with exactly opposite normals lie on a diameter, but two
     # sampled 8 mm apart rarely do: the bisector pairing finds the grasps the pads make
-    settings = load_locomo_settings()
-    strict = LocomoPlanner(load_locomo_settings(contact_offset=0.0))
+    # (the wall pairing, which pairs contacts left alone too, is off in both, and pairs are
+    # as wide as when this rule was added)
+    settings = load_locomo_settings(wall_pairing=False, pairing_clearance=0.008)
+    strict = LocomoPlanner(load_locomo_settings(contact_offset=0.0, wall_pairing=False,
+                                                pairing_clearance=0.008))
     relaxed = LocomoPlanner(settings)
     counts = []
     for candidate in (strict, relaxed):
@@ -524,3 +527,65 @@ def test_small_objects_get_denser_contacts_and_a_grasp():
     assert dense.grasps, dense.message
     for grasp in dense.grasps[:3]:
         _closes_across(grasp, scene)
+
+
+# --- household shapes, third round (issue 14): wide pairs, thin walls ----------------------
+def test_objects_a_little_narrower_than_the_stroke_get_grasps_across_them():
+    # a 57 mm box seen from above: its hidden walls measure it wider than the stroke less
+    # 2 x finger_clearance (52 mm), narrower than the stroke less 2 x min_finger_clearance
+    # (58 mm); the opening is clipped to the stroke
+    previous = LocomoPlanner(load_locomo_settings(pairing_clearance=0.008, wall_pairing=False))
+    planner = LocomoPlanner(load_locomo_settings(wall_pairing=False))
+    hand = hand_profile('pg70')
+    yaw = 1.0
+    body = synthetic.box((0.057, 0.09, 0.04), 0.001, centre=(0.0, 0.0, 0.02), yaw=yaw)
+    seen = synthetic.top_view(np.concatenate([synthetic.plane(0.3, 0.3, 0.001), body]), 0.003)
+    seen = synthetic.with_noise(seen[seen[:, 2] > 0.008], 0.0005, seed=1)
+    request = PlanRequest(seen, max_tilt=math.radians(30), support_height=0.0)
+    assert not previous.plan(request).grasps
+    result = planner.plan(request)
+    assert result.grasps, result.message
+    for grasp in result.grasps[:3]:
+        assert grasp.details['contact_width'] == pytest.approx(0.057, abs=0.002)
+        assert abs(grasp.pose[:3, 1] @ [np.cos(yaw), np.sin(yaw), 0.0]) > 0.95
+        assert grasp.opening_width <= hand.max_opening + 1e-9
+        assert grasp.opening_width - grasp.details['contact_width'] >= 2 * 0.005 - 1e-6
+
+
+@pytest.mark.parametrize('wall,seed', [(0.003, 0), (0.003, 1), (0.005, 0)])
+def test_a_tub_too_wide_for_the_stroke_is_grasped_at_a_wall_with_one_finger_inside(wall,
+                                                                                   seed):
+    scene = synthetic.single_view_on_table('tub', wall, seed=seed)
+    request = PlanRequest(scene['points'], max_tilt=math.radians(30), support_height=0.0)
+    assert not LocomoPlanner(load_locomo_settings(wall_pairing=False)).plan(request).grasps
+    result = LocomoPlanner(load_locomo_settings()).plan(request)
+    assert result.grasps, result.message
+    hand = hand_profile('pg70')
+    half = np.array([0.04, 0.05])
+    for grasp in result.grasps[:3]:
+        closing = grasp.pose[:3, 1]
+        assert abs(closing[2]) < 0.3                                  # across a wall
+        # the TCP in a wall (voxel centroids: a few mm), not inside or outside the tub
+        centre = np.abs(grasp.position[:2])
+        assert np.all(centre <= half + 0.003)
+        assert np.any(centre >= half - wall - 0.004)
+        assert grasp.details['contact_width'] <= 0.015          # wall and noise
+        # one finger inside the tub, one outside, both above the floor and the table
+        offsets = [grasp.position + sign * grasp.opening_width / 2 * closing
+                   for sign in (-1, 1)]
+        inside = [np.all(np.abs(p[:2]) < half - wall) for p in offsets]
+        assert sorted(inside) == [False, True]
+        assert _lowest_hand_corner(grasp, hand) >= 0.0019
+
+
+def test_wall_pairing_leaves_a_solid_box_side_alone():
+    # a box's side has the box top as high beyond it: not a wall (the camera saw no free
+    # space there), so no grasp pinches one side of a box too wide for the stroke
+    points = synthetic.box((0.09, 0.10, 0.05), 0.001, centre=(0.0, 0.0, 0.025))
+    seen = synthetic.top_view(np.concatenate([synthetic.plane(0.3, 0.3, 0.001), points]),
+                              0.003)
+    seen = seen[seen[:, 2] > 0.008]
+    request = PlanRequest(seen, max_tilt=math.radians(30), support_height=0.0)
+    result = LocomoPlanner(load_locomo_settings()).plan(request)
+    assert result.extras['stats'].get('wall_pairs', 0) == 0
+    assert not result.grasps
