@@ -370,7 +370,6 @@ class ContactPairing:
             return None
         i, j, width, direction = i[usable], j[usable], width[usable], direction[usable]
         middle = middle[usable]
-        points = features.points[used]
         normals = features.normals[used]
         lateral = np.sqrt(np.clip(1 - (direction @ approach) ** 2, 0, 1))
         # approach directions about the closing axis: theta = 0 is the closest to ``approach``
