@@ -42,6 +42,7 @@ class PointFeatures:
     shift_normal: np.ndarray
     shift_tangential: np.ndarray
     neighbours: np.ndarray
+    vertical: Optional[np.ndarray] = None   # (N,) bool: on a hidden (vertical) wall, if known
 
 
 def voxel_downsample(points: np.ndarray, voxel_size: float
@@ -170,13 +171,16 @@ def zero_moment_shift(points: np.ndarray, normals: np.ndarray, rho: float,
 def compute_features(points: np.ndarray, weights: Optional[np.ndarray], rho: float,
                      normal_radius: float, viewpoint: np.ndarray,
                      min_neighbours: int = 5, free_space_reach: float = 0.0,
-                     voxel_size: float = 0.004) -> PointFeatures:
+                     voxel_size: float = 0.004,
+                     vertical: Optional[np.ndarray] = None) -> PointFeatures:
     """Normals (towards ``viewpoint``) and zero-moment shifts of ``points`` in one pass.
 
     One neighbour search at max(rho, normal_radius) m serves both. Points without a valid
     normal keep ``valid`` False (their shift is still computed but meaningless). With
     ``free_space_reach`` > 0, normals are then flipped where :func:`orient_by_free_space`
-    finds them pointing into an object (grid of ``voxel_size`` m).
+    finds them pointing into an object (grid of ``voxel_size`` m). ``vertical``: (N,) bool,
+    points known to lie on a vertical surface (hidden walls, z up): their normals are made
+    horizontal (:func:`level_normals`) before the shifts are computed.
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     weights = np.ones(points.shape[0]) if weights is None else np.asarray(weights, float)
@@ -185,10 +189,29 @@ def compute_features(points: np.ndarray, weights: Optional[np.ndarray], rho: flo
                                       min_neighbours, pairs)
     if free_space_reach > 0:
         normals = orient_by_free_space(points, normals, valid, voxel_size, free_space_reach)
+    if vertical is not None:
+        normals = level_normals(normals, valid & np.asarray(vertical, dtype=bool))
     shift, along, tangential, count = zero_moment_shift(points, normals, rho, weights, pairs)
     return PointFeatures(points=points, weights=weights, normals=normals, valid=valid,
                          shift=shift, shift_normal=along, shift_tangential=tangential,
-                         neighbours=count)
+                         neighbours=count,
+                         vertical=None if vertical is None else np.asarray(vertical, bool))
+
+
+def level_normals(normals: np.ndarray, which: np.ndarray, min_level: float = 0.2
+                  ) -> np.ndarray:
+    """Normals (N, 3) with those of ``which`` (N,) bool projected onto the horizontal plane
+    and normalised (z up): the normal of a vertical surface, whatever a PCA ball that also
+    held the object's top said. Normals within asin(min_level) of vertical are kept (no
+    horizontal direction to keep)."""
+    normals = np.array(normals, dtype=np.float64, copy=True).reshape(-1, 3)
+    index = np.flatnonzero(which)
+    level = normals[index].copy()
+    level[:, 2] = 0.0
+    norm = np.linalg.norm(level, axis=1)
+    keep = norm >= min_level
+    normals[index[keep]] = level[keep] / norm[keep, None]
+    return normals
 
 
 def tangent_bases(normals: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:

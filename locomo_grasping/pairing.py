@@ -56,7 +56,8 @@ class ContactPairing:
                   ) -> np.ndarray:
         """Indices of the points finger poses are sampled around (valid, usable, spaced).
 
-        One per ``contact_spacing`` cube; when that gives fewer than ``min_contacts`` (a
+        One per ``contact_spacing`` cube (and one more for hidden-wall points when the
+        features know them); when that gives fewer than ``min_contacts`` (a
         small object), the spacing shrinks as sqrt(count / min_contacts), down to the
         voxel size (every usable point), so small objects still get opposing contacts.
 
@@ -83,6 +84,10 @@ class ContactPairing:
             keys = np.floor((features.points[candidates]
                              - features.points[candidates].min(axis=0))
                             / spacing).astype(np.int64)
+            if features.vertical is not None:
+                # hidden-wall voxels (level normals) get their own contact per cube: low on
+                # thin objects they are the only side contacts, next to top points
+                keys = np.column_stack([keys, features.vertical[candidates]])
             _, first = np.unique(_row_keys(keys), return_index=True)
             if first.size >= s.min_contacts:
                 return candidates[np.sort(first)]

@@ -154,8 +154,16 @@ class LocomoPlanner(ContactPairing, HandCollision):
         # 2. features ---------------------------------------------------------------------
         tick = time.perf_counter()
         viewpoint = self._viewpoint(request, raw)
+        vertical = None
+        if s.level_wall_normals and solid.shape[0] > raw.shape[0]:
+            # voxels without an observed point are hidden wall only: vertical surfaces
+            gap, _ = cKDTree(raw[near[:raw.shape[0]]]).query(
+                voxels, k=1, distance_upper_bound=s.voxel_size)
+            vertical = ~np.isfinite(gap)
+            stats['wall_only_voxels'] = int(vertical.sum())
         features = compute_features(voxels, counts, s.rho, s.normal_radius, viewpoint,
-                                    s.min_neighbours, s.free_space_reach, s.voxel_size)
+                                    s.min_neighbours, s.free_space_reach, s.voxel_size,
+                                    vertical=vertical)
         stats['valid_normals'] = int(features.valid.sum())
         if not features.valid.any():
             raise NoGrasp(f'no normals computable: none of the {voxels.shape[0]} points '

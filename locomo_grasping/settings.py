@@ -127,6 +127,9 @@ class LocomoSettings:
     min_neighbours: int = setting('points in the normal ball for a valid normal', 3, 1000)
     complete_hidden_walls: bool = setting('add the side walls a height map implies below '
                                           'observed tops (single views; needs z up)')
+    level_wall_normals: bool = setting('normals of voxels holding hidden-wall points only '
+                                       'are made horizontal (the walls are vertical; a PCA '
+                                       'ball on a thin rod or bar also holds its top)')
     wall_min_step: float = setting('m, height step between neighbouring cells that makes a '
                                    'hidden wall', 0.001, 0.5)
     request_queue_length: int = setting('plan_grasps requests that may wait behind the one being '
