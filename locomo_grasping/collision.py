@@ -223,6 +223,7 @@ class HandCollision:
             fingers = hand.finger_boxes(opening)
             if any(box.contains(local).any() for box in fingers):
                 continue
+            balance, imbalance = self._balance(tree, raw, centre, rotation, width)
             pose = np.eye(4)
             pose[:3, :3] = rotation
             pose[:3, 3] = centre
@@ -233,7 +234,7 @@ class HandCollision:
             first, second = hyp.first[h], hyp.second[h]
             roll = float(np.arctan2(rotation[1, 1], rotation[0, 1]))
             grasps.append(GraspCandidate(
-                pose=pose, opening_width=float(opening), score=float(hyp.score[h]),
+                pose=pose, opening_width=float(opening), score=float(hyp.score[h] * balance),
                 planner=PLANNER_NAME, finger_points=finger_points, roll=roll,
                 tilt=float(np.arccos(np.clip(rotation[:, 2] @ approach, -1, 1))),
                 finger_contact_probability=(float(hyp.probability[h, 0]),
@@ -242,8 +243,32 @@ class HandCollision:
                 details={'ranking': float(hyp.ranking[h]),
                          'C': (float(hyp.probability[h, 0]), float(hyp.probability[h, 1])),
                          'contact_width': float(width),
+                         'imbalance': float(imbalance),
                          'contacts': [features.points[first].tolist(),
                                       features.points[second].tolist()],
                          'contact_normals': [features.normals[first].tolist(),
                                              features.normals[second].tolist()]}))
+        # the balance factor can reorder the grasps (stable: equal scores keep their rank)
+        grasps.sort(key=lambda grasp: -grasp.score)
         return grasps
+
+    def _balance(self, tree: cKDTree, raw: np.ndarray, centre: np.ndarray,
+                 rotation: np.ndarray, width: float) -> Tuple[float, float]:
+        """(factor, imbalance) of a grasp at ``centre`` / ``rotation`` (cloud frame, m) whose
+        fingers close on ``width`` m: the imbalance is |mean x| (m, along the pads' width)
+        of the points in the closing slab (|y| within the width plus finger_clearance, z
+        between the palm face and the fingertips) up to 4 x ``balance_scale`` from the TCP,
+        a proxy for the lever arm of the object's weight about the pads; factor =
+        exp(-0.5 (imbalance / balance_scale)^2), 1 when ``balance_scale`` is 0."""
+        scale = self.settings.balance_scale
+        if scale <= 0:
+            return 1.0, 0.0
+        hand = self.hand
+        near = raw[tree.query_ball_point(centre, 4.0 * scale)]
+        local = (near - centre) @ rotation
+        slab = (np.abs(local[:, 1]) <= width / 2 + self.settings.finger_clearance) \
+            & (local[:, 2] >= hand.palm_face_z) & (local[:, 2] <= hand.fingertip_z)
+        if not slab.any():
+            return 1.0, 0.0
+        imbalance = float(abs(local[slab, 0].mean()))
+        return float(np.exp(-0.5 * (imbalance / scale) ** 2)), imbalance

@@ -97,6 +97,11 @@ class LocomoSettings:
         'twice this apart are paired (the hand opens to the width plus finger_clearance, at '
         'most its stroke, and the exact check needs min_finger_clearance); finger_clearance: '
         'pairs only as wide as the opening with the full clearance', 0.0, 0.03)
+    balance_scale: float = setting(
+        'm, the score of a returned grasp is multiplied by exp(-0.5 (b / balance_scale)^2), '
+        'b = |mean position along the pads\' width| of the points between the fingers up to '
+        '4 x this from the TCP (the lever arm of a rod or cone held off its middle); 0: off',
+        0.0, 0.2)
     min_grasp_width: float = setting('m, smallest contact width considered', 0.0, 0.1)
     pre_grasp_distance: float = setting('m, pre-grasp pose back along the approach (the '
                                         'swept volume checked for collisions)', 0.0, 0.3)
