@@ -257,8 +257,8 @@ class HandCollision:
         """(factor, imbalance) of a grasp at ``centre`` / ``rotation`` (cloud frame, m) whose
         fingers close on ``width`` m: the imbalance is |mean x| (m, along the pads' width)
         of the points in the closing slab (|y| within the width plus finger_clearance, z
-        between the palm face and the fingertips) up to 4 x ``balance_scale`` from the TCP,
-        a proxy for the lever arm of the object's weight about the pads; factor =
+        between the palm face and the fingertips) up to 4 x ``balance_scale`` from the TCP
+        that form one run along x through the TCP (gaps of at most two voxels), a proxy for the lever arm of the object's weight about the pads; factor =
         exp(-0.5 (imbalance / balance_scale)^2), 1 when ``balance_scale`` is 0."""
         scale = self.settings.balance_scale
         if scale <= 0:
@@ -270,5 +270,16 @@ class HandCollision:
             & (local[:, 2] >= hand.palm_face_z) & (local[:, 2] <= hand.fingertip_z)
         if not slab.any():
             return 1.0, 0.0
-        imbalance = float(abs(local[slab, 0].mean()))
+        # only the object in the jaw: the run of slab points along x through the TCP whose
+        # gaps are at most two voxels (a neighbour further along the line is not held)
+        along = np.sort(local[slab, 0])
+        gap = 2.0 * self.settings.voxel_size
+        breaks = np.flatnonzero(np.diff(along) > gap)
+        starts = np.r_[0, breaks + 1]
+        ends = np.r_[breaks, along.size - 1]
+        inside = np.flatnonzero((along[starts] <= gap) & (along[ends] >= -gap))
+        if inside.size == 0:
+            return 1.0, 0.0
+        held = along[starts[inside[0]]:ends[inside[-1]] + 1]
+        imbalance = float(abs(held.mean()))
         return float(np.exp(-0.5 * (imbalance / scale) ** 2)), imbalance

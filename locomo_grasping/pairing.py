@@ -299,6 +299,13 @@ class ContactPairing:
         if candidates.size == 0 or s.max_wall_thickness <= 0:
             return empty
         points = features.points
+        # only closing axes within max_wall_incline of the horizontal (checked first: the
+        # neighbour search below is the cost)
+        inward = -features.normals[candidates]
+        level = np.linalg.norm(inward[:, :2], axis=1)
+        candidates = candidates[(level >= np.cos(s.max_wall_incline) - 1e-9) & (level > 1e-6)]
+        if candidates.size == 0:
+            return empty
         step = 1.5 * s.voxel_size
         gap = s.finger_clearance + self.hand.finger_thickness
         reach = s.max_wall_thickness + step + gap
@@ -333,8 +340,7 @@ class ContactPairing:
         horizontal = inward[who].copy()
         horizontal[:, 2] = 0.0
         level = np.linalg.norm(horizontal, axis=1)
-        ok = free & (thickness <= s.max_wall_thickness) \
-            & (level >= np.cos(s.max_wall_incline) - 1e-9) & (level > 1e-6)
+        ok = free & (thickness <= s.max_wall_thickness)
         who, thickness = who[ok], thickness[ok]
         horizontal = horizontal[ok] / level[ok, None]
         # the far finger's column: observed, and lower than the contact

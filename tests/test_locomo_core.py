@@ -15,7 +15,8 @@ from bin_picking.locomo_grasping.completion import hidden_walls
 from bin_picking.locomo_grasping.contact import (expected_points_on_pad, finger_model,
                                                  finger_pose_probabilities,
                                                  locomo_probability)
-from bin_picking.locomo_grasping.features import (compute_features, tangent_bases,
+from bin_picking.locomo_grasping.features import (compute_features, level_normals,
+                                                  tangent_bases,
                                                   voxel_downsample, zero_moment_shift)
 from bin_picking.locomo_grasping.geometry import boxes_overlap, DistanceGrid, sphere_cover
 from bin_picking.locomo_grasping.planner import LocomoPlanner
@@ -589,3 +590,50 @@ def test_wall_pairing_leaves_a_solid_box_side_alone():
     result = LocomoPlanner(load_locomo_settings()).plan(request)
     assert result.extras['stats'].get('wall_pairs', 0) == 0
     assert not result.grasps
+
+
+def test_level_normals_makes_wall_normals_horizontal_and_keeps_vertical_ones():
+    normals = np.array([[0.6, 0.0, 0.8], [0.0, -0.8, 0.6], [0.1, 0.0, 0.995], [0.0, 0.0, 1.0]])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    which = np.array([True, True, True, False])
+    level = level_normals(normals, which)
+    np.testing.assert_allclose(level[0], [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(level[1], [0.0, -1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(level[2:], normals[2:])          # too close to vertical; not a wall
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_a_15_mm_rod_on_a_removed_table_is_grasped_across_low_on_its_sides(seed):
+    # the table is cut at 8 mm, the rod's widest part is at 7.5 mm: only the hidden walls
+    # below the cut hold side contacts; their PCA ball also holds the rod's top, so without
+    # level wall normals no side contact pairs
+    previous = LocomoPlanner(load_locomo_settings(level_wall_normals=False, wall_pairing=False,
+                                                  depth_offsets=(0.0, 0.01, 0.017)))
+    planner = LocomoPlanner(load_locomo_settings(wall_pairing=False))
+    hand = hand_profile('pg70')
+    scene = synthetic.single_view_on_table('lying_cylinder', 0.0075, seed=seed)
+    request = PlanRequest(scene['points'], support_height=0.0)
+    assert not previous.plan(request).grasps
+    result = planner.plan(request)
+    assert result.grasps, result.message
+    for grasp in result.grasps:
+        assert grasp.details['contact_width'] == pytest.approx(0.015, abs=0.004)
+        assert abs(grasp.pose[:3, 1][2]) < 0.3                    # closing across, level
+        assert _lowest_hand_corner(grasp, hand) >= 0.0019
+
+
+def test_balance_prefers_grasps_between_the_ends_of_a_rod():
+    planner = LocomoPlanner(load_locomo_settings(balance_scale=0.02))
+    off = LocomoPlanner(load_locomo_settings(balance_scale=0.0))
+    rod = synthetic.cylinder(0.006, 0.16, 0.002, centre=(0.0, 0.0, 0.006), lying=True)
+    tree = cKDTree(rod)
+    rotation = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ rot_x(np.pi)
+    factors = []
+    for x in (0.0, 0.03, 0.06):          # TCP along the rod's axis (x), closing across it
+        centre = np.array([x, 0.0, 0.006])
+        factor, imbalance = planner._balance(tree, rod, centre, rotation, 0.012)
+        assert off._balance(tree, rod, centre, rotation, 0.012) == (1.0, 0.0)
+        factors.append(factor)
+        if x == 0.0:
+            assert imbalance < 0.002
+    assert factors[0] > 0.95 > factors[1] > factors[2]
