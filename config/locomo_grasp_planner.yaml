@@ -13,7 +13,7 @@ locomo_grasp_planner:
     contact_spacing: 0.008
     min_contacts: 150
     finger_angles: 12
-    depth_offsets: [0.0, 0.01, 0.0185]
+    depth_offsets: [0.0, 0.01, 0.017]
     approach_step: 0.2618
     friction_angle: 0.35
     contact_offset: 0.006

@@ -258,7 +258,8 @@ class HandCollision:
         fingers close on ``width`` m: the imbalance is |mean x| (m, along the pads' width)
         of the points in the closing slab (|y| within the width plus finger_clearance, z
         between the palm face and the fingertips) up to 4 x ``balance_scale`` from the TCP
-        that form one run along x through the TCP (gaps of at most two voxels), a proxy for the lever arm of the object's weight about the pads; factor =
+        that form one run along x through the TCP (gaps of at most two voxels), a proxy
+        for the lever arm of the object's weight about the pads; factor =
         exp(-0.5 (imbalance / balance_scale)^2), 1 when ``balance_scale`` is 0."""
         scale = self.settings.balance_scale
         if scale <= 0:
