@@ -34,7 +34,7 @@ locomo_grasp_planner:
     finger_clearance: 0.008
     min_finger_clearance: 0.005
     pairing_clearance: 0.005
-    balance_scale: 0.02
+    balance_scale: 0.0              # off: no measured gain (docs/locomo.md, third round)
     min_grasp_width: 0.005
     pre_grasp_distance: 0.07
     check_approach_sweep: true
