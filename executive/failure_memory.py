@@ -102,12 +102,14 @@ class FailureMemory:
         the given ranking within a tier)."""
         return np.argsort(self.retry_tiers(poses, planners, attempt), kind='stable')
 
-    def similar_failures(self, poses: np.ndarray) -> np.ndarray:
-        """(K,) number of remembered failures that each of the (K, 4, 4) ``poses`` repeats."""
+    def similar_failures(self, poses: np.ndarray, after_attempt: int = 0) -> np.ndarray:
+        """(K,) number of remembered failures that each of the (K, 4, 4) ``poses`` repeats;
+        only the failures of attempts after number ``after_attempt`` count (0: all)."""
         poses = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
-        if not self.failures:
+        counted = [f for f in self.failures if f.attempt > after_attempt]
+        if not counted:
             return np.zeros(poses.shape[0], dtype=int)
-        failed = np.stack([f.pose for f in self.failures])            # (F, 4, 4)
+        failed = np.stack([f.pose for f in counted])                  # (F, 4, 4)
         distance = np.linalg.norm(poses[:, None, :3, 3] - failed[None, :, :3, 3], axis=2)
         cos_limit = np.cos(self.angle)
         approach_cos = np.einsum('ki,fi->kf', poses[:, :3, 2], failed[:, :3, 2])
@@ -116,9 +118,10 @@ class FailureMemory:
             & (closing_cos >= cos_limit)
         return same.sum(axis=1)
 
-    def blocked(self, poses: np.ndarray) -> np.ndarray:
-        """(K,) True for the poses that have already failed ``max_failures`` times."""
-        return self.similar_failures(poses) >= self.max_failures
+    def blocked(self, poses: np.ndarray, after_attempt: int = 0) -> np.ndarray:
+        """(K,) True for the poses that have already failed ``max_failures`` times (in the
+        attempts after number ``after_attempt``; 0: in the whole run)."""
+        return self.similar_failures(poses, after_attempt) >= self.max_failures
 
     def __len__(self) -> int:
         return len(self.failures)

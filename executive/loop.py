@@ -177,6 +177,7 @@ class EmptyBasketLoop:
         self._started = 0.0
         self._objects_seen = 0
         self._attempt = 0
+        self._last_removal = 0          # attempt number of the latest removal (0: none)
 
     # ------------------------------------------------------------------------------------
     def _elapsed(self) -> float:
@@ -273,9 +274,11 @@ class EmptyBasketLoop:
         merged = merge_ranked(results, failures_by_planner, merge_calibration(self.settings))
         return merged, results, self._clock() - started
 
-    def _choose(self, candidates: List[GraspCandidate], perception: Perception
+    def _choose(self, candidates: List[GraspCandidate], perception: Perception,
+                failures_after: int = 0
                 ) -> Tuple[Optional[GraspCandidate], Optional[FeasibilityResult], Dict]:
-        """The first hypothesis that repeats no failure and is feasible (after variations)."""
+        """The first hypothesis that repeats no failure (of the attempts after number
+        ``failures_after``; 0: of the run) and is feasible (after variations)."""
         started = self._clock()
         blocked_count = 0
         reasons: List[str] = []
@@ -283,7 +286,7 @@ class EmptyBasketLoop:
         checked = 0
         if candidates:
             poses = np.stack([g.pose for g in candidates])
-            blocked = self.memory.blocked(poses)
+            blocked = self.memory.blocked(poses, failures_after)
             # other objects first, then other rolls/planners, near-identical retries last
             order = self.memory.retry_order(poses, [g.planner for g in candidates],
                                             self._attempt + 1)
@@ -317,6 +320,27 @@ class EmptyBasketLoop:
                        rejection_kinds=kinds[:10],
                        cause=no_grasp_cause(kinds, blocked_count))
         return None, None, summary
+
+    def _retry_after_removal(self, candidates: List[GraspCandidate], perception: Perception,
+                             check_info: Dict):
+        """When only repeats of failed grasps are left, the failures from before the
+        latest removal no longer block (``retry_after_removal``): the pile has changed
+        since (household-train basket, seed 101: a cone slipped with a rod between the
+        fingers, a neighbour was taken, and the run ended on the cone's one blocked
+        hypothesis). A retry that fails again is remembered and blocks for good (it
+        happened after the latest removal). Returns (grasp, feasibility, check info,
+        0.0, []) or None."""
+        if not self.settings.retry_after_removal or not candidates \
+                or not check_info.get('hypotheses_blocked') or self._last_removal <= 0:
+            return None
+        grasp, feasibility, info = self._choose(candidates, perception, self._last_removal)
+        if grasp is None:
+            return None
+        info = dict(info, retried_after_removal=self._last_removal)
+        self._event('retry_after_removal', f'a grasp that failed before attempt '
+                    f'{self._last_removal} (an object was removed since) is tried again',
+                    grasp.planner)
+        return grasp, feasibility, info, 0.0, []
 
     def _focused_choice(self, request: RunRequest, perception: Perception):
         """Plan on each object cluster alone when the whole cloud gave nothing feasible.
@@ -379,6 +403,7 @@ class EmptyBasketLoop:
         it ends the run with stop reason ``error`` and the message."""
         self._started = self._clock()
         self._attempt = 0
+        self._last_removal = 0
         failures = consecutive = removed = 0
         stop_reason, message = StopReason.ERROR, ''
         cause: Optional[NoGraspCause] = None
@@ -431,6 +456,9 @@ class EmptyBasketLoop:
                     if not focus_tried:     # once per capture episode (fresh captures next)
                         focus_tried = True
                         focused = self._focused_choice(request, perception)
+                        if focused is None:
+                            focused = self._retry_after_removal(candidates, perception,
+                                                                check_info)
                     if focused is not None:
                         grasp, feasibility, check_info, focus_time, focus_results = focused
                         plan_time += focus_time
@@ -462,6 +490,7 @@ class EmptyBasketLoop:
                 if success:
                     removed += max(1, len(result.held_objects))
                     consecutive = 0
+                    self._last_removal = self._attempt
                 else:
                     failures += 1
                     consecutive += 1

@@ -138,6 +138,10 @@ class ExecutiveSettings:
                                       'alone; checked in the whole scene) before fresh '
                                       'captures and recovery pushes (0 = off)', 0, 50,
                                       dynamic=True)
+    retry_after_removal: bool = setting('when only repeats of failed grasps are left, a '
+                                        'grasp that failed before the latest removal may '
+                                        'be tried once more (the pile has changed since)',
+                                        dynamic=True)
     # --- recovery motion (issue 14 item 4) -------------------------------------------------
     max_recoveries: int = setting('recovery pushes per run when objects are seen but no grasp '
                                   'is feasible (0 = stop with no_grasps at once)', 0, 100,

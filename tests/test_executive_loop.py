@@ -164,7 +164,9 @@ def test_failing_grasp_is_not_repeated(tmp_path):
                                           roll=np.radians(90)))    # a different one
         return PlanResult(planner, grasps)
 
-    loop, _ = make_loop(world, tmp_path, plan=plan)
+    # the memory alone (no second try after the removal of obj1)
+    loop, _ = make_loop(world, tmp_path, settings=toy_settings(retry_after_removal=False),
+                        plan=plan)
     result = loop.run(request(planner='haf'))
     failed = [g for g in world.executed if world.target_of(g) == 'obj0']
     # obj0 offered 3 grasps, two of them the same: exactly 2 distinct tries, then nothing
@@ -459,7 +461,8 @@ def test_objects_the_planners_leave_off_their_list_are_planned_alone(tmp_path, f
     tallest = max(world.objects, key=lambda name: world.objects[name]['height'])
     world.hard = {tallest: 100}                  # never held
     planner = TopOnlyPlanner(world)
-    settings = toy_settings(focus_max_clusters=focus, max_recoveries=0)
+    settings = toy_settings(focus_max_clusters=focus, max_recoveries=0,
+                            retry_after_removal=False)
     loop, feedback = make_loop(world, tmp_path, settings=settings, plan=planner)
     result = loop.run(request(settings))
     assert result.stop_reason == 'no_grasps', result.message
@@ -513,3 +516,41 @@ def test_objects_lying_at_the_drop_off_are_not_picked_again(tmp_path, radius):
         assert result.stop_reason == 'emptied', result.message
         assert not any(planned_near_drop)
         assert result.summary.objects_initial == 1
+
+
+@pytest.mark.parametrize('retry', [False, True])
+def test_a_failed_grasp_is_tried_again_once_the_pile_has_changed(tmp_path, retry):
+    """Household-train basket (seed 101): a grasp slipped, a neighbour was then removed,
+    and the run ended on the blocked repeat. With retry_after_removal the failure from
+    before the removal no longer blocks; a second failure would."""
+    world = ToyWorld(2, seed=8)
+    first, second = sorted(world.objects)
+    world.hard = {first: 1}                      # fails once, then holds
+
+    def plan(planner, perception):               # the first object's one grasp, first
+        return world.plan(planner, perception)
+
+    settings = toy_settings(retry_after_removal=retry, max_recoveries=0)
+    loop, feedback = make_loop(world, tmp_path, settings=settings, plan=plan)
+    result = loop.run(request(settings))
+    outcomes = [r['outcome'] for r in read_log(loop.log.path) if r['type'] == 'attempt']
+    assert outcomes[:2] == ['slipped', 'success']
+    if not retry:
+        assert result.stop_reason == 'no_grasps' and set(world.objects) == {first}
+        return
+    assert result.stop_reason == 'emptied', result.message
+    assert outcomes == ['slipped', 'success', 'success']
+    events = [r['event'] for r in read_log(loop.log.path) if r['type'] == 'event']
+    assert 'retry_after_removal' in events
+
+
+def test_a_retry_that_fails_again_blocks_for_good(tmp_path):
+    world = ToyWorld(2, seed=8)
+    first, second = sorted(world.objects)
+    world.hard = {first: 100}                    # never held
+    settings = toy_settings(max_recoveries=0)
+    loop, feedback = make_loop(world, tmp_path, settings=settings)
+    result = loop.run(request(settings))
+    outcomes = [r['outcome'] for r in read_log(loop.log.path) if r['type'] == 'attempt']
+    assert outcomes == ['slipped', 'success', 'slipped'], outcomes
+    assert result.stop_reason == 'no_grasps'

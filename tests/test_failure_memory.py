@@ -66,3 +66,15 @@ def test_bad_settings_are_refused():
         memory(near_radius=-0.1)
     with pytest.raises(ValueError, match='recent_attempts'):
         memory(recent_attempts=-1)
+
+
+def test_only_failures_after_a_given_attempt_block_when_asked():
+    failures = memory()
+    failures.remember(pose(0.50), 'slipped', attempt=2, planner='haf')
+    failures.remember(pose(0.60), 'slipped', attempt=5, planner='haf')
+    candidates = np.stack([pose(0.50), pose(0.60), pose(0.70)])
+    assert failures.blocked(candidates).tolist() == [True, True, False]
+    # a removal at attempt 3: the failure of attempt 2 no longer blocks, that of 5 does
+    assert failures.blocked(candidates, after_attempt=3).tolist() == [False, True, False]
+    np.testing.assert_allclose(failures.recent_positions(6), [[0.60, 0.0, 0.05]])
+    assert memory(recent_attempts=0).recent_positions(6).shape == (0, 3)
