@@ -60,6 +60,7 @@ executive:
     merge_haf_calibration: [0.0, 0.0]
     merge_locomo_calibration: [0.0, 0.0]
     focus_max_clusters: 4            # clusters planned alone when nothing is feasible (0 = off)
+    max_failures_per_object: 3       # failures near one spot since the last removal: skip it
     retry_after_removal: true        # failures before the latest removal may be retried once
     max_recoveries: 3                # recovery pushes per run (0 = off)
     recovery_push_distance: 0.06     # m past the pushed cluster's near edge

@@ -287,6 +287,10 @@ class EmptyBasketLoop:
         if candidates:
             poses = np.stack([g.pose for g in candidates])
             blocked = self.memory.blocked(poses, failures_after)
+            per_object = self.settings.max_failures_per_object
+            if per_object > 0:   # an object that failed this often since the last removal
+                blocked |= self.memory.object_failures(poses, self._last_removal) \
+                    >= per_object
             # other objects first, then other rolls/planners, near-identical retries last
             order = self.memory.retry_order(poses, [g.planner for g in candidates],
                                             self._attempt + 1)

@@ -138,6 +138,11 @@ class ExecutiveSettings:
                                       'alone; checked in the whole scene) before fresh '
                                       'captures and recovery pushes (0 = off)', 0, 50,
                                       dynamic=True)
+    max_failures_per_object: int = setting('hypotheses within failure_near_radius of this '
+                                           'many failures since the latest removal (any '
+                                           'roll, approach or planner: the same object) are '
+                                           'not tried until an object is removed (0 = off)',
+                                           0, 1000, dynamic=True)
     retry_after_removal: bool = setting('when only repeats of failed grasps are left, a '
                                         'grasp that failed before the latest removal may '
                                         'be tried once more (the pile has changed since)',

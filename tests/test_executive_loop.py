@@ -199,8 +199,10 @@ def test_consecutive_failures_limit(tmp_path):
         return PlanResult(planner, [world.grasp_for('obj0', planner, 1.0,
                                                     roll=np.radians(30 * k))])
 
-    loop, _ = make_loop(world, tmp_path, plan=plan)
-    result = loop.run(request(max_consecutive_failures=4))
+    # the limit itself (not the per-object cap, which would leave obj0 after 3 failures)
+    settings = toy_settings(max_failures_per_object=0)
+    loop, _ = make_loop(world, tmp_path, settings=settings, plan=plan)
+    result = loop.run(request(settings, max_consecutive_failures=4))
     assert result.stop_reason == 'max_consecutive_failures'
     assert result.summary.grasp_attempts == 4 and result.summary.grasp_failures == 4
     assert not result.summary.basket_emptied
@@ -554,3 +556,31 @@ def test_a_retry_that_fails_again_blocks_for_good(tmp_path):
     outcomes = [r['outcome'] for r in read_log(loop.log.path) if r['type'] == 'attempt']
     assert outcomes == ['slipped', 'success', 'slipped'], outcomes
     assert result.stop_reason == 'no_grasps'
+
+
+@pytest.mark.parametrize('per_object', [0, 3])
+def test_an_object_that_keeps_failing_is_left_after_a_few_tries(tmp_path, per_object):
+    """Household-train basket, HAF (seed 201): one rod slipped 7 times in 8 attempts, each
+    grasp a little different (another roll), so the memory of exact repeats never blocked
+    it. With max_failures_per_object 3 the rod is left after 3 failures (until an object
+    is removed)."""
+    world = ToyWorld(1, seed=9)
+    name = next(iter(world.objects))
+    world.hard = {name: 100}
+    calls = []
+
+    def plan(planner, perception):              # another roll every time (0.37 rad apart)
+        calls.append(1)
+        return PlanResult(planner, [world.grasp_for(name, planner, 1.0,
+                                                    roll=0.37 * len(calls))])
+
+    settings = toy_settings(max_failures_per_object=per_object, max_recoveries=0)
+    loop, feedback = make_loop(world, tmp_path, settings=settings, plan=plan)
+    result = loop.run(request(settings))
+    if per_object == 0:     # tried until the consecutive-failure limit
+        assert result.stop_reason == 'max_consecutive_failures'
+        assert result.summary.grasp_failures == settings.max_consecutive_failures
+    else:
+        assert result.stop_reason == 'no_grasps', result.message
+        assert result.summary.grasp_failures == 3
+        assert 'already failed' in result.message
