@@ -118,6 +118,12 @@ class FailureMemory:
             & (closing_cos >= cos_limit)
         return same.sum(axis=1)
 
+    def positions_after(self, after_attempt: int = 0) -> np.ndarray:
+        """(F, 3) world TCP positions (m) of the failures of attempts after number
+        ``after_attempt``."""
+        return np.asarray([f.pose[:3, 3] for f in self.failures if f.attempt > after_attempt],
+                          dtype=float).reshape(-1, 3)
+
     def object_failures(self, poses: np.ndarray, after_attempt: int = 0) -> np.ndarray:
         """(K,) number of remembered failures (of attempts after number ``after_attempt``)
         whose TCP lies within ``near_radius`` of each of the (K, 4, 4) ``poses``, whatever

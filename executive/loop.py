@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from bin_picking.basket_model import BasketModel
 from bin_picking.executive.failure_memory import FailureMemory
@@ -35,6 +36,9 @@ from bin_picking.outcomes import no_grasp_cause, NoGraspCause, REMOVAL_OUTCOMES,
 from bin_picking.planning import merge_ranked, PlanResult
 
 SINGLE_PLANNERS = ('haf', 'locomo')
+# m: a grasp TCP this close to an object cluster's points aims at that object (the TCP lies
+# between the pads, inside the object, up to half the 68 mm stroke from its surface points)
+OBJECT_TCP_DISTANCE = 0.035
 
 
 class StageError(RuntimeError):
@@ -178,6 +182,7 @@ class EmptyBasketLoop:
         self._objects_seen = 0
         self._attempt = 0
         self._last_removal = 0          # attempt number of the latest removal (0: none)
+        self._labelled = None           # (perception, cluster labeller) of _cluster_labels
 
     # ------------------------------------------------------------------------------------
     def _elapsed(self) -> float:
@@ -286,11 +291,8 @@ class EmptyBasketLoop:
         checked = 0
         if candidates:
             poses = np.stack([g.pose for g in candidates])
-            blocked = self.memory.blocked(poses, failures_after)
-            per_object = self.settings.max_failures_per_object
-            if per_object > 0:   # an object that failed this often since the last removal
-                blocked |= self.memory.object_failures(poses, self._last_removal) \
-                    >= per_object
+            blocked = self.memory.blocked(poses, failures_after) \
+                | self._object_blocked(poses, perception)
             # other objects first, then other rolls/planners, near-identical retries last
             order = self.memory.retry_order(poses, [g.planner for g in candidates],
                                             self._attempt + 1)
@@ -324,6 +326,49 @@ class EmptyBasketLoop:
                        rejection_kinds=kinds[:10],
                        cause=no_grasp_cause(kinds, blocked_count))
         return None, None, summary
+
+    def _object_blocked(self, poses: np.ndarray, perception: Perception) -> np.ndarray:
+        """(K,) True for the hypotheses (K, 4, 4) aimed at an object that failed
+        ``max_failures_per_object`` times since the latest removal: failures within
+        ``failure_near_radius`` of the TCP, or in the same cluster of the perception (a
+        failure's and a hypothesis's TCP within OBJECT_TCP_DISTANCE of the same cluster's
+        points: grasps on a bowl's rim lie up to 15 cm apart)."""
+        limit = self.settings.max_failures_per_object
+        blocked = np.zeros(len(poses), dtype=bool)
+        failed = self.memory.positions_after(self._last_removal)
+        if limit <= 0 or len(failed) < limit:
+            return blocked
+        counts = self.memory.object_failures(poses, self._last_removal)
+        labels_of = self._cluster_labels(perception)
+        if labels_of is not None:
+            targets, failed_in = labels_of(poses[:, :3, 3]), labels_of(failed)
+            for index, label in enumerate(targets):
+                if label >= 0:
+                    counts[index] = max(counts[index], int(np.sum(failed_in == label)))
+        return counts >= limit
+
+    def _cluster_labels(self, perception: Perception):
+        """points (M, 3) -> (M,) cluster index of the nearest object point of
+        ``perception`` within OBJECT_TCP_DISTANCE (-1: none); None without points.
+        Built once per perception."""
+        if self._labelled is not None and self._labelled[0] is perception:
+            return self._labelled[1]
+        points = np.asarray(perception.object_points, dtype=float).reshape(-1, 3)
+        points = points[np.isfinite(points).all(axis=1)]
+        labeller: Optional[Callable[[np.ndarray], np.ndarray]] = None
+        if len(points):
+            labels = np.full(len(points), -1, dtype=int)
+            for index, group in enumerate(object_clusters(points, self.settings.cluster_voxel,
+                                                          self.settings.cluster_min_points)):
+                labels[group] = index
+            tree = cKDTree(points)
+
+            def label_points(query: np.ndarray) -> np.ndarray:
+                distance, nearest = tree.query(np.asarray(query, dtype=float).reshape(-1, 3))
+                return np.where(distance <= OBJECT_TCP_DISTANCE, labels[nearest], -1)
+            labeller = label_points
+        self._labelled = (perception, labeller)
+        return labeller
 
     def _retry_after_removal(self, candidates: List[GraspCandidate], perception: Perception,
                              check_info: Dict):

@@ -584,3 +584,37 @@ def test_an_object_that_keeps_failing_is_left_after_a_few_tries(tmp_path, per_ob
         assert result.stop_reason == 'no_grasps', result.message
         assert result.summary.grasp_failures == 3
         assert 'already failed' in result.message
+
+
+def test_failures_along_a_large_object_count_for_that_object(tmp_path):
+    """Household-train HAF basket (seed 200): grasps on a bowl's rim failed 8 times, the TCPs
+    5-15 cm apart, so no radius around one failure covered the next. Failures in the same
+    object cluster count together."""
+    floor = BASKET.pose[2, 3]
+    xs, ys = np.meshgrid(np.linspace(-0.08, 0.08, 41), np.linspace(-0.02, 0.02, 11))
+    bar = np.column_stack([xs.ravel() + 0.5, ys.ravel(), np.full(xs.size, floor + 0.05)])
+    along = [-0.06, 0.0, 0.06, -0.03, 0.03, -0.07, 0.07, 0.015, -0.015, 0.045]
+    executed = []
+
+    def perceive():
+        return Perception(object_points=bar.copy(), basket=BASKET, support_height=floor,
+                          duration=0.001)
+
+    def plan(planner, perception):
+        x = along[len(executed) % len(along)]
+        pose = grasp_pose((0.5 + x, 0.0, floor + 0.035), (0, 0, -1), (0, 1, 0))
+        return PlanResult(planner, [GraspCandidate(pose=pose, opening_width=0.06, score=1.0,
+                                                   planner=planner,
+                                                   finger_points=finger_points_of(pose, 0.04))])
+
+    def execute(grasp):
+        executed.append(grasp)
+        return ExecutionResult('slipped', [], 'slipped', 0.01)
+
+    settings = toy_settings(max_recoveries=0)
+    loop = EmptyBasketLoop(settings, perceive, plan,
+                           feasibility_from_settings(settings, HAND, reachable=None),
+                           execute, AttemptLog.new_run(tmp_path))
+    result = loop.run(request(settings))
+    assert result.stop_reason == 'no_grasps', result.message
+    assert len(executed) == settings.max_failures_per_object == 3
