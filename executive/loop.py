@@ -36,9 +36,10 @@ from bin_picking.outcomes import no_grasp_cause, NoGraspCause, REMOVAL_OUTCOMES,
 from bin_picking.planning import merge_ranked, PlanResult
 
 SINGLE_PLANNERS = ('haf', 'locomo')
-# m: a grasp TCP this close to an object cluster's points aims at that object (the TCP lies
-# between the pads, inside the object, up to half the 68 mm stroke from its surface points)
-OBJECT_TCP_DISTANCE = 0.035
+# m: a grasp TCP this close (horizontally) to an object cluster's points aims at that object
+# (the TCP lies between the pads, over the object's footprint as the camera sees it from
+# above; a slipped object lies a few cm from where it was grasped)
+OBJECT_TCP_DISTANCE = 0.025
 
 
 class StageError(RuntimeError):
@@ -331,8 +332,8 @@ class EmptyBasketLoop:
         """(K,) True for the hypotheses (K, 4, 4) aimed at an object that failed
         ``max_failures_per_object`` times since the latest removal: failures within
         ``failure_near_radius`` of the TCP, or in the same cluster of the perception (a
-        failure's and a hypothesis's TCP within OBJECT_TCP_DISTANCE of the same cluster's
-        points: grasps on a bowl's rim lie up to 15 cm apart)."""
+        failure's and a hypothesis's TCP horizontally within OBJECT_TCP_DISTANCE of the
+        same cluster's points: grasps on a bowl's rim lie up to 15 cm apart)."""
         limit = self.settings.max_failures_per_object
         blocked = np.zeros(len(poses), dtype=bool)
         failed = self.memory.positions_after(self._last_removal)
@@ -348,7 +349,7 @@ class EmptyBasketLoop:
         return counts >= limit
 
     def _cluster_labels(self, perception: Perception):
-        """points (M, 3) -> (M,) cluster index of the nearest object point of
+        """points (M, 3) -> (M,) cluster index of the horizontally nearest object point of
         ``perception`` within OBJECT_TCP_DISTANCE (-1: none); None without points.
         Built once per perception."""
         if self._labelled is not None and self._labelled[0] is perception:
@@ -361,10 +362,11 @@ class EmptyBasketLoop:
             for index, group in enumerate(object_clusters(points, self.settings.cluster_voxel,
                                                           self.settings.cluster_min_points)):
                 labels[group] = index
-            tree = cKDTree(points)
+            tree = cKDTree(points[:, :2])
 
             def label_points(query: np.ndarray) -> np.ndarray:
-                distance, nearest = tree.query(np.asarray(query, dtype=float).reshape(-1, 3))
+                distance, nearest = tree.query(
+                    np.asarray(query, dtype=float).reshape(-1, 3)[:, :2])
                 return np.where(distance <= OBJECT_TCP_DISTANCE, labels[nearest], -1)
             labeller = label_points
         self._labelled = (perception, labeller)
