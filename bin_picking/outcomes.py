@@ -112,6 +112,7 @@ class FeasibilityRejection(StrEnum):
     NO_PATH = 'no_path'                      # ... no path (transit, approach, lift, transfer)
     INVALID_HYPOTHESIS = 'invalid_hypothesis'  # malformed pose or opening beyond the stroke
     REPEATS_FAILURE = 'repeats_failure'      # the same grasp already failed too often
+    CLOSES_ON_NOTHING = 'closes_on_nothing'  # no object point between the fingers
 
     @property
     def is_unreachable(self) -> bool:

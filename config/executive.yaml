@@ -48,6 +48,7 @@ executive:
     perturbation_steps: 2
     max_variations: 25
     max_reachability_checks: 6
+    min_points_between_fingers: 10   # fewer observed points between the pads: refused
     failure_radius: 0.015
     failure_angle: 0.35
     max_failures_per_grasp: 1

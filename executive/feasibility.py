@@ -33,6 +33,8 @@ from bin_picking.hand_geometry import HandGeometry, OrientedBox
 from bin_picking.outcomes import FeasibilityRejection
 
 TABLE_SLAB = 0.1          # m, thickness of the table obstacle in table-top scenes
+BETWEEN_FINGERS_DEPTH = 0.03   # m behind the pads' centre (towards the palm) still counted
+BETWEEN_FINGERS_MARGIN = 0.005  # m beyond each side of a finger still counted
 OPENING_ROUNDING = 0.001   # m: a width this far beyond the stroke is clamped, not refused
 
 # reachable(pose 4x4, opening m, pre-grasp distance m) -> (reachable, message) or
@@ -126,8 +128,11 @@ class CollisionScene:
             table = OrientedBox('table', tuple(centre), (1.0, 1.0, TABLE_SLAB / 2.0))
             self.basket_objects = [('table', _box_object(table))]
         tree = None
+        self.object_points = np.zeros((0, 3))
         if object_points is not None:
             tree = octree_from_points(object_points, octree_resolution)
+            points = np.asarray(object_points, dtype=float).reshape(-1, 3)
+            self.object_points = points[np.isfinite(points).all(axis=1)]
         self.cloud_object = None if tree is None else fcl.CollisionObject(tree, fcl.Transform())
         self._request = fcl.CollisionRequest()
         self._contact_request = fcl.CollisionRequest(
@@ -199,6 +204,23 @@ class CollisionScene:
         if hit is None:
             return CollisionReport(False)
         return CollisionReport(True, hit[0], hit[1], -1.0)
+
+    def points_between_fingers(self, pose: np.ndarray, opening: float) -> int:
+        """Object points (of the observed cloud) between the open pads of the hand at
+        ``pose`` (4x4 world_T_grasp), from the fingertips up to BETWEEN_FINGERS_DEPTH m
+        behind the pads' centre towards the palm, BETWEEN_FINGERS_MARGIN m wider than a
+        finger on each side: what the fingers would close on."""
+        if not len(self.object_points):
+            return 0
+        pose = np.asarray(pose, dtype=float)
+        local = (self.object_points - pose[:3, 3]) @ pose[:3, :3]
+        half_x = self.hand.finger_width / 2.0 + BETWEEN_FINGERS_MARGIN
+        half_y = opening / 2.0
+        low_z = -self.hand.pad_length / 2.0 - BETWEEN_FINGERS_DEPTH
+        high_z = self.hand.pad_length / 2.0
+        inside = (np.abs(local[:, 0]) <= half_x) & (np.abs(local[:, 1]) <= half_y) \
+            & (local[:, 2] >= low_z) & (local[:, 2] <= high_z)
+        return int(np.count_nonzero(inside))
 
     def basket_hit(self, pose: np.ndarray, opening: float) -> Optional[str]:
         """'obstacle (hand box)' when the hand at ``pose`` (4x4 world_T_grasp) with the pads
@@ -276,8 +298,10 @@ class FeasibilityChecker:
     def __init__(self, hand: HandGeometry, pre_grasp_distance: float, path_step: float,
                  max_approach_change: float, max_roll_change: float, steps: int,
                  max_variations: int, max_reachability_checks: int,
-                 reachable: Optional[ReachabilityCheck] = None) -> None:
+                 reachable: Optional[ReachabilityCheck] = None,
+                 min_points_between_fingers: int = 0) -> None:
         self.hand = hand
+        self.min_points_between_fingers = int(min_points_between_fingers)
         self.pre_grasp_distance = float(pre_grasp_distance)
         self.path_step = float(path_step) or None
         self.offsets = perturbation_offsets(max_approach_change, max_roll_change, steps,
@@ -323,6 +347,14 @@ class FeasibilityChecker:
                 rejections.append(last_collision)
                 kinds.append(report.rejection)
                 continue
+            if self.min_points_between_fingers > 0:
+                between = scene.points_between_fingers(candidate_pose, opening)
+                if between < self.min_points_between_fingers:
+                    last_collision = (f'only {between} object points between the fingers '
+                                      f'(at least {self.min_points_between_fingers})')
+                    rejections.append(last_collision)
+                    kinds.append(FeasibilityRejection.CLOSES_ON_NOTHING)
+                    continue
             if self.reachable is not None:
                 if reach_checks >= self.max_reachability_checks:
                     break
@@ -417,6 +449,7 @@ def feasibility_from_settings(settings, hand: HandGeometry,
         hand, settings.pre_grasp_distance, settings.path_step,
         settings.perturbation_approach_angle, settings.perturbation_roll_angle,
         settings.perturbation_steps, settings.max_variations, settings.max_reachability_checks,
-        reachable if settings.check_reachability else None)
+        reachable if settings.check_reachability else None,
+        getattr(settings, 'min_points_between_fingers', 0))
     return PerceptionFeasibility(checker, settings.octree_resolution, settings.hand_padding,
                                  settings.cloud_contact_tolerance, settings.table_obstacle)

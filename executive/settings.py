@@ -118,6 +118,11 @@ class ExecutiveSettings:
     max_variations: int = setting('variations (incl. the original) checked per hypothesis',
                                   1, 10000)
     max_reachability_checks: int = setting('reachability queries per hypothesis', 1, 1000)
+    min_points_between_fingers: int = setting('a grasp (variation) with fewer observed object '
+                                              'points between the open pads (fingertips up '
+                                              'to 3 cm towards the palm) would close on '
+                                              'nothing: refused (0 = off)', 0, 100000,
+                                              dynamic=True)
     # --- memory of failures ----------------------------------------------------------------
     failure_radius: float = setting('a grasp whose TCP is this close to a failed one is the '
                                     'same grasp, m', 0.0, 0.5)

@@ -279,3 +279,29 @@ def test_a_grasp_straddling_the_basket_wall_is_refused():
     # the same grasp in the middle of the basket is fine
     assert not scene.sweep(top_down(basket_point(0.0, 0.0, BASKET.wall_height - 0.01)),
                            0.04, 0.07).collides
+
+
+def test_a_grasp_with_nothing_between_the_fingers_is_refused():
+    """Household-train basket (seed 101, after the HAF low-object change): 12 HAF grasps
+    closed on nothing (empty_grasp) beside a flat plate. A hypothesis with fewer than
+    min_points_between_fingers observed points between its open pads is refused."""
+    floor = BASKET.pose[2, 3]
+    rng = np.random.default_rng(5)
+    grid = np.linspace(-0.02, 0.02, 11)
+    gx, gy = np.meshgrid(grid, grid)
+    box_top = np.column_stack([gx.ravel() + 0.5, gy.ravel() + 0.1,
+                               np.full(gx.size, floor + 0.05)])
+    box_top += rng.normal(0.0, 0.0005, box_top.shape)
+    scene = CollisionScene(HAND, BASKET, box_top, 0.004, -0.002, 2)
+    checker = FeasibilityChecker(HAND, 0.07, 0.0, 0.0, 0.0, 0, 1, 1,
+                                 min_points_between_fingers=10)
+    on_box = candidate(top_down((0.5, 0.1, floor + 0.035)), width=0.06)
+    beside = candidate(top_down((0.42, 0.1, floor + 0.035)), width=0.06)
+    assert scene.points_between_fingers(on_box.pose, 0.06) >= 50
+    assert scene.points_between_fingers(beside.pose, 0.06) == 0
+    assert checker.check(on_box, scene).feasible
+    refused = checker.check(beside, scene)
+    assert not refused.feasible and 'between the fingers' in refused.reason
+    assert refused.rejection_kinds == ['closes_on_nothing']
+    off = FeasibilityChecker(HAND, 0.07, 0.0, 0.0, 0.0, 0, 1, 1)
+    assert off.check(beside, scene).feasible          # the old check: collision-free
