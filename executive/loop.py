@@ -292,11 +292,14 @@ class EmptyBasketLoop:
         checked = 0
         if candidates:
             poses = np.stack([g.pose for g in candidates])
-            blocked = self.memory.blocked(poses, failures_after) \
-                | self._object_blocked(poses, perception)
-            # other objects first, then other rolls/planners, near-identical retries last
+            near_exhausted, cluster_exhausted = self._object_failures(poses, perception)
+            blocked = self.memory.blocked(poses, failures_after) | near_exhausted
+            # other objects first, then other rolls/planners, near-identical retries last;
+            # hypotheses in a cluster that failed max_failures_per_object times go after all
+            # others (touching objects share a cluster: they are not blocked by it)
             order = self.memory.retry_order(poses, [g.planner for g in candidates],
                                             self._attempt + 1)
+            order = sorted(order, key=lambda i: bool(cluster_exhausted[i]))
             candidates = [candidates[i] for i in order]
             blocked = blocked[order]
         else:
@@ -328,25 +331,29 @@ class EmptyBasketLoop:
                        cause=no_grasp_cause(kinds, blocked_count))
         return None, None, summary
 
-    def _object_blocked(self, poses: np.ndarray, perception: Perception) -> np.ndarray:
-        """(K,) True for the hypotheses (K, 4, 4) aimed at an object that failed
-        ``max_failures_per_object`` times since the latest removal: failures within
-        ``failure_near_radius`` of the TCP, or in the same cluster of the perception (a
-        failure's and a hypothesis's TCP horizontally within OBJECT_TCP_DISTANCE of the
-        same cluster's points: grasps on a bowl's rim lie up to 15 cm apart)."""
+    def _object_failures(self, poses: np.ndarray, perception: Perception
+                         ) -> Tuple[np.ndarray, np.ndarray]:
+        """Two (K,) masks for the hypotheses (K, 4, 4), counting the failures since the
+        latest removal against ``max_failures_per_object``: blocked, the limit reached
+        within ``failure_near_radius`` of the TCP (the same object); last, the limit reached
+        in the same cluster of the perception (a failure's and a hypothesis's TCP
+        horizontally within OBJECT_TCP_DISTANCE of the same cluster's points: grasps on a
+        bowl's rim lie up to 15 cm apart, but objects that touch share a cluster, so the
+        cluster only sends its hypotheses to the end of the order)."""
         limit = self.settings.max_failures_per_object
-        blocked = np.zeros(len(poses), dtype=bool)
+        near = np.zeros(len(poses), dtype=bool)
         failed = self.memory.positions_after(self._last_removal)
         if limit <= 0 or len(failed) < limit:
-            return blocked
+            return near, near.copy()
         counts = self.memory.object_failures(poses, self._last_removal)
+        in_cluster = counts.copy()
         labels_of = self._cluster_labels(perception)
         if labels_of is not None:
             targets, failed_in = labels_of(poses[:, :3, 3]), labels_of(failed)
             for index, label in enumerate(targets):
                 if label >= 0:
-                    counts[index] = max(counts[index], int(np.sum(failed_in == label)))
-        return counts >= limit
+                    in_cluster[index] = max(counts[index], int(np.sum(failed_in == label)))
+        return counts >= limit, in_cluster >= limit
 
     def _cluster_labels(self, perception: Perception):
         """points (M, 3) -> (M,) cluster index of the horizontally nearest object point of

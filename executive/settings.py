@@ -146,7 +146,8 @@ class ExecutiveSettings:
     max_failures_per_object: int = setting('hypotheses within failure_near_radius of this '
                                            'many failures since the latest removal (any '
                                            'roll, approach or planner: the same object) are '
-                                           'not tried until an object is removed (0 = off)',
+                                           'not tried until an object is removed, those in '
+                                           'a cluster with this many go last (0 = off)',
                                            0, 1000, dynamic=True)
     retry_after_removal: bool = setting('when only repeats of failed grasps are left, a '
                                         'grasp that failed before the latest removal may '

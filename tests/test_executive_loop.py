@@ -586,35 +586,76 @@ def test_an_object_that_keeps_failing_is_left_after_a_few_tries(tmp_path, per_ob
         assert 'already failed' in result.message
 
 
-def test_failures_along_a_large_object_count_for_that_object(tmp_path):
-    """Household-train HAF basket (seed 200): grasps on a bowl's rim failed 8 times, the TCPs
-    5-15 cm apart, so no radius around one failure covered the next. Failures in the same
-    object cluster count together."""
+def _two_objects_scene(tmp_path, hard_along, soft_x: float, box_slips: int = 0):
+    """A bar (16 x 4 cm, a bowl's rim stands for it) whose grasps all slip, at 5-15 cm apart
+    along it, and a 6 x 4 cm box from ``soft_x`` - 1.5 cm whose grasp at ``soft_x`` holds;
+    the bar's grasp ranks first in every plan; the box's first ``box_slips`` grasps slip.
+    Returns the executed grasps' x, the run's result and the settings."""
     floor = BASKET.pose[2, 3]
     xs, ys = np.meshgrid(np.linspace(-0.08, 0.08, 41), np.linspace(-0.02, 0.02, 11))
     bar = np.column_stack([xs.ravel() + 0.5, ys.ravel(), np.full(xs.size, floor + 0.05)])
-    along = [-0.06, 0.0, 0.06, -0.03, 0.03, -0.07, 0.07, 0.015, -0.015, 0.045]
+    bx, by = np.meshgrid(np.linspace(-0.03, 0.03, 16), np.linspace(-0.02, 0.02, 11))
+    box = np.column_stack([bx.ravel() + soft_x + 0.015, by.ravel(),
+                           np.full(bx.size, floor + 0.05)])
+    state = dict(box_left=True, box_slips=box_slips)
     executed = []
 
     def perceive():
-        return Perception(object_points=bar.copy(), basket=BASKET, support_height=floor,
+        points = np.concatenate([bar, box]) if state['box_left'] else bar.copy()
+        return Perception(object_points=points, basket=BASKET, support_height=floor,
                           duration=0.001)
 
+    def pose_at(x):
+        return grasp_pose((x, 0.0, floor + 0.035), (0, 0, -1), (0, 1, 0))
+
     def plan(planner, perception):
-        x = along[len(executed) % len(along)]
-        pose = grasp_pose((0.5 + x, 0.0, floor + 0.035), (0, 0, -1), (0, 1, 0))
-        return PlanResult(planner, [GraspCandidate(pose=pose, opening_width=0.06, score=1.0,
-                                                   planner=planner,
-                                                   finger_points=finger_points_of(pose, 0.04))])
+        x = 0.5 + hard_along[len(executed) % len(hard_along)]
+        grasps = [GraspCandidate(pose=pose_at(x), opening_width=0.06, score=1.0,
+                                 planner=planner, finger_points=finger_points_of(pose_at(x),
+                                                                                 0.04))]
+        if state['box_left']:
+            # another place on the box after each of its slips (beyond failure_radius)
+            box_pose = pose_at(soft_x + 0.016 * (box_slips - state['box_slips']))
+            grasps.append(GraspCandidate(pose=box_pose, opening_width=0.06, score=0.5,
+                                         planner=planner,
+                                         finger_points=finger_points_of(box_pose, 0.04)))
+        return PlanResult(planner, grasps)
 
     def execute(grasp):
-        executed.append(grasp)
+        executed.append(float(grasp.pose[0, 3]))
+        on_box = grasp.pose[0, 3] > soft_x - 1e-6
+        if on_box and state['box_slips'] > 0:
+            state['box_slips'] -= 1
+        elif on_box:
+            state['box_left'] = False
+            return ExecutionResult('success', ['box'], 'held', 0.01)
         return ExecutionResult('slipped', [], 'slipped', 0.01)
 
     settings = toy_settings(max_recoveries=0)
     loop = EmptyBasketLoop(settings, perceive, plan,
                            feasibility_from_settings(settings, HAND, reachable=None),
                            execute, AttemptLog.new_run(tmp_path))
-    result = loop.run(request(settings))
-    assert result.stop_reason == 'no_grasps', result.message
-    assert len(executed) == settings.max_failures_per_object == 3
+    return executed, loop.run(request(settings)), settings
+
+
+def test_failures_along_a_large_object_count_for_that_object(tmp_path):
+    """Household-train HAF basket (seed 200): grasps on a bowl's rim failed 8 times, the TCPs
+    5-15 cm apart, so no radius around one failure covered the next. Failures in the same
+    object cluster count together: after max_failures_per_object of them the cluster's
+    grasps go after every other object's (here a box 4 cm from the bar, ranked lower)."""
+    along = [-0.06, 0.0, 0.06, -0.03, 0.03, -0.07, 0.07, 0.015, -0.015, 0.045]
+    executed, result, settings = _two_objects_scene(tmp_path, along, 0.63)
+    limit = settings.max_failures_per_object
+    assert limit == 3
+    assert executed[limit] == pytest.approx(0.63), executed      # the box, then the bar
+    assert all(x < 0.6 for x in executed[:limit])
+
+
+def test_objects_that_touch_are_not_blocked_by_each_other(tmp_path):
+    """Two objects touching (5 mm apart) make one cluster: three failures in it (one on the
+    bar, two on the box 1.6 cm apart) must not block the box, whose next grasp holds (the review of
+    max_failures_per_object found that they did: the run stopped with no_grasps and the
+    box left)."""
+    along = [-0.004, 0.0, 0.004]               # one spot of the bar
+    executed, result, settings = _two_objects_scene(tmp_path, along, 0.600, box_slips=2)
+    assert result.summary.objects_removed == 1, (executed, result.message)
