@@ -115,3 +115,21 @@ def test_the_command_prints_the_config_lines(tmp_path, capsys):
     args = argparse.Namespace(results=[str(tmp_path / 'eval_scenes.json')], json=False)
     assert merge_calibration.run(args) == 2
     assert 'evaluation split' in capsys.readouterr().out
+
+
+def test_the_command_refuses_a_fit_the_settings_would_refuse(tmp_path, capsys):
+    rng = np.random.default_rng(6)
+    inverted = [attempt('haf', float(s), 'success' if s < 0.5 else 'slipped')
+                for s in rng.uniform(0.0, 1.0, 40)]
+    flat = [attempt('locomo', float(s), 'success' if s > 5e-5 else 'slipped')
+            for s in rng.uniform(0.0, 1e-4, 40)]
+    for name, attempts in (('inverted', inverted), ('flat', flat)):
+        good = [attempt('haf' if name == 'flat' else 'locomo', float(s),
+                        'success' if rng.random() < s else 'slipped')
+                for s in rng.uniform(0.0, 1.0, 60)]
+        path = tmp_path / f'{name}_scenes.json'
+        path.write_text(json.dumps([scene('household-train', attempts + good)]))
+        args = argparse.Namespace(results=[str(path)], json=False)
+        assert merge_calibration.run(args) == 2
+        out = capsys.readouterr().out
+        assert ('invert' in out) if name == 'inverted' else ('range' in out), out

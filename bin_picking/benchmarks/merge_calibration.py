@@ -12,7 +12,9 @@ Only grasps that were executed at the object count as trials: a hold (``success`
 ``collision_on_approach``). Arm paths that could not be planned or hit something in
 transit, refused requests and recovery pushes say nothing about the grasp and are left out.
 Runs on the evaluation split (``household-eval``) are refused: no parameter of the package
-may be chosen on it (docs/objects.md).
+may be chosen on it (docs/objects.md); a folder made with the evaluation's sizes or seeds is
+not recognised, keep to the split yourself. A fit whose slope is not positive (higher scores
+holding less often) or that lies outside the settings' range is refused with the reason.
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ HOLD_OUTCOMES = (GraspOutcome.SUCCESS, GraspOutcome.MULTIPLE_OBJECTS)
 MISS_OUTCOMES = (GraspOutcome.SLIPPED, GraspOutcome.EMPTY_GRASP,
                  GraspOutcome.COLLISION_ON_APPROACH)
 PLANNERS = ('haf', 'locomo')
+CALIBRATION_LIMIT = 1000.0      # the range of merge_*_calibration in executive/settings.py
 
 
 class CalibrationDataError(ValueError):
@@ -95,6 +98,15 @@ def run(args: argparse.Namespace) -> int:
                 offset, slope = fit_score_calibration(scores, held)
             except ValueError as error:
                 raise CalibrationDataError(f'{planner}: {error}') from error
+            if slope <= 0:
+                raise CalibrationDataError(
+                    f'{planner}: higher scores held less often in these trials (slope '
+                    f'{slope:.3g}): a calibration would invert the planner\'s ranking')
+            if max(abs(offset), abs(slope)) > CALIBRATION_LIMIT:
+                raise CalibrationDataError(
+                    f'{planner}: the fit (offset {offset:.3g}, slope {slope:.3g}) is outside '
+                    f'the settings\' range +-{CALIBRATION_LIMIT:g}: the scores hardly vary '
+                    'in these trials')
             fits[planner] = dict(offset=offset, slope=slope, trials=len(pairs),
                                  held=int(sum(held)))
     except (CalibrationDataError, OSError, json.JSONDecodeError) as error:
