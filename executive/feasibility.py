@@ -450,6 +450,6 @@ def feasibility_from_settings(settings, hand: HandGeometry,
         settings.perturbation_approach_angle, settings.perturbation_roll_angle,
         settings.perturbation_steps, settings.max_variations, settings.max_reachability_checks,
         reachable if settings.check_reachability else None,
-        getattr(settings, 'min_points_between_fingers', 0))
+        settings.min_points_between_fingers)
     return PerceptionFeasibility(checker, settings.octree_resolution, settings.hand_padding,
                                  settings.cloud_contact_tolerance, settings.table_obstacle)
