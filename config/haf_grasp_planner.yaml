@@ -42,6 +42,13 @@ haf_grasp_planner:
     min_axis_points: 20
     low_object_height: 0.02         # m, lower grasped parts are low objects (pens, flat parts):
     low_object_tilt_penalty: 0.6    # support_clearance below them; tilted grasps lose this per rad
+    com_offset_penalty: 10.0        # per m of the estimated centre of mass beyond com_free_offset
+    com_free_offset: 0.02           # m from the closing line (on the support plane)
+    com_free_offset_per_contact: 0.0   # + this x the shorter pad contact length (m per m)
+    contact_tolerance: 0.002        # m, points this close to a pad's first contact touch it
+    segment_cell: 0.004             # m, top view of the objects for the centre of mass
+    segment_min_height: 0.003       # m above the support
+    segment_max_jump: 0.012         # m, touching cells higher/lower than this: another object
     nms_distance: 0.02              # m
     nms_angle_deg: 20.0
     max_grasps: 10

@@ -395,6 +395,32 @@ class HafGeometry:
                 return math.inf
         return outer - reach
 
+    def contact_length(self, pose: np.ndarray, points: np.ndarray, opening: float,
+                       obstacle_only: Optional[np.ndarray] = None) -> float:
+        """Shorter of the two pads' contact lengths (m) along the finger width, estimated
+        from the observed ``points`` ((N, 3), cloud frame) for a grasp ``pose`` (4x4, cloud
+        frame) opened to ``opening`` m.
+
+        For each pad, the points between the open fingers (``|x| <= finger_width / 2``,
+        between the fingertips and the palm, not basket walls) on its side are closed on:
+        the outermost of them is the first contact, and the points within
+        ``contact_tolerance`` of it span the contact along x. A face across the closing
+        axis (a box side, a lying cylinder across its axis, a ball) spans most of the finger
+        width; a corner or the chord of a rim touches the pad at a point, about which the
+        object swings out under its weight. 0 when a side has no point.
+        """
+        _, local, between = self._between_pads(pose, points, opening, obstacle_only)
+        lengths = []
+        for sign in (-1.0, 1.0):
+            side = between & (sign * local[:, 1] > 0.0)
+            if not side.any():
+                return 0.0
+            outward = sign * local[side, 1]
+            touching = outward >= outward.max() - self.settings.contact_tolerance
+            along = local[side, 0][touching]
+            lengths.append(float(along.max() - along.min()))
+        return min(lengths)
+
     def grasped_height(self, pose: np.ndarray, points: np.ndarray, width: float,
                        support_point: np.ndarray, support_normal: np.ndarray,
                        obstacle_only: Optional[np.ndarray] = None) -> float:
@@ -404,20 +430,32 @@ class HafGeometry:
         part's ``|x| <= finger_width / 2``, ``|y| <= width / 2``, below the fingertips and
         at most one finger length above them. Basket-wall points (``obstacle_only``) do not
         count. 0 when nothing is there."""
+        offset, _, part = self._between_pads(pose, points, width, obstacle_only)
+        if not part.any():
+            return 0.0
+        world = offset[part] + pose[:3, 3]
+        return float(((world - support_point) @ support_normal).max())
+
+    def _between_pads(self, pose: np.ndarray, points: np.ndarray, width: float,
+                      obstacle_only: Optional[np.ndarray]
+                      ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The observed ``points`` ((N, 3), cloud frame) near a grasp ``pose`` (4x4, cloud
+        frame) with the pads ``width`` m apart, basket-wall points (``obstacle_only``) left
+        out: their offsets from the TCP (M, 3; cloud axes), the same in the grasp frame
+        (M, 3), and (M,) whether each lies between the pads (``|x| <= finger_width / 2``,
+        ``|y| <= width / 2``, between the palm face and the fingertips)."""
         hand = self.hand
         offset = np.asarray(points) - pose[:3, 3]
         reach = hand.finger_length + width / 2.0 + hand.finger_width
         close = np.abs(offset).max(axis=1) <= reach
         if obstacle_only is not None:
             close &= ~np.asarray(obstacle_only, dtype=bool)
-        local = offset[close] @ pose[:3, :3]
-        part = ((np.abs(local[:, 0]) <= hand.finger_width / 2.0)
-                & (np.abs(local[:, 1]) <= width / 2.0) & (local[:, 2] <= hand.fingertip_z)
-                & (local[:, 2] >= hand.palm_face_z))
-        if not part.any():
-            return 0.0
-        world = offset[close][part] + pose[:3, 3]
-        return float(((world - support_point) @ support_normal).max())
+        offset = offset[close]
+        local = offset @ pose[:3, :3]
+        between = ((np.abs(local[:, 0]) <= hand.finger_width / 2.0)
+                   & (np.abs(local[:, 1]) <= width / 2.0)
+                   & (local[:, 2] <= hand.fingertip_z) & (local[:, 2] >= hand.palm_face_z))
+        return offset, local, between
 
     def closing_axis_alignment(self, pose: np.ndarray, points: np.ndarray, width: float,
                                obstacle_only: Optional[np.ndarray] = None

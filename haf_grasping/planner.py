@@ -40,6 +40,7 @@ from bin_picking.haf_grasping.features import WINDOW, extract_windows
 from bin_picking.haf_grasping.geometry import (HafGeometry, RollGrid, basket_wall_points,
                                                grid_frame_rotation, make_region_frame)
 from bin_picking.haf_grasping.height_grid import integral_image
+from bin_picking.haf_grasping.segments import ObjectSegments, segment_objects
 from bin_picking.haf_grasping.settings import HafSettings
 from bin_picking.haf_grasping.svm import HafModel, default_model_path
 from bin_picking.planning import DEFAULT_APPROACH, PlanRequest, PlanResult
@@ -197,8 +198,13 @@ class HafPlanner(HafGeometry):
             if truncated:
                 break
         refine_started = time.perf_counter()
+        segments = None
+        if settings.com_offset_penalty > 0:
+            segments = segment_objects(region_points, support_point, support_normal,
+                                       settings.segment_cell, settings.segment_min_height,
+                                       settings.segment_max_jump)
         grasps = self._select(grids, obstacle, obstacle_only, opening, cell, max_grasps,
-                              support_point, support_normal)
+                              support_point, support_normal, segments)
         timings['refine'] = time.perf_counter() - refine_started
         evaluated = int(sum(len(g.decision) for g in grids))
         positive = int(sum(int((g.decision > settings.svm_threshold).sum()) for g in grids))
@@ -267,8 +273,8 @@ class HafPlanner(HafGeometry):
 
     def _select(self, grids: List[RollGrid], points: np.ndarray, obstacle_only: np.ndarray,
                 opening: float, cell: float, max_grasps: int,
-                support_point: np.ndarray, support_normal: np.ndarray
-                ) -> List[GraspCandidate]:
+                support_point: np.ndarray, support_normal: np.ndarray,
+                segments: Optional[ObjectSegments] = None) -> List[GraspCandidate]:
         settings = self.settings
         entries = []
         for index, grid in enumerate(grids):
@@ -319,6 +325,22 @@ class HafPlanner(HafGeometry):
                 along, elongation = self.closing_axis_alignment(pose, nearby, width,
                                                                 nearby_fixed)
                 final -= settings.across_axis_penalty * along * elongation
+            com_across = com_along = contact = math.nan
+            if segments is not None:
+                # the grasped object's estimated centre of mass should lie near the line
+                # between the pads: its weight's torque about that line is held only by the
+                # friction of the two pad patches (corner pinches, chords of rims, the far
+                # end of an L bracket slip)
+                offsets = segments.centre_offsets(pose, width)
+                if offsets is not None:
+                    com_across, com_along = offsets[0], offsets[1]
+                    free = settings.com_free_offset
+                    if com_across > free and settings.com_free_offset_per_contact > 0:
+                        # a long contact along the pads resists the torque (a box face,
+                        # a lying cylinder); a point contact (a corner, a rim's chord) not
+                        contact = self.contact_length(pose, nearby, opening, nearby_fixed)
+                        free += settings.com_free_offset_per_contact * contact
+                    final -= settings.com_offset_penalty * max(0.0, com_across - free)
             grasped_height = math.nan
             if settings.low_object_tilt_penalty > 0 and abs(grid.tilt) > 1e-6:
                 # a tilted hand on a low object (a pen, a flat part) closes with one pad
@@ -336,6 +358,8 @@ class HafPlanner(HafGeometry):
                          'closed_width': width, 'object_top_g': height[1],
                          'closing_along_axis': along, 'elongation': elongation,
                          'grasped_height': grasped_height,
+                         'com_offset_across': com_across, 'com_offset_along': com_along,
+                         'contact_length': contact,
                          'grid_index': int(index), 'vertex': (vi, vj), 'cell_size': cell}))
             per_grid[int(index)] += 1
             if len(refined) >= pool and settings.refine_per_grid <= 0:

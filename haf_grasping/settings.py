@@ -92,6 +92,28 @@ class HafSettings:
     low_object_tilt_penalty: float = setting(
         'score subtracted per rad of tilt on a low object (in addition to tilt_penalty); '
         '0 = off', 0.0, 10.0, dynamic=True)
+    com_offset_penalty: float = setting(
+        'score subtracted per m that the grasped object\'s estimated centre of mass '
+        '(height-weighted centroid of its top view, haf_grasping/segments.py) lies from the '
+        'closing line beyond com_free_offset, measured on the support plane; 0 = off',
+        0.0, 1000.0, dynamic=True)
+    com_free_offset: float = setting(
+        'm, distance of the estimated centre of mass from the closing line that costs '
+        'nothing', 0.0, 0.2, dynamic=True)
+    com_free_offset_per_contact: float = setting(
+        'the free distance grows by this times the shorter pad contact length along the '
+        'finger width (HafGeometry.contact_length): a long contact holds the torque of an '
+        'offset centre of mass, a point contact (corner, rim chord) does not; 0 = off',
+        0.0, 10.0, dynamic=True)
+    contact_tolerance: float = setting(
+        'm, observed points within this of a pad\'s first contact count as touching it',
+        0.0005, 0.01, dynamic=True)
+    segment_cell: float = setting('m, top-view cell of the object segmentation for the '
+                                  'centre of mass', 0.001, 0.05)
+    segment_min_height: float = setting('m above the support: lower cells are not objects '
+                                        '(segmentation)', 0.0, 0.05)
+    segment_max_jump: float = setting('m, touching top-view cells whose heights differ by more '
+                                      'belong to different objects', 0.001, 0.2)
     nms_distance: float = setting('m, grasps closer than this to a better one are dropped',
                                   0.0, 0.2, dynamic=True)
     nms_angle_deg: float = setting('deg, ... if their orientations differ by less', 0.0, 180.0,
