@@ -26,6 +26,8 @@ locomo_grasp_planner:
     fit_depth_to_support: false
     fitted_fingertip_height: 0.003
     min_pad_engagement: 0.003
+    fallback_closing_tilts: [0.0]   # off: no gain on household-train (docs/locomo.md, 4th round);
+    fallback_fit_depth: false       # measured with [0.15, 0.3] and true
     min_finger_probability: 0.04
     finger_weights: [0.5, 0.5]
     tilt_exponent: 1.0

@@ -10,6 +10,7 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from bin_picking.basket_model import BasketModel
@@ -17,11 +18,308 @@ from bin_picking.grasp import GraspCandidate
 from bin_picking.hand_geometry import OrientedBox
 
 from .geometry import boxes_overlap, DistanceGrid, inscribed_spheres, sphere_cover
-from .geometry import spheres_clear
 
 from .pairing import Hypotheses
 
 PLANNER_NAME = 'locomo'
+
+SAT_MARGIN = 1e-9          # m: a separation this clear decides a box pair without the reference
+AXIS_NORM_UNUSABLE = 1e-10  # |cross axis| below: degenerate (the reference skips below 1e-9)
+AXIS_NORM_USABLE = 1e-6     # |cross axis| above: normalised without loss (between: reference)
+SPHERE_BLOCK = 256          # hypotheses per block of the sphere tests (cache-sized arrays)
+MAX_BATCH_CHUNKS = 8         # chunks of 1024 hypotheses checked in one call at most
+GROUP_MARGIN = 1e-3         # cube units: float32 rounding of the centres and distances
+
+
+class SphereSet:
+    """The spheres of one test: grasp-frame centres (S, 3) in cube units (float32, m / voxel),
+    one radius (m), and groups of up to 8 neighbouring spheres (2 x 2 x 2 of the cover's
+    lattice) with each group's centre and the largest distance of a member from it (cube
+    units): a group far enough from every observed centroid is clear without its members
+    being looked up (:meth:`SphereGrid.clear`)."""
+
+    def __init__(self, centres: np.ndarray, radius: float, voxel: float):
+        centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+        self.radius = float(radius)
+        self.centres = (centres / voxel).astype(np.float32)
+        block = np.zeros((centres.shape[0], 3), dtype=np.int64)
+        for axis in range(3):
+            block[:, axis] = np.unique(centres[:, axis], return_inverse=True)[1].ravel() // 2
+        _, group = np.unique(block, axis=0, return_inverse=True)
+        group = group.ravel()
+        size = int(np.bincount(group).max())
+        order = np.argsort(group, kind='stable')
+        starts = np.searchsorted(group[order], np.arange(group.max() + 1))
+        ends = np.r_[starts[1:], order.size]
+        members = np.empty((starts.size, size), dtype=np.int64)
+        for index, (first, last) in enumerate(zip(starts, ends)):
+            ids = order[first:last]
+            members[index] = np.r_[ids, np.full(size - ids.size, ids[0])]
+        self.members = members                                       # (G, m), padded
+        # the members' centres by coordinate, (G, m) each: one row gather per open group
+        self.member_centres = [np.ascontiguousarray(self.centres[members, axis])
+                               for axis in range(3)]
+        local = centres / voxel
+        self.group_centres = local[members].mean(axis=1).astype(np.float32)
+        self.group_radius = np.linalg.norm(local[members] - self.group_centres[:, None, :],
+                                           axis=2).max(axis=1)
+
+
+class SphereGrid:
+    """Sphere-versus-cloud tests on a voxel grid: :class:`geometry.DistanceGrid`'s answers,
+    built and queried with less work, every pose answered on its own.
+
+    The grid (cubes of ``voxel_size`` m from ``lower`` to ``upper``, cloud frame) stores for
+    every cube the occupied cube nearest to it (``scipy.ndimage``'s feature transform, as
+    ``DistanceGrid``) as an index into the centroids of the occupied cubes only, in cube
+    units (m / voxel, from the same float32 centroids as ``DistanceGrid.nearest``).
+
+    A sphere (grasp-frame centre c, radius r) of a pose (rotation R, origin t) is clear when
+    its centre in cube coordinates u = c0 R[:, 0] + c1 R[:, 1] + c2 R[:, 2] + t (float32,
+    summed in this order without BLAS, so that a pose's answer never depends on the other
+    poses of the batch), looked up in the cube floor(u) clipped to the grid (outside
+    queries use the border cubes, as ``DistanceGrid``), is farther than r from that cube's
+    nearest centroid. The same decisions as ``DistanceGrid.squared_distance`` up to the
+    float32 rounding of the sphere centres.
+    """
+
+    def __init__(self, points: np.ndarray, voxel_size: float, lower: np.ndarray,
+                 upper: np.ndarray, floor: Optional[float] = None):
+        """``floor`` (z, m): no query lies below it (the support plane's test comes first),
+        so the feature transform may skip the layers of cubes below it that hold no point
+        (the layers above keep their answers: the skipped layers are empty)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if voxel_size <= 0:
+            raise ValueError('sphere grid voxel size must be positive')
+        lower = np.asarray(lower, dtype=np.float64)
+        upper = np.maximum(np.asarray(upper, dtype=np.float64), lower)
+        dims = np.floor((upper - lower) / voxel_size).astype(int) + 1
+        cells = int(np.prod(dims))
+        if cells > DistanceGrid.MAX_CELLS:
+            raise ValueError(f'the planning volume {np.round(upper - lower, 2).tolist()} m '
+                             f'would need {cells} cubes of {voxel_size * 1000:.1f} mm; '
+                             'use a search region')
+        self.voxel = float(voxel_size)
+        self.origin = lower
+        self.dims = dims
+        self.strides = np.array([dims[1] * dims[2], dims[2], 1], dtype=np.int64)
+        self.high = (dims - 1).astype(np.float32)
+        index = np.floor((points - lower) / voxel_size).astype(np.int64)
+        inside = np.all((index >= 0) & (index < dims), axis=1)
+        if not inside.any():
+            # no observed point: every cube's "nearest centroid" far away (DistanceGrid: 1e6)
+            far = (np.float32(1e6) - lower) / voxel_size
+            self.centroids = far.astype(np.float32)[None, :]
+            self.cubes = np.full((1, 3), np.float32(1e9))
+            self.nearest = np.zeros(cells, dtype=np.int32)
+            return
+        flat = index[inside] @ self.strides
+        occupied_cells, member = np.unique(flat, return_inverse=True)
+        count = np.bincount(member).astype(np.float64)
+        centroid = np.column_stack([np.bincount(member, weights=points[inside, axis])
+                                    for axis in range(3)]) / count[:, None]
+        # DistanceGrid's float32 centroids, then in cube units
+        self.centroids = ((centroid.astype(np.float32).astype(np.float64) - lower)
+                          / voxel_size).astype(np.float32)
+        # the occupied cubes' indices (exact in float32), for the groups' distance bounds
+        self.cubes = np.column_stack(np.unravel_index(occupied_cells, tuple(dims))
+                                     ).astype(np.float32)
+        empty = np.ones(cells, dtype=bool)
+        empty[occupied_cells] = False
+        empty = empty.reshape(tuple(dims))
+        skip = 0       # empty layers of cubes below the floor, one kept below it as margin
+        if floor is not None:
+            below = int(np.floor((floor - lower[2]) / voxel_size)) - 1
+            skip = max(0, min(below, int(index[inside, 2].min())))
+        feature = ndimage.distance_transform_edt(
+            empty[:, :, skip:], return_distances=False, return_indices=True)
+        nearest_cell = feature[0].astype(np.int64) * self.strides[0]
+        nearest_cell += feature[1] * self.strides[1]
+        nearest_cell += feature[2] + skip
+        rank = np.zeros(cells, dtype=np.int32)
+        rank[occupied_cells] = np.arange(occupied_cells.size, dtype=np.int32)
+        nearest = np.empty(tuple(dims), dtype=np.int32)
+        nearest[:, :, skip:] = rank[nearest_cell]
+        # never queried; the lowest kept layer's answers, so that every index is valid
+        nearest[:, :, :skip] = nearest[:, :, skip:skip + 1]
+        self.nearest = nearest.ravel()
+
+    def to_cells(self, points: np.ndarray) -> np.ndarray:
+        """(..., 3) cloud-frame points (m) as float32 cube coordinates."""
+        return ((np.asarray(points, dtype=np.float64) - self.origin) / self.voxel
+                ).astype(np.float32)
+
+    def nearest_centroids(self) -> np.ndarray:
+        """(cells, 3) float32: every cube's nearest centroid, cube units (for checks)."""
+        return self.centroids[self.nearest]
+
+    def clear(self, rotations: np.ndarray, origins: np.ndarray, spheres: SphereSet
+              ) -> np.ndarray:
+        """Per pose (H), whether every sphere of ``spheres`` is clear: ``rotations``
+        (H, 3, 3) float32, ``origins`` (H, 3) float32 cube coordinates (:meth:`to_cells`).
+
+        The same answers as looking every sphere up (:meth:`clear_each`) with fewer look-ups:
+        a group of spheres (centre g, members within s of it) is clear when the cube of g
+        (centre k) is e from the centre of its nearest occupied cube (the feature
+        transform's, exact) and e - sqrt(3) / 2 - |g - k| - s > r (cube units, plus a
+        rounding margin): every centroid lies in an occupied cube, within sqrt(3) / 2 of
+        that cube's centre, so at least e - sqrt(3) / 2 from k; every member centre is then
+        farther than r from every centroid, the one its own cube stores included. The
+        members of the other groups are looked up one by one."""
+        count = rotations.shape[0]
+        clear = np.ones(count, dtype=bool)
+        if spheres.members.shape[0] < 4:
+            return self.clear_each(rotations, origins, spheres.centres, spheres.radius)
+        limit = np.float32((spheres.radius / self.voxel) ** 2)
+        slack = np.sqrt(0.75) + spheres.group_radius[:, None] + spheres.radius / self.voxel \
+            + GROUP_MARGIN                                              # (G, 1) cube units
+        for start in range(0, count, SPHERE_BLOCK):
+            rot = rotations[start:start + SPHERE_BLOCK]
+            origin = origins[start:start + SPHERE_BLOCK]
+            coords, flat = self._look_up(rot, origin, spheres.group_centres)
+            occupied = self.cubes[self.nearest[flat]]
+            to_occupied = np.zeros(flat.shape, dtype=np.float32)
+            to_cube = np.zeros(flat.shape, dtype=np.float32)
+            for axis in range(3):
+                cube = np.floor(np.minimum(np.maximum(coords[axis], 0), self.high[axis]))
+                gap = occupied[..., axis] - cube
+                to_occupied += gap * gap
+                gap = coords[axis] - cube - np.float32(0.5)
+                to_cube += gap * gap
+            open_groups = np.sqrt(to_occupied) - np.sqrt(to_cube) <= slack     # (G, n)
+            group_index, pose = np.nonzero(open_groups)
+            if group_index.size == 0:
+                continue
+            member = [centres[group_index] for centres in spheres.member_centres]  # (P, m)
+            turn = rot[pose]                                                  # (P, 3, 3)
+            shift = origin[pose]
+            flat = np.zeros(member[0].shape, dtype=np.int64)
+            coords = []
+            for axis in range(3):
+                u = member[0] * turn[:, axis, 0, None]
+                u += member[1] * turn[:, axis, 1, None]
+                u += member[2] * turn[:, axis, 2, None]
+                u += shift[:, axis, None]
+                coords.append(u)
+                cell = np.maximum(u, np.float32(0.0))
+                np.minimum(cell, self.high[axis], out=cell)
+                flat += cell.astype(np.int64) * self.strides[axis]
+            squared = self._squared_to_nearest(coords, flat)
+            blocked = pose[np.any(squared <= limit, axis=1)]
+            clear[start + blocked] = False
+        return clear
+
+    def _squared_to_nearest(self, coords: List[np.ndarray], flat: np.ndarray) -> np.ndarray:
+        """Squared distance (cube units^2, float32, the shape of ``flat``) from each looked-up
+        sphere centre (``coords``: 3 arrays of cube coordinates) to the centroid nearest its
+        cube (``flat``: flat cube indices)."""
+        nearest = self.centroids[self.nearest[flat]]
+        squared = np.zeros(flat.shape, dtype=np.float32)
+        for axis in range(3):
+            gap = nearest[..., axis] - coords[axis]
+            gap *= gap
+            squared += gap
+        return squared
+
+    def _look_up(self, rot: np.ndarray, origin: np.ndarray, centres: np.ndarray
+                 ) -> Tuple[List[np.ndarray], np.ndarray]:
+        """Cube coordinates (3 x (S, n)) and flat cube indices (S, n) of ``centres`` (S, 3,
+        cube units) for ``n`` poses (rotations (n, 3, 3), origins (n, 3), float32)."""
+        flat = np.zeros((centres.shape[0], rot.shape[0]), dtype=np.int64)
+        coords = []
+        cx, cy, cz = (centres[:, axis, None] for axis in range(3))
+        for axis in range(3):
+            u = cx * rot[None, :, axis, 0]
+            u += cy * rot[None, :, axis, 1]
+            u += cz * rot[None, :, axis, 2]
+            u += origin[None, :, axis]
+            coords.append(u)
+            cell = np.maximum(u, np.float32(0.0))
+            np.minimum(cell, self.high[axis], out=cell)
+            flat += cell.astype(np.int64) * self.strides[axis]
+        return coords, flat
+
+    def clear_each(self, rotations: np.ndarray, origins: np.ndarray, centres: np.ndarray,
+                   radius: float) -> np.ndarray:
+        """Per pose (H), whether every sphere is clear, each sphere looked up: ``centres``
+        (S, 3) float32 grasp-frame sphere centres in cube units (m / voxel), ``radius`` m;
+        ``rotations`` and ``origins`` as :meth:`clear`."""
+        limit = np.float32((radius / self.voxel) ** 2)
+        count = rotations.shape[0]
+        clear = np.ones(count, dtype=bool)
+        for start in range(0, count, SPHERE_BLOCK):
+            rot = rotations[start:start + SPHERE_BLOCK]
+            coords, flat = self._look_up(rot, origins[start:start + SPHERE_BLOCK], centres)
+            squared = self._squared_to_nearest(coords, flat)
+            clear[start:start + rot.shape[0]] = squared.min(axis=0) > limit
+        return clear
+
+
+def boxes_hit_obstacles(centres: np.ndarray, rotations: np.ndarray, half_extents: np.ndarray,
+                        obstacles: List[OrientedBox]) -> np.ndarray:
+    """Whether any of K boxes of each of H poses overlaps any of ``obstacles``: box k of
+    pose h has centre ``centres[k, h]`` (K, H, 3), axes the columns of ``rotations[h]``
+    (H, 3, 3) and half extents ``half_extents[k]`` (K, 3); m, cloud frame. (H,) bool.
+
+    The same answer as :func:`geometry.boxes_overlap` (the separating-axis test on the 15
+    axes, degenerate cross axes skipped) for every box and obstacle, computed in the
+    obstacles' frames on all pairs at once: the obstacle's three faces first (they
+    separate most pairs), the other twelve axes only for the pairs left. A pair whose
+    answer is not clear by ``SAT_MARGIN`` (touching boxes, near-parallel edges) is decided
+    by :func:`geometry.boxes_overlap` itself.
+    """
+    centres = np.asarray(centres, dtype=np.float64)
+    halves = np.asarray(half_extents, dtype=np.float64)
+    count = rotations.shape[0]
+    if count == 0 or not obstacles:
+        return np.zeros(count, dtype=bool)
+    frames = np.array([obstacle.rotation for obstacle in obstacles], dtype=np.float64)
+    half_a = np.array([obstacle.half_extents for obstacle in obstacles], dtype=np.float64)
+    middle = np.array([obstacle.centre for obstacle in obstacles], dtype=np.float64)
+    # the obstacles' distinct orientations (a basket's boxes share one)
+    unique_frames, frame_of = np.unique(frames.reshape(len(obstacles), 9), axis=0,
+                                        return_inverse=True)
+    frame_of = frame_of.ravel()
+    unique_frames = unique_frames.reshape(-1, 3, 3)
+    # C = frame^T R (F, H, 3, 3): the boxes' axes in each obstacle's frame; gaps likewise
+    turn_by_frame = np.matmul(np.transpose(unique_frames, (0, 2, 1))[:, None], rotations[None])
+    size_by_frame = np.abs(turn_by_frame)
+    # the boxes' half sizes along the obstacle's axes (F, K, H, 3)
+    extent_by_frame = np.transpose(size_by_frame @ halves.T, (0, 3, 1, 2))
+    gap = np.matmul(centres[None] - middle[:, None, None, :], frames[:, None])  # (O, K, H, 3)
+    face_a = np.abs(gap) - half_a[:, None, None, :] - extent_by_frame[frame_of]
+    open_pairs = np.nonzero(~np.any(face_a > SAT_MARGIN, axis=3))
+    hit = np.zeros(count, dtype=bool)
+    if open_pairs[0].size == 0:
+        return hit
+    o_index, k_index, h_index = open_pairs
+    c = turn_by_frame[frame_of[o_index], h_index]                # (M, 3, 3)
+    a = np.abs(c)
+    t = gap[o_index, k_index, h_index]                           # (M, 3)
+    ha, hb = half_a[o_index], halves[k_index]
+    face_b = np.abs(np.einsum('mi,mij->mj', t, c)) - (np.einsum('mi,mij->mj', ha, a) + hb)
+    # cross axes e_i x b_j (i rows, j columns): projection and radii (Gottschalk's table)
+    n1, n2 = [1, 2, 0], [2, 0, 1]
+    norm = np.hypot(c[:, n1, :], c[:, n2, :])
+    projection = np.abs(t[:, n2, None] * c[:, n1, :] - t[:, n1, None] * c[:, n2, :])
+    reach = ha[:, n1, None] * a[:, n2, :] + ha[:, n2, None] * a[:, n1, :] \
+        + hb[:, None, n1] * a[:, :, n2] + hb[:, None, n2] * a[:, :, n1]
+    good = norm > AXIS_NORM_USABLE
+    cross = np.divide(projection - reach, norm, out=np.zeros_like(norm), where=good)
+    cross, good = cross.reshape(-1, 9), good.reshape(-1, 9)
+    rest_a = face_a[o_index, k_index, h_index]
+    separated = np.any(face_b > SAT_MARGIN, axis=1) | np.any(good & (cross > SAT_MARGIN), axis=1)
+    overlapping = np.all(rest_a < -SAT_MARGIN, axis=1) & np.all(face_b < -SAT_MARGIN, axis=1) \
+        & np.all(~good | (cross < -SAT_MARGIN), axis=1)
+    ambiguous = np.any((norm.reshape(-1, 9) >= AXIS_NORM_UNUSABLE) & ~good, axis=1)
+    overlap = overlapping & ~ambiguous & ~separated
+    undecided = np.flatnonzero(~separated & ~overlap)
+    for pair in undecided:
+        o, k, h = o_index[pair], k_index[pair], h_index[pair]
+        overlap[pair] = boxes_overlap(centres[k, h][None], rotations[h][None], halves[k],
+                                      obstacles[o])[0]
+    hit[h_index[overlap]] = True
+    return hit
 
 
 class HandCollision:
@@ -64,7 +362,8 @@ class HandCollision:
         while np.prod(np.floor((upper - lower) / voxel) + 1) > DistanceGrid.MAX_CELLS:
             voxel *= 1.5          # a huge planning volume: coarser but still bounded
         stats['collision_voxel_mm'] = int(round(voxel * 1000))
-        grid = DistanceGrid(nearby, voxel, lower, upper)
+        lowest = None if support_height is None else support_height + s.support_clearance
+        spheres = SphereGrid(nearby, voxel, lower, upper, floor=lowest)
         boxes = self._hand_boxes(0.0, sweep)
         palm_centres, palm_radius = sphere_cover(boxes[0][0], boxes[0][1],
                                                  s.palm_sample_spacing)
@@ -77,6 +376,23 @@ class HandCollision:
         palm_inner, palm_inner_radius = inscribed_spheres(boxes[0][0], boxes[0][1])
         finger_inner, finger_inner_radius = inscribed_spheres((0.0, 0.0, 0.0), finger_half)
         finger_probe = finger_inner[np.linspace(0, len(finger_inner) - 1, 6).astype(int)]
+
+        # (which origin: 0 / 1 the fingers, 2 the palm; the spheres), kept for the next plan
+        key = (voxel, sweep, s.collision_voxel, s.palm_sample_spacing)
+        # the cache is replaced in one assignment, never emptied in place: two plans at once
+        # (a multi-threaded executor) each see a complete entry
+        cache = self.__dict__.get('_sphere_tests', {})
+        sphere_tests = cache.get(key)
+        if sphere_tests is None:
+            probe = SphereSet(finger_probe, finger_inner_radius, voxel)
+            inner = SphereSet(finger_inner, finger_inner_radius, voxel)
+            cover = SphereSet(finger_centres, finger_radius, voxel)
+            # cheapest per refusal first (measured on saved household-train requests)
+            sphere_tests = [(2, SphereSet(palm_inner, palm_inner_radius, voxel)),
+                            (0, probe), (1, probe), (0, inner), (1, inner),
+                            (0, cover), (1, cover),
+                            (2, SphereSet(palm_centres, palm_radius, voxel))]
+            self.__dict__['_sphere_tests'] = {key: sphere_tests}
         opening = np.minimum(hyp.width + 2 * s.finger_clearance, stroke)
         basket_boxes = basket.boxes() if basket is not None else []
         free: List[np.ndarray] = []
@@ -84,6 +400,9 @@ class HandCollision:
         chunk = 1024
 
         def check(ids: np.ndarray) -> np.ndarray:
+            # every test is a per-pose predicate and a pose is free when all hold, so the
+            # order only decides the work: the cheap exact ones (support plane, basket
+            # boxes) first, then the spheres, small and certain collisions first
             rot, centre = hyp.rotation[ids], hyp.centre[ids]
             offset_y = opening[ids] / 2 + hand.finger_thickness / 2
             ok = np.ones(ids.size, dtype=bool)
@@ -101,47 +420,52 @@ class HandCollision:
                 ok &= (finger_origins[0][:, 2] - finger_drop >= floor) \
                     & (finger_origins[1][:, 2] - finger_drop >= floor) \
                     & (palm_centre[:, 2] - palm_drop >= floor)
-            tests = [(finger_origins[0], finger_probe, finger_inner_radius),
-                     (finger_origins[1], finger_probe, finger_inner_radius),
-                     (finger_origins[0], finger_inner, finger_inner_radius),
-                     (finger_origins[1], finger_inner, finger_inner_radius),
-                     (centre, palm_inner, palm_inner_radius),
-                     (finger_origins[0], finger_centres, finger_radius),
-                     (finger_origins[1], finger_centres, finger_radius),
-                     (centre, palm_centres, palm_radius)]
-            for origin, sphere_centres, radius in tests:
-                alive = np.flatnonzero(ok)
-                if alive.size == 0:
-                    break
-                ok[alive] = spheres_clear(grid, rot[alive], origin[alive], sphere_centres,
-                                          radius)
             alive = np.flatnonzero(ok)
             if alive.size and basket_boxes:
                 ok[alive] = ~self._hits_basket(rot[alive], centre[alive], opening[ids][alive],
                                                sweep, basket_boxes)
+            rot32 = rot.astype(np.float32)
+            origins = [spheres.to_cells(finger_origins[0]), spheres.to_cells(finger_origins[1]),
+                       spheres.to_cells(centre)]
+            for which, sphere_set in sphere_tests:
+                alive = np.flatnonzero(ok)
+                if alive.size == 0:
+                    break
+                ok[alive] = spheres.clear(rot32[alive], origins[which][alive], sphere_set)
             return ids[ok]
 
-        # chunks in waves of ``threads`` (numpy releases the GIL in the gathers and
-        # products); results are taken in rank order, so the outcome does not depend on it
-        starts = list(range(0, hyp.score.size, chunk))
+        # Best first in chunks of ``chunk`` ranks, stopping after the chunk that completes
+        # ``num_hypotheses`` (so the result never depends on how the work is batched). The
+        # chunks are checked in batches sized by the free rate seen so far (one call per
+        # batch: fewer numpy calls when most hypotheses collide), each batch split between
+        # ``threads`` (numpy releases the GIL in the gathers and products).
+        total = hyp.score.size
         workers = max(1, s.threads)
         pool = ThreadPoolExecutor(workers) if workers > 1 else None
+        position = 0
         try:
-            for wave in range(0, len(starts), workers):
+            while position < total and found < s.num_hypotheses:
                 if time.perf_counter() - started > budget and found > 0:
                     stats['budget_exhausted'] = 1
                     break
-                batch = [np.arange(start, min(start + chunk, hyp.score.size))
-                         for start in starts[wave:wave + workers]]
-                results = list(pool.map(check, batch)) if pool else [check(batch[0])]
-                for ids, good in zip(batch, results):
-                    checked += ids.size
-                    free.append(good)
-                    found += good.size
+                chunks = 1      # then as many as the free rate so far says are needed
+                if checked:
+                    rate = max(found / checked, 1.0 / chunk)
+                    chunks = int(np.ceil((s.num_hypotheses - found) / (rate * chunk)))
+                    chunks = min(max(chunks, 1), MAX_BATCH_CHUNKS)
+                end = min(total, position + chunks * chunk)
+                parts = np.array_split(np.arange(position, end), workers)
+                results = list(pool.map(check, parts)) if pool else [check(parts[0])]
+                good = np.concatenate(results)
+                bounds = np.searchsorted(good, np.arange(position, end + chunk, chunk))
+                for first, last, start in zip(bounds[:-1], bounds[1:],
+                                              range(position, end, chunk)):
+                    checked += min(chunk, end - start)
+                    free.append(good[first:last])
+                    found += last - first
                     if found >= s.num_hypotheses:
                         break
-                if found >= s.num_hypotheses:
-                    break
+                position = end
         finally:
             if pool is not None:
                 pool.shutdown()
@@ -151,17 +475,23 @@ class HandCollision:
 
     def _hits_basket(self, rot: np.ndarray, centre: np.ndarray, opening: np.ndarray,
                      sweep: float, basket_boxes: List[OrientedBox]) -> np.ndarray:
-        """Whether palm or fingers (swept) overlap any basket box, per pose."""
-        hit = np.zeros(rot.shape[0], dtype=bool)
+        """Whether palm or fingers (swept) overlap any basket box, per pose (the palm first:
+        the largest box hits most often; the fingers only for the poses it leaves)."""
         boxes = self._hand_boxes(0.0, sweep)
-        for index, (c_local, h_local) in enumerate(boxes):
-            local = np.tile(c_local, (rot.shape[0], 1))
-            if index > 0:   # fingers: -y then +y, moved out by half the opening
-                sign = -1.0 if index == 1 else 1.0
-                local[:, 1] = sign * (opening / 2 + self.hand.finger_thickness / 2)
-            world = centre + np.einsum('hij,hj->hi', rot, local)
-            for obstacle in basket_boxes:
-                hit |= boxes_overlap(world, rot, h_local, obstacle)
+        palm_centre = centre + rot @ boxes[0][0]
+        hit = boxes_hit_obstacles(palm_centre[None], rot, boxes[0][1][None], basket_boxes)
+        alive = np.flatnonzero(~hit)
+        if alive.size == 0:
+            return hit
+        centres, halves = [], []
+        for sign, (c_local, h_local) in zip((-1.0, 1.0), boxes[1:]):
+            # fingers: -y then +y, moved out by half the opening
+            local = np.tile(c_local, (alive.size, 1))
+            local[:, 1] = sign * (opening[alive] / 2 + self.hand.finger_thickness / 2)
+            centres.append(centre[alive] + np.einsum('hij,hj->hi', rot[alive], local))
+            halves.append(h_local)
+        hit[alive] = boxes_hit_obstacles(np.stack(centres), rot[alive], np.stack(halves),
+                                         basket_boxes)
         return hit
 
     # ------------------------------------------------------------------------------------
@@ -169,10 +499,14 @@ class HandCollision:
                 stroke: float, approach: np.ndarray, max_grasps: int,
                 basket: Optional[BasketModel] = None) -> List[GraspCandidate]:
         """Exact finger positions and checks on the raw points for the returned grasps
-        (and, for a grasp opened wider than the collision check did, the basket's boxes)."""
+        (and, for a grasp opened wider or re-centred from what the collision check
+        cleared, the basket's boxes again)."""
         s = self.settings
         hand = self.hand
-        tree = cKDTree(raw)
+        # the k-d tree only for the balance factor; the fingers' neighbourhood is one mask
+        # (every point a finger box or the closing column can hold is well inside ``reach``,
+        # so the points near its border never matter)
+        tree = cKDTree(raw) if s.balance_scale > 0 else None
         reach = float(np.linalg.norm([hand.finger_width / 2, stroke / 2
                                       + hand.finger_thickness, hand.finger_length]))
         grasps: List[GraspCandidate] = []
@@ -190,7 +524,8 @@ class HandCollision:
                 similar = np.asarray(kept_approaches) @ rotation[:, 2] > cos_similar
                 if np.any(close & similar):
                     continue
-            nearby = raw[tree.query_ball_point(centre, reach)]
+            offset = raw - centre
+            nearby = raw[np.einsum('ij,ij->i', offset, offset) <= reach * reach]
             local = (nearby - centre) @ rotation
             opening = min(hyp.width[h] + 2 * s.finger_clearance, stroke)
             column = (np.abs(local[:, 0]) <= hand.finger_width / 2) \
@@ -215,7 +550,12 @@ class HandCollision:
             shift = 0.5 * (low + high)
             centre = centre + shift * rotation[:, 1]
             local[:, 1] -= shift
-            if widened and basket is not None and self._hits_basket(
+            # a hand opened wider or moved along the closing axis is not the one the
+            # collision stage cleared of the basket: check it again (a finger moved
+            # towards a wall by the re-centring overlapped it by millimetres)
+            moved = widened or abs(shift) > 1e-9 \
+                or opening > min(hyp.width[h] + 2 * s.finger_clearance, stroke) + 1e-9
+            if moved and basket is not None and self._hits_basket(
                     rotation[None], centre[None], np.array([opening]),
                     s.pre_grasp_distance if s.check_approach_sweep else 0.0,
                     basket.boxes())[0]:
@@ -252,7 +592,7 @@ class HandCollision:
         grasps.sort(key=lambda grasp: -grasp.score)
         return grasps
 
-    def _balance(self, tree: cKDTree, raw: np.ndarray, centre: np.ndarray,
+    def _balance(self, tree: Optional[cKDTree], raw: np.ndarray, centre: np.ndarray,
                  rotation: np.ndarray, width: float) -> Tuple[float, float]:
         """(factor, imbalance) of a grasp at ``centre`` / ``rotation`` (cloud frame, m) whose
         fingers close on ``width`` m: the imbalance is |mean x| (m, along the pads' width)
@@ -262,7 +602,7 @@ class HandCollision:
         for the lever arm of the object's weight about the pads; factor =
         exp(-0.5 (imbalance / balance_scale)^2), 1 when ``balance_scale`` is 0."""
         scale = self.settings.balance_scale
-        if scale <= 0:
+        if scale <= 0 or tree is None:
             return 1.0, 0.0
         hand = self.hand
         near = raw[tree.query_ball_point(centre, 4.0 * scale)]

@@ -359,15 +359,110 @@ class ContactPairing:
         middle = centres[who] + 0.5 * thickness[:, None] * direction
         return (candidates[who], np.maximum(thickness, s.min_wall_width), direction, middle)
 
+    def _tilted_pairs(self, features, pairs, approach: np.ndarray, max_tilt: float,
+                      tilts, include_untilted: bool = False
+                      ) -> Optional[Tuple[np.ndarray, ...]]:
+        """The pairs of :meth:`_candidate_pairs` with their closing axes turned in the
+        vertical plane: each axis d is rotated by +-t (rad, each t of ``tilts``, and 0 too
+        with ``include_untilted``) about the horizontal axis perpendicular to it, so one
+        finger is higher than the other and the approaches sampled about the new axis lean
+        the palm to one side (away from a basket wall on one of the two signs).
+
+        Flat pads still hold where both contact normals lie in the friction cone of the new
+        axis (for a thin-wall pair its one normal, and the axis within
+        ``max_wall_incline`` of the horizontal), so only those rotations are kept; axes
+        within 12 deg of vertical are not turned. The TCP stays between the contacts; the
+        width is the contacts' distance along the new axis (a wall's thickness divided by
+        cos t), re-measured on the raw points by the exact check. Returns the same tuple
+        (first, second, width, direction, middle) or None when no rotation is kept.
+        Cloud frame, z up, m."""
+        s = self.settings
+        first, second, width, direction, middle = pairs
+        angles = sorted({float(sign * t) for t in tilts if t > 0 for sign in (-1.0, 1.0)}
+                        | ({0.0} if include_untilted else set()))
+        if not angles or first.size == 0:
+            return None
+        axis = np.cross(direction, np.array([0.0, 0.0, 1.0]))
+        axis_norm = np.linalg.norm(axis, axis=1)
+        turnable = axis_norm > np.sin(np.radians(12.0))
+        axis = axis / np.maximum(axis_norm, 1e-12)[:, None]
+        normal_first = features.normals[first]
+        normal_second = features.normals[second]
+        gap = features.points[second] - features.points[first]
+        wall = first == second
+        cos_cone = np.cos(s.friction_angle)
+        min_width = np.where(wall, s.min_wall_width, max(s.min_grasp_width, 1e-6))
+        parts = []
+        for angle in angles:
+            turned = direction * np.cos(angle) + np.cross(axis, direction) * np.sin(angle)
+            ok = turnable | (angle == 0.0)
+            ok &= -np.einsum('ij,ij->i', normal_first, turned) >= cos_cone
+            ok &= wall | (np.einsum('ij,ij->i', normal_second, turned) >= cos_cone)
+            ok &= ~wall | (np.abs(turned[:, 2]) <= np.sin(s.max_wall_incline) + 1e-9)
+            lateral = np.sqrt(np.clip(1 - (turned @ approach) ** 2, 0, 1))
+            ok &= lateral >= np.cos(max_tilt) - 1e-9
+            along = np.where(wall, width / max(np.cos(angle), 1e-6),
+                             np.einsum('ij,ij->i', gap, turned))
+            ok &= along >= min_width
+            keep = np.flatnonzero(ok)
+            if angle != 0.0 and keep.size:
+                # a turned pad meets the object where its section along the new axis is
+                # widest (a box's edges, not the sampled contacts): the width is the
+                # extent along it of the points within a pad half length of the line
+                along[keep] = np.maximum(along[keep], self._extent_along(
+                    features.points, middle[keep], turned[keep], self.hand.pad_length / 2))
+            parts.append((first[keep], second[keep], along[keep], turned[keep],
+                          middle[keep]))
+        merged = tuple(np.concatenate([part[k] for part in parts]) for k in range(5))
+        if merged[0].size == 0:
+            return None
+        return merged
+
+    @staticmethod
+    def _extent_along(points: np.ndarray, middle: np.ndarray, direction: np.ndarray,
+                      radius: float) -> np.ndarray:
+        """Per line (through ``middle`` (L, 3) along the unit ``direction`` (L, 3)), the
+        extent (m) along it of the ``points`` (N, 3) within ``radius`` m of the line and
+        within half the longest reach of it (the object held, not its neighbours beyond
+        the stroke), 0 for a line without points. m, any frame."""
+        if middle.shape[0] == 0:
+            return np.zeros(0)
+        tree = cKDTree(points)
+        lists = tree.query_ball_point(middle, 0.05)
+        counts = np.fromiter((len(x) for x in lists), dtype=np.intp, count=len(lists))
+        extent = np.zeros(middle.shape[0])
+        if counts.sum() == 0:
+            return extent
+        owner = np.repeat(np.arange(middle.shape[0]), counts)
+        index = np.concatenate([np.asarray(x, dtype=np.intp) for x in lists])
+        rel = points[index] - middle[owner]
+        along = np.einsum('ij,ij->i', rel, direction[owner])
+        across = np.linalg.norm(rel - along[:, None] * direction[owner], axis=1)
+        near = across <= radius
+        owner, along = owner[near], along[near]
+        if owner.size == 0:
+            return extent
+        high = np.full(middle.shape[0], -np.inf)
+        low = np.full(middle.shape[0], np.inf)
+        np.maximum.at(high, owner, along)
+        np.minimum.at(low, owner, along)
+        seen = np.isfinite(high)
+        extent[seen] = high[seen] - low[seen]
+        return extent
+
     def _rank(self, features, pairs, approach: np.ndarray, max_tilt: float,
               stats: Dict[str, int], support_height: Optional[float] = None,
-              stroke: Optional[float] = None) -> Optional[Hypotheses]:
+              stroke: Optional[float] = None, fit_depths: Optional[bool] = None,
+              axis_cell: float = 0.2) -> Optional[Hypotheses]:
         """Finger matching on the paired contacts, approach sampling and eq. 6, best first.
 
-        With ``support_height`` (z, m) and ``fit_depth_to_support``, each hypothesis' depth
-        is fitted so the fingertips stay above the support (:meth:`_fit_depths`); its C_i
-        are those of the nearest sampled depth offset."""
+        With ``support_height`` (z, m) and ``fit_depth_to_support`` (or ``fit_depths``
+        when given), each hypothesis' depth is fitted so the fingertips stay above the
+        support (:meth:`_fit_depths`); its C_i are those of the nearest sampled depth
+        offset. Hypotheses in one bin of :meth:`_distinct` (``axis_cell``: its cell of the
+        approach and closing axes' components) are one."""
         s = self.settings
+        fit = s.fit_depth_to_support if fit_depths is None else bool(fit_depths)
         first_point, second_point, width, direction, middle = pairs
         used, inverse = np.unique(np.concatenate([first_point, second_point]),
                                   return_inverse=True)
@@ -411,7 +506,7 @@ class ContactPairing:
         depth_id = np.tile(np.arange(n_depth), pair_id.size)
         depth = self.depth_offsets[depth_id]
         midpoint = middle[pair_rep]
-        if support_height is not None and s.support_obstacle and s.fit_depth_to_support:
+        if support_height is not None and s.support_obstacle and fit:
             fitted = self._fit_depths(midpoint, direction[pair_rep],
                                       np.repeat(approach_h, n_depth, axis=0), depth,
                                       width[pair_rep], stroke if stroke is not None
@@ -449,7 +544,7 @@ class ContactPairing:
         rotation = np.stack([x_axis, y_axis, z_axis], axis=2)
         centre = midpoint - depth[:, None] * z_axis
         # distinct hypotheses only: the best of each (TCP cube, approach, closing) bin
-        distinct = self._distinct(centre, z_axis, y_axis)
+        distinct = self._distinct(centre, z_axis, y_axis, axis_cell)
         stats['distinct_hypotheses'] = int(distinct.size)
         keep = order[distinct]
         return Hypotheses(first=used[i[pair_rep[distinct]]],
@@ -458,15 +553,16 @@ class ContactPairing:
                           probability=np.column_stack([c_i[keep], c_j[keep]]),
                           ranking=ranking[keep], score=score[keep], tilt=tilt_rep[keep])
 
-    def _distinct(self, centre: np.ndarray, approach: np.ndarray, closing: np.ndarray
-                  ) -> np.ndarray:
+    def _distinct(self, centre: np.ndarray, approach: np.ndarray, closing: np.ndarray,
+                  axis_cell: float = 0.2) -> np.ndarray:
         """Indices (ascending) of the first hypothesis of each bin: TCP in cubes of
-        ``hypothesis_bin`` m, approach and closing axis in cells of 0.2 per component."""
+        ``hypothesis_bin`` m, approach and closing axis in cells of ``axis_cell`` per
+        component."""
         size = self.settings.hypothesis_bin
         if size <= 0 or centre.shape[0] == 0:
             return np.arange(centre.shape[0])
-        keys = np.hstack([np.floor(centre / size), np.floor(approach / 0.2),
-                          np.floor(closing / 0.2)]).astype(np.int64)
+        keys = np.hstack([np.floor(centre / size), np.floor(approach / axis_cell),
+                          np.floor(closing / axis_cell)]).astype(np.int64)
         _, first = np.unique(_row_keys(keys), return_index=True)
         return np.sort(first)
 

@@ -202,20 +202,70 @@ class LocomoPlanner(ContactPairing, HandCollision):
                                     started, budget, stats, support_height=floor)
         times['collision'] = time.perf_counter() - tick
         if free.size == 0:
-            raise NoGrasp(self._no_grasp_message(
-                features, f'all {stats.get("collision_checked", 0)} kinematically feasible '
-                'grasps collide with the observed cloud or the basket'
-                + (' (time budget reached)' if stats.get('budget_exhausted') else '')))
+            reason = (f'all {stats.get("collision_checked", 0)} kinematically feasible '
+                      'grasps collide with the observed cloud or the basket'
+                      + (' (time budget reached)' if stats.get('budget_exhausted') else ''))
+        else:
+            # 6. refine the returned grasps on the raw points ------------------------------
+            tick = time.perf_counter()
+            grasps = self._refine(hypotheses, free, features, solid, stroke, approach,
+                                  max_grasps, request.basket)
+            times['refine'] = time.perf_counter() - tick
+            if grasps:
+                return grasps
+            reason = ('every collision-free hypothesis failed the exact check of the open '
+                      'fingers against the raw points')
 
-        # 6. refine the returned grasps on the raw points ----------------------------------
+        # 7. fallback: closing axes turned in the vertical plane, depths fitted ------------
+        fallback = self._fallback(features, pairs, approach, max_tilt, stroke, solid,
+                                  request, floor, started, budget, max_grasps, times, stats)
+        if fallback:
+            return fallback
+        if 'fallback_hypotheses' in stats:
+            reason += (f'; so do all {stats.get("fallback_collision_checked", 0)} with the '
+                       'closing axis turned by up to '
+                       f'{np.degrees(max(s.fallback_closing_tilts, default=0.0)):.0f} deg'
+                       + (' or the finger depth fitted to the support'
+                          if s.fallback_fit_depth and floor is not None else ''))
+        raise NoGrasp(self._no_grasp_message(features, reason))
+
+    def _fallback(self, features, pairs, approach: np.ndarray, max_tilt: float,
+                  stroke: float, solid: np.ndarray, request: PlanRequest,
+                  floor: Optional[float], started: float, budget: float, max_grasps: int,
+                  times: Dict[str, float], stats: Dict) -> list:
+        """Grasps from the second hypothesis set, for a request whose first set gave none
+        (every hypothesis collided or failed the exact check): the same pairs with their
+        closing axes turned by ``fallback_closing_tilts`` (:meth:`_tilted_pairs`: one finger
+        higher, the palm leaning away from a wall beside the object) and, with
+        ``fallback_fit_depth`` and a support height, every axis (turned or not) with its
+        finger depth fitted to the support (:meth:`_fit_depths`). Empty when off or when
+        it finds nothing; its counts go to ``stats`` as ``fallback_*``. Cloud frame, m."""
+        s = self.settings
+        fit = bool(s.fallback_fit_depth and floor is not None)
+        if not any(t > 0 for t in s.fallback_closing_tilts) and not fit:
+            return []
         tick = time.perf_counter()
-        grasps = self._refine(hypotheses, free, features, solid, stroke, approach, max_grasps,
-                              request.basket)
-        times['refine'] = time.perf_counter() - tick
-        if not grasps:
-            raise NoGrasp(self._no_grasp_message(
-                features, 'every collision-free hypothesis failed the exact check of the open '
-                'fingers against the raw points'))
+        turned = self._tilted_pairs(features, pairs, approach, max_tilt,
+                                    s.fallback_closing_tilts, include_untilted=fit)
+        local: Dict[str, int] = {}
+        hypotheses = None
+        if turned is not None:
+            # finer axis bins: the turned axes of one pair differ by less than 0.2 per
+            # component and must not be merged into one hypothesis
+            hypotheses = self._rank(features, turned, approach, max_tilt, local,
+                                    floor, stroke, fit_depths=fit, axis_cell=0.1)
+        stats['fallback_hypotheses'] = int(local.get('distinct_hypotheses', 0))
+        grasps: list = []
+        if hypotheses is not None:
+            free = self._collision_free(hypotheses, solid, stroke, request.basket, started,
+                                        budget, local, support_height=floor)
+            if free.size:
+                grasps = self._refine(hypotheses, free, features, solid, stroke, approach,
+                                      max_grasps, request.basket)
+        stats['fallback_collision_checked'] = int(local.get('collision_checked', 0))
+        stats['fallback_collision_free'] = int(local.get('collision_free', 0))
+        stats['fallback_grasps'] = len(grasps)
+        times['fallback'] = time.perf_counter() - tick
         return grasps
 
     # ------------------------------------------------------------------------------------

@@ -74,6 +74,17 @@ class LocomoSettings:
     min_pad_engagement: float = setting('m, smallest distance from the fingertip to the '
                                         'contact along the pad when the depth is fitted',
                                         0.0, 0.05)
+    fallback_closing_tilts: Tuple[float, ...] = setting(
+        'rad, when no hypothesis survives the collision and exact checks, the pairs are tried '
+        'again with their closing axes turned by each of these (both signs) in the vertical '
+        'plane: one finger higher, the palm leaning away from a basket wall next to the '
+        'object; kept where the contact normals stay in the friction cone; 0 values are '
+        'skipped ([0.0]: off)',
+        0.0, 1.5)
+    fallback_fit_depth: bool = setting(
+        'in that fallback, the finger depth of every hypothesis (axes turned or not) is '
+        'fitted to the support as fit_depth_to_support does (fingertips '
+        'fitted_fingertip_height above the floor)')
     min_finger_probability: float = setting('C_i below which a finger pose is not paired',
                                             0.0, 1.0, dynamic=True)
     finger_weights: Tuple[float, ...] = setting('w_i of eq. 6 (two values, summing to 1)',

@@ -12,6 +12,14 @@ plan and each stage (downsample, features, pairing, finger matching, collision, 
 median of ``--repeats``, collision-checking hypotheses best first until
 ``--locomo-hypotheses`` are collision-free or none is left.
 
+``--locomo-requests FILE...`` replays saved planning requests instead (pickles of a list
+of dicts with ``points`` (N, 3), ``basket`` (BasketModel or None), ``support`` (m or None)
+and ``viewpoint``, world frame, as the executive's loop asks them): the CPU time of the
+process per call (``time.process_time``, all threads, the best of ``--repeats`` calls),
+its median and mean over the requests, the per-stage CPU split (single-threaded replay of
+the same requests, each stage's best of ``--repeats``) and the collision counts. Set
+OMP_NUM_THREADS=OPENBLAS_NUM_THREADS=1 on a shared machine.
+
 ``--locomo-export FILE`` writes the benchmark cloud with the planner's normals in the text
 format of the public C++ implementation (``x y z nx ny nz``, one header line), so that
 reference can be timed on the same points (it is never part of this project).
@@ -53,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             'angles, as in the paper, instead of the configured offsets')
     group.add_argument('--locomo-cloud', metavar='FILE', default='',
                        help='use this .npy (N, 3) cloud instead of rendering the scene')
+    group.add_argument('--locomo-requests', metavar='FILE', nargs='*', default=[],
+                       help='replay saved planning requests (pickles, see the module '
+                            'docstring) instead of the scene: CPU time per call')
 
 
 def benchmark_cloud(seed: int, objects: int, render: List[int]) -> Dict:
@@ -110,10 +121,81 @@ def export_cloud(path: str, planner, points: np.ndarray) -> int:
     return int(valid.sum())
 
 
+def replay_requests(paths: List[str], repeats: int) -> Dict:
+    """CPU time per planning call on saved requests (see the module docstring), per file:
+    {'requests', 'cpu_median_s', 'cpu_mean_s', 'cpu_s' (per request), 'stage_cpu_s'
+    (mean over requests of each stage's best single-threaded CPU time), 'collision_checked'
+    and 'collision_free' (sums), 'grasps' (sum)}."""
+    import pickle
+    from bin_picking.hand_geometry import hand_profile
+    from bin_picking.planning import make_planner, object_request
+    hand = hand_profile('pg70')
+    planner = make_planner('locomo', hand, time_budget=600.0)
+    single = make_planner('locomo', hand, time_budget=600.0,
+                          overrides={'locomo': {'threads': 1}})
+    results = {}
+    for path in paths:
+        with open(path, 'rb') as stream:
+            saved = pickle.load(stream)
+        cpu, stages, checked, free, grasps = [], {}, 0, 0, 0
+        for entry in saved:
+            request = object_request(entry['points'], hand, entry['basket'], entry['support'],
+                                     entry['viewpoint'])
+            best, result = None, None
+            for _ in range(max(1, repeats)):
+                started = time.process_time()
+                result = planner.plan(request)
+                spent = time.process_time() - started
+                best = spent if best is None else min(best, spent)
+            cpu.append(best)
+            checked += int(result.extras['stats'].get('collision_checked', 0))
+            free += int(result.extras['stats'].get('collision_free', 0))
+            grasps += len(result.grasps)
+            split: Dict[str, float] = {}
+            for _ in range(max(1, repeats)):
+                spent = _stage_cpu(single, request)
+                split = {key: min(value, split.get(key, value)) for key, value in spent.items()}
+            for key, value in split.items():
+                stages.setdefault(key, []).append(value)
+        results[os.path.basename(path)] = {
+            'requests': len(saved), 'cpu_median_s': round(float(np.median(cpu)), 4),
+            'cpu_mean_s': round(float(np.mean(cpu)), 4),
+            'cpu_s': [round(value, 4) for value in cpu],
+            'stage_cpu_s': {key: round(float(np.mean(value)), 4)
+                            for key, value in stages.items()},
+            'collision_checked': checked, 'collision_free': free, 'grasps': grasps}
+    return results
+
+
+def _stage_cpu(planner, request: PlanRequest) -> Dict[str, float]:
+    """CPU seconds of each stage of one single-threaded plan: the planner's stage clock
+    (``time.perf_counter``) read as process time for the call."""
+    import bin_picking.locomo_grasping.planner as planner_module
+    clock = planner_module.time.perf_counter
+    planner_module.time.perf_counter = time.process_time
+    try:
+        result = planner.plan(request)
+    finally:
+        planner_module.time.perf_counter = clock
+    return dict(result.stage_times)
+
+
 def run(args: argparse.Namespace) -> dict:
-    """Time the planner on the fixed scene and the scaling sizes; print; return JSON."""
+    """Time the planner on the fixed scene and the scaling sizes (or replay saved requests
+    with ``--locomo-requests``); print; return JSON."""
     from bin_picking.locomo_grasping.planner import LocomoPlanner
     from bin_picking.locomo_grasping.settings import load_locomo_settings
+    if args.locomo_requests:
+        load = os.getloadavg()
+        replay = replay_requests(args.locomo_requests, args.repeats)
+        for name, row in replay.items():
+            stages = ' '.join(f'{key} {value * 1000:.1f}'
+                              for key, value in row['stage_cpu_s'].items())
+            print(f'  {name}: {row["requests"]} requests, CPU per call median '
+                  f'{row["cpu_median_s"]:.3f} s, mean {row["cpu_mean_s"]:.3f} s | stage CPU '
+                  f'(ms, mean, 1 thread): {stages} | checked {row["collision_checked"]}, '
+                  f'collision-free {row["collision_free"]}, grasps {row["grasps"]}')
+        return {'requests': replay, 'load_average_1min': round(load[0], 2)}
     if args.locomo_cloud:
         dense = {'points': np.load(args.locomo_cloud)}
         dense['object'] = np.ones(len(dense['points']), dtype=bool)

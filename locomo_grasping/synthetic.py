@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Optional, Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from bin_picking.transforms import rot_z
 
@@ -197,3 +198,51 @@ def single_view_on_table(shape: str, size: float, spacing: float = 0.003,
         points = points[points[:, 2] > table_cut]
     return {'points': points, 'object': points[points[:, 2] > 0.5 * spacing], 'width': width,
             'height': top}
+
+
+def basket_wall_scene(shape: str, size: float, wall_gap: float, spacing: float = 0.003,
+                      noise: float = 0.0005, seed: int = 0, floor_cut: float = 0.005,
+                      stray_per_dm2: float = 15.0) -> dict:
+    """An object lying along the +y wall of a basket (inner 40 x 30 cm, walls 10 cm tall and
+    8 mm thick, floor at z = 0, basket frame = world frame), seen from straight above with
+    the floor removed up to ``floor_cut`` m, as the cell's basket detector leaves it: a
+    sparse seeded scatter of floor points survives just above the cut (``stray_per_dm2``
+    per square decimetre, up to 2 mm above it; the household-train basket clouds have
+    10-20 per dm^2 at 5-6 mm above the floor).
+
+    ``shape``: 'box' (10 cm along the wall, ``size`` m across it, 4 cm tall) or
+    'lying_cylinder' (radius ``size``, 10 cm long, axis along the wall). Its side facing the
+    wall is ``wall_gap`` m from the wall's inner face (y = 0.15). Returns {'points',
+    'basket' (:class:`bin_picking.basket_model.BasketModel`), 'wall_y' (0.15), 'centre'
+    (the object's centre, m), 'width' (across the wall, m), 'height' (its top, m)}."""
+    from bin_picking.basket_model import BasketModel
+    from bin_picking.transforms import make_transform
+    wall_y = 0.15
+    dense = spacing / 3
+    if shape == 'box':
+        centre = np.array([0.0, wall_y - wall_gap - size / 2, 0.02])
+        body = box((0.10, size, 0.04), dense, centre=centre)
+        top = 0.04
+    elif shape == 'lying_cylinder':
+        centre = np.array([0.0, wall_y - wall_gap - size, size])
+        body = cylinder(size, 0.10, dense, centre=centre, lying=True)
+        top = 2 * size
+    else:
+        raise ValueError(f'unknown shape {shape!r}')
+    floor = plane(0.4, 0.3, dense)
+    seen = top_view(np.concatenate([floor, body]), spacing)
+    points = with_noise(seen, noise, seed) if noise > 0 else seen
+    if floor_cut > 0:
+        points = points[points[:, 2] > floor_cut]
+    rng = np.random.default_rng(seed + 1000)
+    count = int(round(stray_per_dm2 * 0.4 * 0.3 * 100))
+    stray = np.column_stack([rng.uniform(-0.2, 0.2, count), rng.uniform(-0.15, 0.15, count),
+                             floor_cut + rng.uniform(0.0, 0.002, count)])
+    # only where the camera sees the floor (not under the object)
+    covered = cKDTree(body[:, :2]).query(stray[:, :2], k=1)[0] < spacing
+    points = np.vstack([points, stray[~covered]])
+    basket = BasketModel(pose=make_transform(translation=(0.0, 0.0, 0.0)), inner_length=0.4,
+                         inner_width=0.3, wall_height=0.10, wall_thickness=0.008)
+    width = size if shape == 'box' else 2 * size
+    return {'points': points, 'basket': basket, 'wall_y': wall_y, 'centre': centre,
+            'width': width, 'height': top}

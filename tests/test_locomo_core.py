@@ -21,7 +21,7 @@ from bin_picking.locomo_grasping.features import (compute_features, level_normal
 from bin_picking.locomo_grasping.geometry import boxes_overlap, DistanceGrid, sphere_cover
 from bin_picking.locomo_grasping.planner import LocomoPlanner
 from bin_picking.locomo_grasping.settings import load_locomo_settings
-from bin_picking.planning import PlanRequest
+from bin_picking.planning import PlanRequest, search_region
 from bin_picking.transforms import make_transform, rot_x, rot_z
 
 RHO = 0.012
@@ -641,3 +641,80 @@ def test_balance_prefers_grasps_between_the_ends_of_a_rod():
         if x == 0.0:
             assert imbalance < 0.002
     assert factors[0] > 0.95 > factors[1] > factors[2]
+
+
+# --- near basket walls (issue 14, fourth round): turned closing axes ------------------------
+def _hand_clear_of_basket(grasp, basket, hand, pre_grasp: float) -> bool:
+    """Palm and open fingers of ``grasp``, at the grasp and at the pre-grasp pose
+    (``pre_grasp`` m back along the approach), overlap no basket box."""
+    for back in (0.0, pre_grasp):
+        pose = grasp.pose.copy()
+        pose[:3, 3] -= back * pose[:3, 2]
+        for part in hand.collision_boxes(grasp.opening_width):
+            world = part.transformed(pose)
+            for obstacle in basket.boxes():
+                if boxes_overlap(np.asarray(world.centre)[None],
+                                 np.asarray(world.rotation)[None],
+                                 world.half_extents, obstacle)[0]:
+                    return False
+    return True
+
+
+@pytest.mark.parametrize('seed', [1, 2, 3])
+def test_a_box_along_a_basket_wall_is_grasped_with_the_palm_leaning_away(seed):
+    # a 25 mm wide box lying along a basket wall, 24 mm from it (its centre 37 mm away):
+    # closing across it, the palm (90 mm along the closing axis) reaches 45 mm from the
+    # TCP and hits the wall, and the approaches sampled about a level closing axis only
+    # lean it along the box; turning the closing axis in the vertical plane (the
+    # wall-side finger higher) leans the palm away from the wall
+    hand = hand_profile('pg70')
+    before = LocomoPlanner(load_locomo_settings(fallback_closing_tilts=(0.0,),
+                                                fallback_fit_depth=False))
+    planner = LocomoPlanner(load_locomo_settings(fallback_closing_tilts=(0.15, 0.3),
+                                                 fallback_fit_depth=True))
+    scene = synthetic.basket_wall_scene('box', 0.025, 0.024, seed=seed)
+    basket = scene['basket']
+    request = PlanRequest(scene['points'], basket=basket, region=search_region(basket),
+                          support_height=0.0, viewpoint=np.array([0.0, 0.0, 1.0]))
+    previous = before.plan(request)
+    assert not previous.grasps, previous.message
+    result = planner.plan(request)
+    assert result.grasps, result.message
+    assert result.extras['stats']['fallback_grasps'] == len(result.grasps)
+    for grasp in result.grasps:
+        assert _hand_clear_of_basket(grasp, basket, hand, grasp.pre_grasp_distance)
+        assert _lowest_hand_corner(grasp, hand) >= planner.settings.support_clearance - 1e-6
+    best = result.grasps[0]
+    closing, approach = best.pose[:3, 1], best.pose[:3, 2]
+    assert abs(closing[1]) > 0.9 and abs(closing[2]) > 0.1          # across it, turned
+    assert approach[1] > 0.1                                        # the palm leans away
+    # the pads close on the box's two long sides (turned: a little wider than across it)
+    sides = sorted(best.finger_points[:, 1] - scene['centre'][1])
+    assert -scene['width'] / 2 - 0.012 < sides[0] < -scene['width'] / 2 + 0.004
+    assert scene['width'] / 2 - 0.004 < sides[1] < scene['width'] / 2 + 0.012
+
+
+def test_turned_closing_axes_stay_in_the_friction_cone():
+    # one pair with level, opposing normals along y: turning its axis by 0.15 and 0.3 rad
+    # keeps both normals in the 0.35 rad cone, 0.4 rad does not
+    planner = LocomoPlanner(load_locomo_settings())
+    assert planner.settings.friction_angle == pytest.approx(0.35)
+
+    class Features:
+        points = np.array([[0.0, -0.01, 0.02], [0.0, 0.01, 0.02]])
+        normals = np.array([[0.0, -1.0, 0.0], [0.0, 1.0, 0.0]])
+
+    pairs = (np.array([0]), np.array([1]), np.array([0.02]), np.array([[0.0, 1.0, 0.0]]),
+             np.array([[0.0, 0.0, 0.02]]))
+    down = np.array([0.0, 0.0, -1.0])
+    turned = planner._tilted_pairs(Features, pairs, down, np.pi / 2, (0.15, 0.3, 0.4))
+    first, second, width, direction, middle = turned
+    assert first.size == 4                              # +-0.15, +-0.3; not +-0.4
+    np.testing.assert_allclose(np.sort(np.abs(np.arcsin(direction[:, 2]))), [0.15, 0.15,
+                                                                             0.3, 0.3])
+    np.testing.assert_allclose(width, 0.02 * np.cos(np.arcsin(direction[:, 2])))
+    np.testing.assert_allclose(middle, np.tile([0.0, 0.0, 0.02], (4, 1)))
+    with_level = planner._tilted_pairs(Features, pairs, down, np.pi / 2, (0.15,),
+                                       include_untilted=True)
+    assert with_level[0].size == 3
+    assert planner._tilted_pairs(Features, pairs, down, np.pi / 2, (0.4,)) is None
