@@ -70,6 +70,11 @@ executive:
     recovery_min_push_height: 0.008  # m, lowest fingertip height above the floor
     recovery_max_clusters: 6         # clusters a recovery designs pushes for
     recovery_max_tilt: 0.6           # rad, push approach tilted away from the wall
-    recovery_max_candidates: 12      # push candidates checked per recovery
+    recovery_max_candidates: 60      # push candidates checked per recovery
+    recovery_wall_pushes: true       # also corner (diagonal) and along-the-wall edge pushes
+    recovery_high_pushes: true       # also tall clusters with the palm over the wall tops
+    recovery_flat_height: 0.025      # m: a flat cluster wider than the stroke is not pushed
+    push_after_object_failures: 3    # the only feasible grasp's object failed 3 times: push it
+    failure_other_planner_first: true   # both: the other planner's grasp on a failed object
     log_directory: ''
     record_file: ''                # FILE.mcap: record each run (see executive/recorder.py)

@@ -11,9 +11,10 @@ next hypotheses (``retry_order``) around the failures of the last ``recent_attem
 attempts: first grasps of *other objects* (TCP farther than ``near_radius`` from every
 recent failure), then grasps of the object that just failed that differ from its failure
 (closing axis or approach more than ``retry_angle`` apart: another roll or tilt, or
-another planner), and only then its near-identical retries (same planner, same roll and
-approach within ``retry_angle``). The order is stable within each tier, so the planners'
-ranking decides among equals; nothing is blocked by it.
+another planner; with ``other_planner_first`` the other planner's grasps on it before
+other rolls of the planner that failed), and only then its near-identical retries (same
+planner, same roll and approach within ``retry_angle``). The order is stable within each
+tier, so the planners' ranking decides among equals; nothing is blocked by it.
 """
 from __future__ import annotations
 
@@ -44,6 +45,7 @@ class FailureMemory:
     near_radius: float = 0.04       # m: a grasp this close to a recent failure is on its object
     retry_angle: float = 0.5        # rad: closer axes (same planner) = a near-identical retry
     recent_attempts: int = 3        # failures of the last N attempts order the next (0: off)
+    other_planner_first: bool = False   # near a failure: the other planner's grasps first
     failures: List[FailedGrasp] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -86,7 +88,11 @@ class FailureMemory:
                         == failed_planners[None, :])
         identical = near & same_approach & same_roll & same_planner
         tiers[near.any(axis=1)] = 1
-        tiers[identical.any(axis=1)] = 2
+        if self.other_planner_first:
+            tiers[(near & same_planner).any(axis=1)] = 2
+            tiers[identical.any(axis=1)] = 3
+        else:
+            tiers[identical.any(axis=1)] = 2
         return tiers
 
     def recent_positions(self, attempt: int) -> np.ndarray:

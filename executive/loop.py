@@ -177,12 +177,15 @@ class EmptyBasketLoop:
                                     settings.max_failures_per_grasp,
                                     near_radius=settings.failure_near_radius,
                                     retry_angle=settings.failure_retry_angle,
-                                    recent_attempts=settings.failure_recent_attempts)
+                                    recent_attempts=settings.failure_recent_attempts,
+                                    other_planner_first=settings.failure_other_planner_first)
         self.attempt_records: List[Dict] = []
         self._started = 0.0
         self._objects_seen = 0
         self._attempt = 0
         self._last_removal = 0          # attempt number of the latest removal (0: none)
+        self._last_push = 0             # attempt number of the latest recovery push (0: none)
+        self._targeted_refused = -1     # failures remembered when a targeted push was refused
         self._labelled = None           # (perception, cluster labeller) of _cluster_labels
 
     # ------------------------------------------------------------------------------------
@@ -299,7 +302,9 @@ class EmptyBasketLoop:
             # others (touching objects share a cluster: they are not blocked by it)
             order = self.memory.retry_order(poses, [g.planner for g in candidates],
                                             self._attempt + 1)
-            order = sorted(order, key=lambda i: bool(cluster_exhausted[i]))
+            failed_there = self._planner_failed_on_object(candidates, perception)
+            order = sorted(order, key=lambda i: (bool(cluster_exhausted[i]),
+                                                 bool(failed_there[i])))
             candidates = [candidates[i] for i in order]
             blocked = blocked[order]
         else:
@@ -331,21 +336,61 @@ class EmptyBasketLoop:
                        cause=no_grasp_cause(kinds, blocked_count))
         return None, None, summary
 
+    def _failures_on_object(self, position: np.ndarray, perception: Perception,
+                            planner: str = '') -> int:
+        """Failures since the latest removal or push whose TCP lies within
+        failure_near_radius of ``position`` (3,) or in its object cluster of
+        ``perception`` (the larger count); only those of ``planner`` when given."""
+        since = max(self._last_removal, self._last_push)
+        failed = np.asarray([f.pose[:3, 3] for f in self.memory.failures
+                             if f.attempt > since and (not planner or f.planner == planner)],
+                            dtype=float).reshape(-1, 3)
+        if not len(failed):
+            return 0
+        count = int(np.sum(np.linalg.norm(failed - position, axis=1)
+                           <= self.settings.failure_near_radius))
+        labels_of = self._cluster_labels(perception)
+        if labels_of is not None:
+            label = int(labels_of(np.asarray(position, dtype=float)[None])[0])
+            if label >= 0:
+                count = max(count, int(np.sum(labels_of(failed) == label)))
+        return count
+
+    def _planner_failed_on_object(self, candidates: List[GraspCandidate],
+                                  perception: Perception) -> np.ndarray:
+        """(K,) True for the hypotheses of a planner that already failed on their object
+        since the latest removal or push, when the hypotheses come from several planners
+        (`both`) and ``failure_other_planner_first`` is on: those go after the other
+        planner's (household-train both, seed 502: five HAF grasps on a compound slipped
+        one after the other, HAF's new grasps on it lying farther than
+        failure_near_radius from the failures, before LoCoMo's grasp that took it)."""
+        flags = np.zeros(len(candidates), dtype=bool)
+        if not self.settings.failure_other_planner_first \
+                or len({g.planner for g in candidates}) < 2:
+            return flags
+        for index, grasp in enumerate(candidates):
+            flags[index] = self._failures_on_object(grasp.position, perception,
+                                                    grasp.planner) > 0
+        return flags
+
     def _object_failures(self, poses: np.ndarray, perception: Perception
                          ) -> Tuple[np.ndarray, np.ndarray]:
         """Two (K,) masks for the hypotheses (K, 4, 4), counting the failures since the
-        latest removal against ``max_failures_per_object``: blocked, the limit reached
-        within ``failure_near_radius`` of the TCP (the same object); last, the limit reached
-        in the same cluster of the perception (a failure's and a hypothesis's TCP
-        horizontally within OBJECT_TCP_DISTANCE of the same cluster's points: grasps on a
-        bowl's rim lie up to 15 cm apart, but objects that touch share a cluster, so the
+        latest removal or recovery push against ``max_failures_per_object``: blocked, the
+        limit reached within ``failure_near_radius`` of the TCP (the same object); last, the
+        limit reached in the same cluster of the perception (a failure's and a hypothesis's
+        TCP horizontally within OBJECT_TCP_DISTANCE of the same cluster's points: grasps on
+        a bowl's rim lie up to 15 cm apart, but objects that touch share a cluster, so the
         cluster only sends its hypotheses to the end of the order)."""
         limit = self.settings.max_failures_per_object
         near = np.zeros(len(poses), dtype=bool)
-        failed = self.memory.positions_after(self._last_removal)
+        # a removal or a push changed the scene: the failures before it no longer say
+        # where the objects that keep failing are
+        since = max(self._last_removal, self._last_push)
+        failed = self.memory.positions_after(since)
         if limit <= 0 or len(failed) < limit:
             return near, near.copy()
-        counts = self.memory.object_failures(poses, self._last_removal)
+        counts = self.memory.object_failures(poses, since)
         in_cluster = counts.copy()
         labels_of = self._cluster_labels(perception)
         if labels_of is not None:
@@ -462,6 +507,8 @@ class EmptyBasketLoop:
         self._started = self._clock()
         self._attempt = 0
         self._last_removal = 0
+        self._last_push = 0
+        self._targeted_refused = -1
         failures = consecutive = removed = 0
         stop_reason, message = StopReason.ERROR, ''
         cause: Optional[NoGraspCause] = None
@@ -534,6 +581,17 @@ class EmptyBasketLoop:
                         stop_reason, message, cause = self._stop_after_recovery(
                             recovered, message, stuck_cause)
                         break
+                if self._push_first(grasp, perception):
+                    pushed = self._recover(request, perception, failures, consecutive,
+                                           target=grasp.position)
+                    if isinstance(pushed, Perception):
+                        perception, replans_left = pushed, self.settings.replan_captures
+                        focus_tried = False
+                        continue
+                    if pushed is not None:      # a limit came first
+                        stop_reason, message = pushed
+                        break
+                    self._targeted_refused = len(self.memory)   # grasp as chosen
                 focus_tried = False
                 replans_left = self.settings.replan_captures
                 if self._should_stop():
@@ -617,9 +675,28 @@ class EmptyBasketLoop:
             return StopReason.RECOVERIES_EXHAUSTED
         return StopReason.NO_GRASPS
 
+    def _push_first(self, grasp: GraspCandidate, perception: Perception) -> bool:
+        """Whether to push the object of the chosen ``grasp`` before grasping it: it failed
+        ``push_after_object_failures`` times since the latest removal or push (failures
+        whose TCP lies within failure_near_radius of the grasp's, or in the same cluster of
+        ``perception``; with failure_other_planner_first only the failures of the grasp's
+        planner), pushes are left, and no targeted push was refused since the latest
+        failure. The chosen grasp is on such an object only when no hypothesis on another
+        object was feasible (their clusters go last in _choose)."""
+        limit = self.settings.push_after_object_failures
+        if limit <= 0 or self._recovery is None or len(perception.object_points) == 0 \
+                or self._recoveries >= self.settings.max_recoveries \
+                or self._targeted_refused == len(self.memory):
+            return False
+        # with the other planner first, its first grasp on the object is no retry: only
+        # the failures of the chosen grasp's planner count
+        planner = grasp.planner if self.settings.failure_other_planner_first else ''
+        return self._failures_on_object(grasp.position, perception, planner) >= limit
+
     def _recover(self, request: RunRequest, perception: Perception, failures: int,
-                 consecutive: int):
-        """A recovery push when objects are seen and none of the grasps is feasible.
+                 consecutive: int, target: Optional[np.ndarray] = None):
+        """A recovery push when objects are seen and none of the grasps is feasible, or
+        (``target``, a world point) of the object there that keeps failing (_push_first).
 
         Returns the fresh Perception after an executed push (the loop goes on), a (stop
         reason, message) pair when a limit ends the run first, or None when no push is
@@ -633,7 +710,9 @@ class EmptyBasketLoop:
             return stop
         started = self._clock()
         try:
-            candidates = self._recovery.design(perception, self._pushes_done)
+            candidates = self._recovery.design(perception, self._pushes_done) \
+                if target is None else \
+                self._recovery.design(perception, self._pushes_done, target=target)
         except ValueError as error:
             self._event('no_feasible_push', f'no recovery push designed: {error}', 'recovery')
             return None
@@ -662,20 +741,26 @@ class EmptyBasketLoop:
         if self._should_stop():
             return StopReason.CANCELED, 'canceled before the next motion'
         self._recoveries += 1
+        trigger = 'no_feasible_grasp' if target is None else 'object_failures'
         self._event('recovery', f'recovery push {self._recoveries} of '
-                    f'{self.settings.max_recoveries}: cluster of {chosen.cluster_points} '
+                    f'{self.settings.max_recoveries}'
+                    + ('' if target is None else ' (the only feasible grasp is on an object '
+                       f'that failed {self.settings.push_after_object_failures} times)')
+                    + f': cluster of {chosen.cluster_points} '
                     f'points {chosen.wall_gap * 100:.1f} cm from {chosen.wall}, pushed '
                     f'{chosen.kind} by {chosen.distance * 100:.0f} cm (tilt '
-                    f'{np.degrees(chosen.tilt):.0f} deg)', 'recovery', push=chosen.to_dict())
+                    f'{np.degrees(chosen.tilt):.0f} deg)', 'recovery', push=chosen.to_dict(),
+                    trigger=trigger)
         self._attempt += 1
         result = self._recovery.execute(chosen)     # DriverFailure ends the run
+        self._last_push = self._attempt
         self._pushes_done.append((chosen.pose[:3, 3].copy(), chosen.direction.copy()))
         verify_started = self._clock()
         fresh = self._perception()
         record = dict(
             type='attempt', kind='push', attempt=self._attempt, planner='recovery',
             requested_planner=request.planner, score=0.0, merged_score=0.0,
-            push=chosen.to_dict(), recovery=self._recoveries,
+            push=chosen.to_dict(), recovery=self._recoveries, trigger=trigger,
             feasibility=dict(reason=chosen_reason, candidates=len(candidates),
                              hypotheses_checked=checked, rejections=rejections[:5],
                              check_time=check_time),

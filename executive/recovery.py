@@ -51,6 +51,19 @@ PUSH_CHECK_STEP = 0.01
 # the executive's pre_grasp_distance 0 means the driver's default: the descent of a push
 # then is the driver's shipped pre_grasp_distance (config/robot_driver.yaml), m
 DRIVER_PRE_GRASP_DISTANCE = 0.07
+# m: a cluster this close to a second wall (of the other axis) is in a corner
+CORNER_GAP = 0.04
+# m: an edge push's finger centre lies this far inside the cluster's lateral edge
+EDGE_INSET = 0.01
+# m: the palm of a high push passes this far above the wall tops
+PALM_OVER_WALL = 0.01
+# m: a high push meets the cluster at least this far below its top
+PUSH_MIN_CONTACT = 0.01
+# m: a flat cluster wider than the stroke plus this in every direction is not pushed
+WIDE_MARGIN = 0.005
+# m: a targeted push (the object that keeps failing) pushes the cluster with a point
+# horizontally this close to the target (a grasp TCP lies over its object's footprint)
+TARGET_DISTANCE = 0.025
 
 
 @dataclass
@@ -94,6 +107,9 @@ class PushSettings:
     cluster_voxel: float = 0.01
     cluster_min_points: int = 30
     max_clusters: int = 6
+    wall_pushes: bool = True         # corner and along-the-wall pushes (see push_candidates)
+    high_pushes: bool = True         # a push with the palm over the wall tops, when it fits
+    flat_height: float = 0.025       # m: flat clusters wider than the stroke are not pushed
 
 
 def clusters(points: np.ndarray, voxel: float, min_points: int) -> List[np.ndarray]:
@@ -121,14 +137,55 @@ def push_pose(start: np.ndarray, direction: np.ndarray, tilt: float) -> np.ndarr
     return pose
 
 
+def is_flat_and_wide(local: np.ndarray, hand: HandGeometry, flat_height: float) -> bool:
+    """Whether the cluster (M, 3) points in the basket frame (z above the floor, m) lies
+    flat (top below ``flat_height`` m; 0 = never) and is wider than the hand's stroke
+    (plus WIDE_MARGIN) in every horizontal direction (18 directions, 10 degrees apart): a
+    plate lying flat, which no grasp from above can close across (docs/objects.md) and
+    which a horizontal push only slides to another place where it lies flat again."""
+    if flat_height <= 0 or float(local[:, 2].max()) >= flat_height:
+        return False
+    angles = np.radians(np.arange(0.0, 180.0, 10.0))
+    axes = np.column_stack([np.cos(angles), np.sin(angles)])
+    widths = np.ptp(local[:, :2] @ axes.T, axis=0)
+    return bool(widths.min() > hand.max_opening + WIDE_MARGIN)
+
+
+def _rotated_about_approach(pose: np.ndarray, angle: float) -> np.ndarray:
+    """``pose`` rotated by ``angle`` rad about its own +z (the approach)."""
+    if angle == 0.0:
+        return pose
+    rotation = np.eye(4)
+    rotation[:2, :2] = [[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]
+    return pose @ rotation
+
+
+def _push_heights(height: float, wall_height: float, hand: HandGeometry,
+                  settings: PushSettings) -> List[float]:
+    """Fingertip heights (m above the floor) of the pushes of a cluster ``height`` m tall:
+    half its height (clipped to the settings' range) and, with ``high_pushes``, the height
+    at which the palm passes over the wall tops (``wall_height`` m) when that still meets
+    the cluster PUSH_MIN_CONTACT below its top."""
+    low = float(np.clip(0.5 * height, settings.min_push_height, settings.max_push_height))
+    heights = [low]
+    if settings.high_pushes:
+        over_walls = wall_height + PALM_OVER_WALL - hand.finger_length
+        if over_walls > low + 0.005 and over_walls <= height - PUSH_MIN_CONTACT:
+            heights.append(float(over_walls))
+    return heights
+
+
 def push_candidates(points: np.ndarray, basket: Optional[BasketModel], floor_height: float,
                     hand: HandGeometry, settings: PushSettings,
-                    done: Sequence[Tuple[np.ndarray, np.ndarray]] = ()) -> List[PushCandidate]:
+                    done: Sequence[Tuple[np.ndarray, np.ndarray]] = (),
+                    target: Optional[np.ndarray] = None) -> List[PushCandidate]:
     """Recovery pushes for the (N, 3) world object ``points`` in ``basket`` (floor at
     ``floor_height`` m), best first (see the module docstring). ``done``: (start position,
     direction) of pushes already executed in this run; a candidate within REPEAT_RADIUS
     and REPEAT_ANGLE of one of them is left out (a push that moved nothing is not
-    repeated).
+    repeated). ``target`` (3,) world m: only the cluster with a point horizontally within
+    TARGET_DISTANCE of it is pushed (the object that keeps failing), none when no cluster
+    is that close.
     Without a basket there are no walls: no candidates."""
     if basket is None:
         return []
@@ -137,11 +194,18 @@ def push_candidates(points: np.ndarray, basket: Optional[BasketModel], floor_hei
     half = np.array([basket.inner_length / 2.0, basket.inner_width / 2.0])
     floor = float(basket.pose[2, 3]) if np.isfinite(basket.pose[2, 3]) else floor_height
     tip_offset = hand.pad_length / 2.0          # TCP to fingertips along the approach
-    behind = hand.finger_width / 2.0 + settings.push_clearance
     groups = clusters(points, settings.cluster_voxel, settings.cluster_min_points)
+    if target is not None:
+        target = np.asarray(target, dtype=float).reshape(3)
+        near = [(float(np.min(np.linalg.norm(points[g, :2] - target[:2], axis=1))), g)
+                for g in groups]
+        near = [item for item in near if item[0] <= TARGET_DISTANCE]
+        groups = [min(near, key=lambda item: item[0])[1]] if near else []
     ranked = []
     for group in groups[:max(settings.max_clusters, 1) * 3]:
         local = basket.to_local(points[group])
+        if is_flat_and_wide(local, hand, settings.flat_height):
+            continue
         low, high = local[:, :2].min(axis=0), local[:, :2].max(axis=0)
         gaps = np.array([low[0] + half[0], half[0] - high[0], low[1] + half[1],
                          half[1] - high[1]])
@@ -155,44 +219,83 @@ def push_candidates(points: np.ndarray, basket: Optional[BasketModel], floor_hei
     for gap, negative_top, group, local, nearest, gaps in ranked[:settings.max_clusters]:
         height = -negative_top
         centroid_local = local.mean(axis=0)
-        directions = [('from_wall', inward_local[nearest])]
+        inward = inward_local[nearest]
+        # (kind, direction, lateral side of the contact: 0 the cluster's middle, +-1 its
+        # edge on the +-lateral side, hand yaws about the approach)
+        designs: List[Tuple[str, np.ndarray, float, Tuple[float, ...]]] = [
+            ('from_wall', inward, 0.0, (0.0,))]
         to_centre = -centroid_local[:2]
         if np.linalg.norm(to_centre) > TO_CENTRE_MIN_OFFSET:
             to_centre = to_centre / np.linalg.norm(to_centre)
-            if float(np.dot(to_centre, inward_local[nearest])) < np.cos(TO_CENTRE_MIN_ANGLE):
-                directions.append(('to_centre', to_centre))
-        push_height = float(np.clip(0.5 * height, settings.min_push_height,
-                                    settings.max_push_height))
-        for kind, direction_local in directions:
+            if float(np.dot(to_centre, inward)) < np.cos(TO_CENTRE_MIN_ANGLE):
+                designs.append(('to_centre', to_centre, 0.0, (0.0,)))
+        if settings.wall_pushes:
+            # a cluster in a corner: diagonally out of it
+            across = 2 if nearest < 2 else 0          # the walls of the other axis
+            second = across + int(gaps[across + 1] < gaps[across])
+            if gaps[second] <= CORNER_GAP:
+                diagonal = inward + inward_local[second]
+                designs.append(('from_corner', diagonal / np.linalg.norm(diagonal), 0.0,
+                                (0.0, np.pi / 2.0)))
+            # along the wall, at the cluster's edge away from the wall (it turns about its
+            # wall contact, its far end comes off the wall), both ways, the closed fingers
+            # across or along the push
+            tangent = np.array([-inward[1], inward[0]])
+            # first the way towards the middle of the wall (away from the nearer corner)
+            senses = (1.0, -1.0) if float(np.dot(tangent, -centroid_local[:2])) >= 0 \
+                else (-1.0, 1.0)
+            for sense in senses:
+                along = sense * tangent
+                # the lateral axis of a push is (-d_y, d_x): the side of the wall's
+                # inward normal on it
+                side = float(np.sign(np.dot(np.array([-along[1], along[0]]), inward)))
+                designs.append(('along_wall', along, side, (0.0, np.pi / 2.0)))
+        for kind, direction_local, side, yaws in designs:
+            lateral_axis = np.array([-direction_local[1], direction_local[0]])
+            lateral = local[:, :2] @ lateral_axis
             projection = local[:, :2] @ direction_local
-            near_edge = float(projection.min())
-            lateral = local[:, :2] @ np.array([-direction_local[1], direction_local[0]])
-            centre_lateral = 0.5 * (float(lateral.min()) + float(lateral.max()))
-            start_local_xy = (near_edge - behind) * direction_local \
-                + centre_lateral * np.array([-direction_local[1], direction_local[0]])
+            if side == 0.0:
+                contact_lateral = 0.5 * (float(lateral.min()) + float(lateral.max()))
+                band = np.ones(len(lateral), dtype=bool)
+            else:
+                edge = float(lateral.max()) if side > 0 else float(lateral.min())
+                contact_lateral = edge - side * EDGE_INSET
+                band = np.abs(lateral - contact_lateral) <= EDGE_INSET + hand.finger_width
+            near_edge = float(projection[band].min())
             direction = rotation @ np.array([direction_local[0], direction_local[1], 0.0])
             direction[2] = 0.0
             direction /= np.linalg.norm(direction)
-            # fingertips at push_height over the floor: the TCP is tip_offset above them
-            # along the (tilted) approach
-            for tilt in settings.tilts:
-                tcp_height = push_height + tip_offset * np.cos(tilt)
-                start_local = np.array([start_local_xy[0], start_local_xy[1], 0.0])
-                start = basket.pose[:3, 3] + rotation @ start_local
-                start[2] = floor + tcp_height
-                # the fingertips lean towards the wall by tip_offset * sin(tilt): move the
-                # TCP inwards so that the tips stay behind the cluster
-                start = start + direction * tip_offset * np.sin(tilt)
-                if _repeats(start, direction, done):
-                    continue
-                candidates.append(PushCandidate(
-                    pose=push_pose(start, direction, tilt), direction=direction,
-                    distance=float(behind + settings.push_distance),
-                    opening=hand.min_opening, descent=settings.descent,
-                    cluster_centroid=points[group].mean(axis=0),
-                    cluster_points=int(len(group)), wall=WALLS[nearest],
-                    wall_gap=float(gap), tilt=float(tilt), kind=kind,
-                    details=dict(cluster_height=height, push_height=push_height)))
+            for push_height in _push_heights(height, basket.wall_height, hand, settings):
+                for yaw in yaws:
+                    # the hand's extent along the push behind the TCP: the finger width
+                    # (fingers across the push) or both closed fingers (along it)
+                    reach = hand.finger_width / 2.0 if yaw == 0.0 else \
+                        hand.finger_thickness + hand.min_opening / 2.0
+                    behind = reach + settings.push_clearance
+                    start_local_xy = (near_edge - behind) * direction_local \
+                        + contact_lateral * lateral_axis
+                    for tilt in settings.tilts:
+                        # fingertips at push_height over the floor: the TCP is tip_offset
+                        # above them along the (tilted) approach
+                        tcp_height = push_height + tip_offset * np.cos(tilt)
+                        start_local = np.array([start_local_xy[0], start_local_xy[1], 0.0])
+                        start = basket.pose[:3, 3] + rotation @ start_local
+                        start[2] = floor + tcp_height
+                        # the fingertips lean towards the wall by tip_offset * sin(tilt):
+                        # move the TCP inwards so that the tips stay behind the cluster
+                        start = start + direction * tip_offset * np.sin(tilt)
+                        if _repeats(start, direction, done):
+                            continue
+                        pose = _rotated_about_approach(push_pose(start, direction, tilt), yaw)
+                        candidates.append(PushCandidate(
+                            pose=pose, direction=direction,
+                            distance=float(behind + settings.push_distance),
+                            opening=hand.min_opening, descent=settings.descent,
+                            cluster_centroid=points[group].mean(axis=0),
+                            cluster_points=int(len(group)), wall=WALLS[nearest],
+                            wall_gap=float(gap), tilt=float(tilt), kind=kind,
+                            details=dict(cluster_height=height, push_height=push_height,
+                                         yaw=float(yaw), edge=float(side))))
     return candidates
 
 
@@ -265,14 +368,18 @@ def push_settings_from(settings) -> PushSettings:
                         or DRIVER_PRE_GRASP_DISTANCE, tilts=tilts,
                         cluster_voxel=float(settings.cluster_voxel),
                         cluster_min_points=int(settings.cluster_min_points),
-                        max_clusters=int(settings.recovery_max_clusters))
+                        max_clusters=int(settings.recovery_max_clusters),
+                        wall_pushes=bool(settings.recovery_wall_pushes),
+                        high_pushes=bool(settings.recovery_high_pushes),
+                        flat_height=float(settings.recovery_flat_height))
 
 
 @dataclass
 class RecoveryStages:
-    """What the loop needs for recovery pushes: ``design(perception, done)`` -> candidates
-    best first, ``check(candidate, perception)`` -> PushCheck, ``execute(candidate)`` ->
-    the loop's ExecutionResult (raises DriverFailure like a grasp execution)."""
+    """What the loop needs for recovery pushes: ``design(perception, done, target=None)``
+    -> candidates best first (``target``: a world point, only its object is pushed),
+    ``check(candidate, perception)`` -> PushCheck, ``execute(candidate)`` -> the loop's
+    ExecutionResult (raises DriverFailure like a grasp execution)."""
 
     design: Callable
     check: Callable
@@ -287,9 +394,9 @@ def recovery_stages(settings, hand: HandGeometry, feasibility, execute: Callable
     message) asks the driver instead, None: collisions only)."""
     push_settings = push_settings_from(settings)
 
-    def design(perception, done):
+    def design(perception, done, target=None):
         return push_candidates(perception.object_points, perception.basket,
-                               perception.support_height, hand, push_settings, done)
+                               perception.support_height, hand, push_settings, done, target)
 
     motion = getattr(feasibility.checker, 'reachable', None)
 

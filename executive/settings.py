@@ -144,7 +144,8 @@ class ExecutiveSettings:
                                       'captures and recovery pushes (0 = off)', 0, 50,
                                       dynamic=True)
     max_failures_per_object: int = setting('hypotheses within failure_near_radius of this '
-                                           'many failures since the latest removal (any '
+                                           'many failures since the latest removal or '
+                                           'recovery push (any '
                                            'roll, approach or planner: the same object) are '
                                            'not tried until an object is removed, those in '
                                            'a cluster with this many go last (0 = off)',
@@ -174,8 +175,31 @@ class ExecutiveSettings:
     recovery_max_tilt: float = setting('largest tilt of the push approach away from the wall '
                                        '(0, half and this are tried), rad', 0.0, 1.0,
                                        dynamic=True)
-    recovery_max_candidates: int = setting('push candidates checked per recovery', 1, 100,
+    recovery_max_candidates: int = setting('push candidates checked per recovery', 1, 500,
                                            dynamic=True)
+    recovery_wall_pushes: bool = setting('besides the pushes away from the nearest wall and '
+                                         'to the centre, design pushes diagonally out of a '
+                                         'corner and along the wall at the cluster\'s edge '
+                                         'away from it (for objects flush against a wall)',
+                                         dynamic=True)
+    recovery_high_pushes: bool = setting('also push tall clusters with the palm passing over '
+                                         'the wall tops (fingertips wall height + 1 cm - '
+                                         'finger length above the floor)', dynamic=True)
+    recovery_flat_height: float = setting('a cluster whose top is below this height above '
+                                          'the floor and which is wider than the stroke in '
+                                          'every horizontal direction (a plate lying flat: '
+                                          'no grasp from above, a push only slides it) is '
+                                          'not pushed, m (0 = push it)', 0.0, 0.1,
+                                          dynamic=True)
+    push_after_object_failures: int = setting('when the only feasible grasp is on an object '
+                                              'that failed this many times since the latest '
+                                              'removal or push, push that object first (a '
+                                              'recovery push, counted as an attempt; 0 = '
+                                              'off)', 0, 100, dynamic=True)
+    failure_other_planner_first: bool = setting('`both`: after a failure on an object, its '
+                                                'hypotheses of the other planner go before '
+                                                'other rolls of the planner that failed',
+                                                dynamic=True)
     # --- merging the planners of `both` ------------------------------------------------------
     merge_haf_calibration: Tuple[float, ...] = setting(
         'offset and slope of the logistic P(hold) = 1 / (1 + exp(-(offset + slope * score))) '

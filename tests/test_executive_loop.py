@@ -659,3 +659,154 @@ def test_objects_that_touch_are_not_blocked_by_each_other(tmp_path):
     along = [-0.004, 0.0, 0.004]               # one spot of the bar
     executed, result, settings = _two_objects_scene(tmp_path, along, 0.600, box_slips=2)
     assert result.summary.objects_removed == 1, (executed, result.message)
+
+
+# --- session 5: the other planner first; a push instead of a fourth grasp on one object ---
+@pytest.mark.parametrize('other_first', [False, True])
+def test_both_tries_the_other_planners_grasp_on_an_object_that_just_failed(
+        tmp_path, other_first):
+    """Issue 14 item 4 ("other roll, other planner"): a LoCoMo grasp on obj0 slips; LoCoMo's
+    other roll of it ranks above HAF's grasp of it in the merge. With
+    failure_other_planner_first the HAF grasp goes first (without, LoCoMo's other roll)."""
+    world = ToyWorld(1, seed=2, hard={'obj0': 1})
+    floor = BASKET.pose[2, 3]
+    wall = grasp_pose((0.5 + 0.2, 0.1, floor + 0.05), (0, 0, -1), (0, 1, 0))
+
+    def plan(planner, perception):
+        if planner == 'haf':        # its best is in the wall (refused), then obj0
+            grasps = [GraspCandidate(pose=wall, opening_width=0.06, score=10.0,
+                                     planner='haf', finger_points=finger_points_of(wall, 0.04)),
+                      world.grasp_for('obj0', 'haf', 1.0, roll=np.radians(45))]
+        else:
+            grasps = [world.grasp_for('obj0', 'locomo', 1.0),
+                      world.grasp_for('obj0', 'locomo', 0.99, roll=np.radians(90))]
+        return PlanResult(planner, [g for g in grasps if world.objects])
+
+    settings = toy_settings(failure_other_planner_first=other_first, max_recoveries=0)
+    loop, _ = make_loop(world, tmp_path, settings=settings, plan=plan)
+    result = loop.run(request(settings, planner='both'))
+    assert result.stop_reason == 'emptied', result.message
+    planners = [r['planner'] for r in loop.attempt_records]
+    assert planners == ['locomo', 'haf' if other_first else 'locomo'], planners
+
+
+def _bar_scene(tmp_path, settings):
+    """A bar (16 x 4 cm) in the middle of the basket whose grasps, 5-15 cm apart along it
+    (a bowl's rim stands for it: beyond failure_near_radius, in one cluster), all slip
+    until the bar has been pushed; then a grasp holds. The push stages are the real design
+    and checks on the cloud; the push execution is the toy's (it disturbs the bar)."""
+    from bin_picking.executive.recovery import recovery_stages
+    floor = BASKET.pose[2, 3]
+    xs, ys = np.meshgrid(np.linspace(-0.08, 0.08, 41), np.linspace(-0.02, 0.02, 11))
+    bar = np.column_stack([xs.ravel() + 0.5, ys.ravel(), np.full(xs.size, floor + 0.05)])
+    along = [-0.06, 0.0, 0.06, -0.03, 0.03, -0.07, 0.07, 0.015, -0.015, 0.045]
+    state = dict(present=True, pushed=0, tries=0)
+
+    def perceive():
+        return Perception(object_points=bar.copy() if state['present'] else np.zeros((0, 3)),
+                          basket=BASKET, support_height=floor, duration=0.001)
+
+    def plan(planner, perception):
+        if not state['present']:
+            return PlanResult(planner, [], 'no points')
+        x = 0.5 + along[state['tries'] % len(along)]
+        pose = grasp_pose((x, 0.0, floor + 0.035), (0, 0, -1), (0, 1, 0))
+        return PlanResult(planner, [GraspCandidate(pose=pose, opening_width=0.06, score=1.0,
+                                                   planner=planner,
+                                                   finger_points=finger_points_of(pose,
+                                                                                  0.04))])
+
+    def execute(grasp):
+        state['tries'] += 1
+        if state['pushed']:
+            state['present'] = False
+            return ExecutionResult('success', ['bar'], 'held', 0.01)
+        return ExecutionResult('slipped', [], 'slipped', 0.01)
+
+    def push(candidate):
+        state['pushed'] += 1
+        return ExecutionResult('pushed', [], 'pushed: bar', 0.01, touched_objects=['bar'])
+
+    feasibility = feasibility_from_settings(settings, HAND, reachable=None)
+    loop = EmptyBasketLoop(settings, perceive, plan, feasibility, execute,
+                           AttemptLog.new_run(tmp_path),
+                           recovery=recovery_stages(settings, HAND, feasibility, push))
+    return loop.run(request(settings)), loop, state
+
+
+def test_an_object_that_failed_three_times_is_pushed_before_a_fourth_grasp(tmp_path):
+    """Household-train HAF basket: one object failed 26 of 28 times across runs, the runs
+    ended at 8 failures in a row (its grasps spread over a large object, so none was
+    blocked: the cluster only goes last, and nothing else was left). With
+    push_after_object_failures 3 the loop pushes it after its third failure (a disturbance
+    changes its pose; the push is an attempt) and the next grasp holds here; without it the
+    bar is grasped again until its grasps come within failure_near_radius of 3 failures."""
+    settings = toy_settings(push_after_object_failures=0, replan_captures=0)
+    result, loop, state = _bar_scene(tmp_path / 'off', settings)
+    outcomes = [r['outcome'] for r in loop.attempt_records]
+    assert outcomes[:5] == ['slipped'] * 5, outcomes    # a 4th and 5th grasp on the bar
+    settings = toy_settings(push_after_object_failures=3, replan_captures=0)
+    result, loop, state = _bar_scene(tmp_path / 'on', settings)
+    assert result.stop_reason == 'emptied', result.message
+    outcomes = [r['outcome'] for r in loop.attempt_records]
+    assert outcomes == ['slipped'] * 3 + ['pushed', 'success'], outcomes
+    push = loop.attempt_records[3]
+    assert push['kind'] == 'push' and push['trigger'] == 'object_failures'
+    assert np.linalg.norm(np.array(push['push']['cluster_centroid'])[:2] - [0.5, 0.0]) < 0.01
+    assert result.summary.grasp_attempts == 5
+
+
+@pytest.mark.parametrize('other_first', [False, True])
+def test_both_sends_a_planner_that_failed_on_an_object_after_the_other_on_it(
+        tmp_path, other_first):
+    """Household-train both, seed 502: five HAF grasps on one compound slipped in a row,
+    each new one more than failure_near_radius from the failures (so not a retry by the
+    memory's tiers) and ranked above LoCoMo's grasp on it, which took it at last. With
+    failure_other_planner_first the planner that failed on the object (its cluster) goes
+    after the other one there."""
+    floor = BASKET.pose[2, 3]
+    xs, ys = np.meshgrid(np.linspace(-0.08, 0.08, 41), np.linspace(-0.02, 0.02, 11))
+    bar = np.column_stack([xs.ravel() + 0.5, ys.ravel(), np.full(xs.size, floor + 0.05)])
+    along = [-0.06, 0.0, 0.06, -0.03, 0.03]
+    state = dict(present=True, haf_tries=0)
+    wall = grasp_pose((0.5 + 0.2, 0.1, floor + 0.05), (0, 0, -1), (0, 1, 0))
+
+    def candidate(pose, score, planner):
+        return GraspCandidate(pose=pose, opening_width=0.06, score=score, planner=planner,
+                              finger_points=finger_points_of(pose, 0.04))
+
+    def perceive():
+        return Perception(object_points=bar.copy() if state['present'] else np.zeros((0, 3)),
+                          basket=BASKET, support_height=floor, duration=0.001)
+
+    def plan(planner, perception):
+        if not state['present']:
+            return PlanResult(planner, [], 'no points')
+        if planner == 'haf':
+            x = 0.5 + along[state['haf_tries'] % len(along)]
+            return PlanResult(planner, [candidate(grasp_pose((x, 0.0, floor + 0.035),
+                                                             (0, 0, -1), (0, 1, 0)), 1.0,
+                                                  'haf')])
+        pose = grasp_pose((0.57, 0.0, floor + 0.035), (0, 0, -1), (0, 1, 0))
+        return PlanResult(planner, [candidate(wall, 10.0, 'locomo'),      # refused
+                                    candidate(pose, 1.0, 'locomo')])
+
+    def execute(grasp):
+        if grasp.planner == 'haf':
+            state['haf_tries'] += 1
+            return ExecutionResult('slipped', [], 'slipped', 0.01)
+        state['present'] = False
+        return ExecutionResult('success', ['bar'], 'held', 0.01)
+
+    settings = toy_settings(failure_other_planner_first=other_first, max_recoveries=0,
+                            replan_captures=0)
+    loop = EmptyBasketLoop(settings, perceive, plan,
+                           feasibility_from_settings(settings, HAND, reachable=None),
+                           execute, AttemptLog.new_run(tmp_path))
+    result = loop.run(request(settings, planner='both'))
+    planners = [r['planner'] for r in loop.attempt_records]
+    if other_first:
+        assert planners == ['haf', 'locomo'], planners
+        assert result.stop_reason == 'emptied'
+    else:
+        assert planners[:3] == ['haf', 'haf', 'haf'], planners

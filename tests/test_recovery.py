@@ -82,7 +82,8 @@ def test_the_cluster_nearest_a_wall_is_pushed_away_from_it():
                                atol=1e-9)
     assert abs(np.linalg.det(first.pose[:3, :3]) - 1.0) < 1e-9
     # tilted variants lean the palm away from the wall (towards -x)
-    tilted = [c for c in candidates if c.tilt > 0 and c.wall == 'wall_x_pos']
+    tilted = [c for c in candidates if c.tilt > 0 and c.wall == 'wall_x_pos'
+              and c.kind in ('from_wall', 'to_centre')]
     assert tilted and all(c.pose[0, 2] > 0 for c in tilted)    # approach leans to the wall
     # a push already done from the same place in the same direction is not proposed again
     again = push_candidates(np.vstack([middle, near_wall]), BASKET, FLOOR, HAND,
@@ -92,7 +93,9 @@ def test_the_cluster_nearest_a_wall_is_pushed_away_from_it():
 
 
 def test_the_collision_check_refuses_a_push_with_no_room_behind_the_object():
-    s = settings()
+    """Only the pushes away from the wall and to the centre (recovery_wall_pushes off, the
+    design before session 5): nothing fits behind a box flush against the wall."""
+    s = settings(recovery_wall_pushes=False, recovery_high_pushes=False)
     feasibility = feasibility_from_settings(s, HAND, reachable=None)
     stages = recovery_stages(s, HAND, feasibility, execute=lambda push: None)
     flush = Perception(object_points=box_cloud((WALL_X - 0.02 - 0.001, 0.0), 0.02, 0.05),
@@ -416,3 +419,104 @@ def test_a_push_stopped_by_a_wall_rises_from_where_it_stopped():
     assert float(low[:, 0].max()) < stopped[0] + 0.003, (stopped, low[:, 0].max())
     assert float(low[:, 2].min()) > stopped[2] - 0.003, (stopped, low[:, 2].min())
     assert result.motion_times['retreat'] > 0 and parked
+
+
+# --- session 5: pushes for objects flush against a wall, in a corner, tall ones -------------
+def feasible_pushes(points: np.ndarray, s=None):
+    """(candidate, verdict) of every designed push that the real collision checks accept."""
+    s = s or settings()
+    feasibility = feasibility_from_settings(s, HAND, reachable=None)
+    stages = recovery_stages(s, HAND, feasibility, execute=lambda push: None)
+    perception = Perception(object_points=points, basket=BASKET, support_height=FLOOR)
+    checked = [(c, stages.check(c, perception)) for c in stages.design(perception, [])]
+    return [(c, v) for c, v in checked if v.feasible], checked
+
+
+def test_a_box_flush_against_a_wall_is_pushed_along_it_at_its_inner_edge():
+    """household-train basket scenes (seeds 400-403, objects removed centre-first): 48 of
+    74 clusters had no feasible push, most of them 3-7 mm from a wall (palm or finger in
+    the wall). A push along the wall at the box's edge away from the wall fits (the box
+    turns about its wall contact); it fails without recovery_wall_pushes (test above)."""
+    box = box_cloud((WALL_X - 0.025 - 0.002, 0.03), 0.025, 0.05, seed=4)   # 2 mm gap
+    feasible, checked = feasible_pushes(box)
+    assert feasible, [v.reason for _, v in checked][:5]
+    kinds = {c.kind for c, _ in feasible}
+    assert kinds == {'along_wall'}, kinds
+    first = feasible[0][0]
+    # along the wall (world +-y), the first towards the wall's middle (the box sits at +y)
+    np.testing.assert_allclose(first.direction, [0.0, -1.0, 0.0], atol=1e-9)
+    # the hand starts beside the box (past its -y... +y side), its contact in the inner
+    # 2 cm of the box (x from the box's inner face 5.2 cm from the wall to 1 cm past it)
+    inner_face = WALL_X - 0.002 - 0.05
+    assert first.pose[1, 3] > 0.03 + 0.025
+    assert inner_face - 0.001 <= first.pose[0, 3] <= inner_face + 0.02
+    assert first.details['edge'] != 0.0
+
+
+def test_a_cylinder_in_a_corner_gets_a_diagonal_push_out_of_it():
+    """A box 3.5 cm from two walls (within CORNER_GAP) gets a push diagonally out of the
+    corner (in the PG70's case its palm, 5 x 9 cm, seldom fits there at low heights: 9 of
+    1800 checked pushes in household-train scenes)."""
+    from bin_picking.executive.recovery import push_candidates
+    corner_y = -0.15
+    box = box_cloud((WALL_X - 0.02 - 0.035, corner_y + 0.02 + 0.035), 0.02, 0.05, seed=5)
+    candidates = push_candidates(box, BASKET, FLOOR, HAND, push_settings_from(settings()))
+    diagonal = [c for c in candidates if c.kind == 'from_corner']
+    assert diagonal
+    np.testing.assert_allclose(diagonal[0].direction, [-np.sqrt(0.5), np.sqrt(0.5), 0.0],
+                               atol=1e-9)
+    off = push_candidates(box, BASKET, FLOOR, HAND,
+                          push_settings_from(settings(recovery_wall_pushes=False)))
+    assert not [c for c in off if c.kind in ('from_corner', 'along_wall')]
+
+
+def test_a_tall_object_near_a_wall_is_pushed_with_the_palm_over_the_wall():
+    """A 9 cm tall box 3 cm from the wall: the fingers fit behind it but the palm (5 cm
+    along the push, 6 cm above the fingertips) meets the 10 cm wall at every low height and
+    the tilted ones meet the box; with the palm over the wall top the push fits."""
+    box = box_cloud((WALL_X - 0.02 - 0.03, 0.0), 0.02, 0.09, seed=6)
+    only_low = settings(recovery_wall_pushes=False, recovery_high_pushes=False)
+    feasible, checked = feasible_pushes(box, only_low)
+    assert checked and not feasible, [v.reason for _, v in checked]
+    feasible, _ = feasible_pushes(box, settings(recovery_wall_pushes=False))
+    assert feasible
+    high = feasible[0][0]
+    assert high.kind in ('from_wall', 'to_centre')
+    tips = high.pose[:3, 3] + high.pose[:3, 2] * HAND.pad_length / 2.0
+    # palm face (finger_length above the tips) over the wall top (floor + 10 cm)
+    assert tips[2] + HAND.finger_length * np.cos(high.tilt) > FLOOR + 0.10
+    assert tips[2] <= FLOOR + 0.09 - 0.01 + 1e-6       # still meets the box
+
+
+def test_a_targeted_push_pushes_only_the_object_at_the_target():
+    from bin_picking.executive.recovery import push_candidates
+    near_wall = box_cloud((WALL_X - 0.02 - 0.03, 0.0), 0.02, 0.05, seed=1)
+    middle = box_cloud((0.45, 0.05), 0.025, 0.07, seed=2)
+    points = np.vstack([near_wall, middle])
+    targeted = push_candidates(points, BASKET, FLOOR, HAND, push_settings_from(settings()),
+                               target=np.array([0.45, 0.05, FLOOR + 0.05]))
+    assert targeted
+    assert all(np.linalg.norm(c.cluster_centroid[:2] - [0.45, 0.05]) < 0.01 for c in targeted)
+    assert not push_candidates(points, BASKET, FLOOR, HAND, push_settings_from(settings()),
+                               target=np.array([0.6, -0.1, FLOOR]))
+
+
+def test_a_plate_lying_flat_is_not_pushed():
+    """household-train basket, seed 300 (all three planners): every run that ended with
+    objects left ended on plates lying flat (86-115 mm wide, no grasp for the 68 mm stroke,
+    docs/objects.md); the new pushes slid one along the wall three times (8-12 mm each),
+    three attempts for nothing. A flat cluster wider than the stroke in every direction is
+    not pushed; a flat one that fits the stroke across, and a tall wide one, are."""
+    from bin_picking.executive.recovery import push_candidates
+    rng = np.random.default_rng(7)
+    radius, angle = np.sqrt(rng.uniform(0, 0.05 ** 2, 3000)), rng.uniform(0, 2 * np.pi, 3000)
+    plate = np.column_stack([0.5 + radius * np.cos(angle), 0.15 - 0.05 - 0.003
+                             + radius * np.sin(angle), np.full(3000, FLOOR + 0.012)])
+    design = push_settings_from(settings())
+    assert not push_candidates(plate, BASKET, FLOOR, HAND, design)
+    assert push_candidates(plate, BASKET, FLOOR, HAND,
+                           push_settings_from(settings(recovery_flat_height=0.0)))
+    narrow = plate[np.abs(plate[:, 0] - 0.5) < 0.025]          # 5 cm across one way
+    assert push_candidates(narrow, BASKET, FLOOR, HAND, design)
+    tall = box_cloud((0.5, 0.0), 0.05, 0.04, seed=8)             # 10 cm wide, 4 cm tall
+    assert push_candidates(tall, BASKET, FLOOR, HAND, design)
