@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from typing import Optional, Tuple
 
 import numpy as np
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
 
@@ -232,6 +231,27 @@ def tangent_bases(normals: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return first, second
 
 
+_FACE_NEIGHBOURS = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0],
+                             [0, 0, -1], [0, 0, 1]], dtype=np.intp)
+
+
+def dilated_occupancy(cells: np.ndarray, dims) -> np.ndarray:
+    """Boolean grid of shape ``dims`` (3 ints) with each of the integer ``cells`` (N, 3) and
+    its six face neighbours set: ``scipy.ndimage.binary_dilation`` of the occupied cells by
+    its default (face-connected) structure, computed on the occupied cells only instead of
+    over the whole grid (the same grid; the cells' neighbours must lie inside ``dims``, as
+    in :func:`orient_by_free_space`, whose grid keeps a margin around the points)."""
+    dims = tuple(int(d) for d in dims)
+    occupied = np.zeros(dims, dtype=bool)
+    cells = np.asarray(cells, dtype=np.intp).reshape(-1, 3)
+    if cells.shape[0] == 0:
+        return occupied
+    flat = np.unique(np.ravel_multi_index(tuple(cells.T), dims))
+    strides = np.array([dims[1] * dims[2], dims[2], 1], dtype=np.intp)
+    occupied.ravel()[(flat[:, None] + _FACE_NEIGHBOURS @ strides).ravel()] = True
+    return occupied
+
+
 def orient_by_free_space(points: np.ndarray, normals: np.ndarray, valid: np.ndarray,
                          voxel_size: float, reach: float, skip: int = 3) -> np.ndarray:
     """Flip normals that point into an object: a visibility test on the cloud's voxel grid.
@@ -253,10 +273,8 @@ def orient_by_free_space(points: np.ndarray, normals: np.ndarray, valid: np.ndar
     origin = points.min(axis=0) - (steps + 2) * voxel_size
     cells = np.floor((points - origin) / voxel_size).astype(np.intp)
     dims = cells.max(axis=0) + steps + 3
-    occupied = np.zeros(tuple(dims), dtype=bool)
-    occupied[cells[:, 0], cells[:, 1], cells[:, 2]] = True
     # one cube of dilation and half-cube steps: a ray cannot slip through a thin surface
-    occupied = ndimage.binary_dilation(occupied)
+    occupied = dilated_occupancy(cells, dims)
     flat_occupied = occupied.ravel()
     distances = voxel_size * np.arange(skip, steps + 0.5, 0.5)
 

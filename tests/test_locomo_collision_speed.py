@@ -313,3 +313,49 @@ def test_bench_speed_replays_saved_requests(tmp_path):
     assert all(value > 0 for value in result['cpu_s'])
     assert result['grasps'] > 0 and result['collision_checked'] >= result['collision_free'] > 0
     assert set(result['stage_cpu_s']) >= {'features', 'pairing', 'collision', 'refine'}
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_dilated_occupancy_is_scipy_binary_dilation(seed):
+    """The free-space test's dilation on the occupied cells only gives scipy's grid."""
+    from scipy import ndimage
+    from bin_picking.locomo_grasping.features import dilated_occupancy
+    rng = np.random.default_rng(seed)
+    dims = tuple(int(d) for d in rng.integers(8, 30, size=3))
+    count = int(rng.integers(1, 200))
+    # cells away from the grid's border, as orient_by_free_space's margin keeps them,
+    # repeated cells and neighbouring cells included
+    cells = np.column_stack([rng.integers(1, d - 1, size=count) for d in dims])
+    cells = np.vstack([cells, cells[:5], cells[:5] + [1, 0, 0]])
+    cells = np.minimum(cells, np.array(dims) - 2)
+    grid = np.zeros(dims, dtype=bool)
+    grid[tuple(cells.T)] = True
+    assert np.array_equal(dilated_occupancy(cells, dims), ndimage.binary_dilation(grid))
+    assert not dilated_occupancy(np.zeros((0, 3), dtype=int), dims).any()
+
+
+def test_free_space_orientation_flips_as_before_on_a_closed_box():
+    """orient_by_free_space with the new dilation flips the normals the scipy dilation
+    flipped (a complete box: the inward-facing normals of its faces)."""
+    from scipy import ndimage
+    from bin_picking.locomo_grasping import features as feature_module
+    points = synthetic.box((0.05, 0.04, 0.03), 0.003)
+    rng = np.random.default_rng(0)
+    normals = rng.normal(size=points.shape)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    valid = np.ones(len(points), dtype=bool)
+    new = feature_module.orient_by_free_space(points, normals, valid, 0.004, 0.07)
+
+    def scipy_dilation(cells, dims):
+        grid = np.zeros(tuple(int(d) for d in dims), dtype=bool)
+        grid[tuple(np.asarray(cells).T)] = True
+        return ndimage.binary_dilation(grid)
+
+    original = feature_module.dilated_occupancy
+    feature_module.dilated_occupancy = scipy_dilation
+    try:
+        reference = feature_module.orient_by_free_space(points, normals, valid, 0.004, 0.07)
+    finally:
+        feature_module.dilated_occupancy = original
+    assert np.array_equal(new, reference)
+    assert (new != normals).any()
