@@ -17,7 +17,7 @@ arrays) and are reduced with ``np.bincount``: no Python loop over points.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -235,7 +235,7 @@ _FACE_NEIGHBOURS = np.array([[0, 0, 0], [-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1
                              [0, 0, -1], [0, 0, 1]], dtype=np.intp)
 
 
-def dilated_occupancy(cells: np.ndarray, dims) -> np.ndarray:
+def dilated_occupancy(cells: np.ndarray, dims: Sequence[int]) -> np.ndarray:
     """Boolean grid of shape ``dims`` (3 ints) with each of the integer ``cells`` (N, 3) and
     its six face neighbours set: ``scipy.ndimage.binary_dilation`` of the occupied cells by
     its default (face-connected) structure, computed on the occupied cells only instead of
