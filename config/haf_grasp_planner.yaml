@@ -45,6 +45,8 @@ haf_grasp_planner:
     com_offset_penalty: 10.0        # per m of the estimated centre of mass beyond com_free_offset
     com_free_offset: 0.02           # m from the closing line (on the support plane)
     com_free_offset_per_contact: 0.0   # + this x the shorter pad contact length (m per m)
+    min_contact_length: 0.006       # m, shorter pad contacts (points: corners, rim chords) lose ...
+    short_contact_penalty: 0.3      # ... this x the missing fraction (0 = off)
     contact_tolerance: 0.002        # m, points this close to a pad's first contact touch it
     segment_cell: 0.004             # m, top view of the objects for the centre of mass
     segment_min_height: 0.003       # m above the support

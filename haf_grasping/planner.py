@@ -349,6 +349,20 @@ class HafPlanner(HafGeometry):
                                                      support_normal, nearby_fixed)
                 if grasped_height < settings.low_object_height:
                     final -= settings.low_object_tilt_penalty * abs(grid.tilt)
+            if settings.short_contact_penalty > 0 and settings.min_contact_length > 0:
+                # a point contact on either pad (a corner pinch, the chord of a rim, the wide
+                # end of a lying cone) lets the object turn about it or squeeze out: prefer
+                # grasps whose pads both touch along the finger width. Not on low objects
+                # (pens, flat parts: a few observed points on their flanks; their grasps
+                # are ranked by the low-object rules)
+                if math.isnan(grasped_height):
+                    grasped_height = self.grasped_height(pose, nearby, width, support_point,
+                                                         support_normal, nearby_fixed)
+                if grasped_height >= settings.low_object_height:
+                    if math.isnan(contact):
+                        contact = self.contact_length(pose, nearby, opening, nearby_fixed)
+                    shortfall = max(0.0, 1.0 - contact / settings.min_contact_length)
+                    final -= settings.short_contact_penalty * shortfall
             refined.append(GraspCandidate(
                 pose=pose, opening_width=opening, score=final, planner=PLANNER_NAME,
                 finger_points=finger_points, roll=float(grid.roll), tilt=float(grid.tilt),

@@ -105,6 +105,15 @@ class HafSettings:
         'finger width (HafGeometry.contact_length): a long contact holds the torque of an '
         'offset centre of mass, a point contact (corner, rim chord) does not; 0 = off',
         0.0, 10.0, dynamic=True)
+    min_contact_length: float = setting(
+        'm, a grasp whose shorter pad contact along the finger width '
+        '(HafGeometry.contact_length, from the observed points) is shorter than this loses '
+        'short_contact_penalty x the missing fraction: a point contact (a corner pinch, the '
+        'chord of a rim, the wide end of a lying cone) lets the object swing or squeeze out; '
+        '0 = off', 0.0, 0.05, dynamic=True)
+    short_contact_penalty: float = setting(
+        'score subtracted x (1 - contact length / min_contact_length) for a grasp whose '
+        'shorter pad contact is below min_contact_length; 0 = off', 0.0, 10.0, dynamic=True)
     contact_tolerance: float = setting(
         'm, observed points within this of a pad\'s first contact count as touching it',
         0.0005, 0.01, dynamic=True)
