@@ -358,7 +358,12 @@ class HafPlanner(HafGeometry):
                 if math.isnan(grasped_height):
                     grasped_height = self.grasped_height(pose, nearby, width, support_point,
                                                          support_normal, nearby_fixed)
-                if grasped_height >= settings.low_object_height:
+                # a rim grasp (the object's centre beyond a pad along the closing line: one
+                # wall of a bowl or box between the pads) holds by the wall's faces, whose
+                # inner side the camera seldom sees
+                rim = (not math.isnan(com_along)
+                       and com_along > width / 2.0 + settings.rim_grasp_margin)
+                if grasped_height >= settings.low_object_height and not rim:
                     if math.isnan(contact):
                         contact = self.contact_length(pose, nearby, opening, nearby_fixed)
                     shortfall = max(0.0, 1.0 - contact / settings.min_contact_length)

@@ -114,6 +114,11 @@ class HafSettings:
     short_contact_penalty: float = setting(
         'score subtracted x (1 - contact length / min_contact_length) for a grasp whose '
         'shorter pad contact is below min_contact_length; 0 = off', 0.0, 10.0, dynamic=True)
+    rim_grasp_margin: float = setting(
+        'm, a grasp whose grasped object\'s estimated centre lies this much beyond a pad '
+        'along the closing line holds one wall between its pads (the rim of a bowl, box or '
+        'mug; its inner side is seldom observed): no short_contact_penalty; needs the '
+        'segmentation of com_offset_penalty', 0.0, 0.1, dynamic=True)
     contact_tolerance: float = setting(
         'm, observed points within this of a pad\'s first contact count as touching it',
         0.0005, 0.01, dynamic=True)
