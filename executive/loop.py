@@ -185,6 +185,9 @@ class EmptyBasketLoop:
         self._attempt = 0
         self._last_removal = 0          # attempt number of the latest removal (0: none)
         self._last_push = 0             # attempt number of the latest recovery push (0: none)
+        # (attempt number, (P, 2) world x y m of the pushed cluster's points) of each push:
+        # a push forgets the failures within failure_near_radius of the cluster it pushed
+        self._pushed_clusters: List[Tuple[int, np.ndarray]] = []
         self._targeted_refused = -1     # failures remembered when a targeted push was refused
         self._labelled = None           # (perception, cluster labeller) of _cluster_labels
 
@@ -336,20 +339,38 @@ class EmptyBasketLoop:
                        cause=no_grasp_cause(kinds, blocked_count))
         return None, None, summary
 
+    def _counted_failures(self, planner: str = '') -> np.ndarray:
+        """(F, 3) world TCP positions (m) of the failures that still say where an object
+        keeps failing: after the latest removal (it changed the scene) and not within
+        failure_near_radius (horizontally) of the points of a cluster pushed after them
+        (that object has moved; failures on the other objects still count); only those of
+        ``planner`` when given."""
+        radius = self.settings.failure_near_radius
+        kept = []
+        for failure in self.memory.failures:
+            if failure.attempt <= self._last_removal \
+                    or (planner and failure.planner != planner):
+                continue
+            position = failure.pose[:3, 3]
+            if any(attempt > failure.attempt and len(xy) and float(np.min(np.linalg.norm(
+                    xy - position[:2], axis=1))) <= radius
+                    for attempt, xy in self._pushed_clusters):
+                continue
+            kept.append(position)
+        return np.asarray(kept, dtype=float).reshape(-1, 3)
+
     def _failures_on_object(self, position: np.ndarray, perception: Perception,
-                            planner: str = '') -> int:
-        """Failures since the latest removal or push whose TCP lies within
-        failure_near_radius of ``position`` (3,) or in its object cluster of
-        ``perception`` (the larger count); only those of ``planner`` when given."""
-        since = max(self._last_removal, self._last_push)
-        failed = np.asarray([f.pose[:3, 3] for f in self.memory.failures
-                             if f.attempt > since and (not planner or f.planner == planner)],
-                            dtype=float).reshape(-1, 3)
+                            planner: str = '', cluster: bool = True) -> int:
+        """Failures still counted (_counted_failures) whose TCP lies within
+        failure_near_radius of ``position`` (3,) world m, or (``cluster``) in its object
+        cluster of ``perception`` (the larger count); only those of ``planner`` when
+        given."""
+        failed = self._counted_failures(planner)
         if not len(failed):
             return 0
         count = int(np.sum(np.linalg.norm(failed - position, axis=1)
                            <= self.settings.failure_near_radius))
-        labels_of = self._cluster_labels(perception)
+        labels_of = self._cluster_labels(perception) if cluster else None
         if labels_of is not None:
             label = int(labels_of(np.asarray(position, dtype=float)[None])[0])
             if label >= 0:
@@ -359,7 +380,7 @@ class EmptyBasketLoop:
     def _planner_failed_on_object(self, candidates: List[GraspCandidate],
                                   perception: Perception) -> np.ndarray:
         """(K,) True for the hypotheses of a planner that already failed on their object
-        since the latest removal or push, when the hypotheses come from several planners
+        (failures still counted, _counted_failures), when the hypotheses come from several planners
         (`both`) and ``failure_other_planner_first`` is on: those go after the other
         planner's (household-train both, seed 502: five HAF grasps on a compound slipped
         one after the other, HAF's new grasps on it lying farther than
@@ -375,8 +396,8 @@ class EmptyBasketLoop:
 
     def _object_failures(self, poses: np.ndarray, perception: Perception
                          ) -> Tuple[np.ndarray, np.ndarray]:
-        """Two (K,) masks for the hypotheses (K, 4, 4), counting the failures since the
-        latest removal or recovery push against ``max_failures_per_object``: blocked, the
+        """Two (K,) masks for the hypotheses (K, 4, 4), counting the failures still counted
+        (_counted_failures) against ``max_failures_per_object``: blocked, the
         limit reached within ``failure_near_radius`` of the TCP (the same object); last, the
         limit reached in the same cluster of the perception (a failure's and a hypothesis's
         TCP horizontally within OBJECT_TCP_DISTANCE of the same cluster's points: grasps on
@@ -384,13 +405,13 @@ class EmptyBasketLoop:
         cluster only sends its hypotheses to the end of the order)."""
         limit = self.settings.max_failures_per_object
         near = np.zeros(len(poses), dtype=bool)
-        # a removal or a push changed the scene: the failures before it no longer say
-        # where the objects that keep failing are
-        since = max(self._last_removal, self._last_push)
-        failed = self.memory.positions_after(since)
+        # a removal changed the scene, a push the pushed cluster: the failures before them
+        # there no longer say where the objects that keep failing are
+        failed = self._counted_failures()
         if limit <= 0 or len(failed) < limit:
             return near, near.copy()
-        counts = self.memory.object_failures(poses, since)
+        counts = (np.linalg.norm(poses[:, None, :3, 3] - failed[None], axis=2)
+                  <= self.settings.failure_near_radius).sum(axis=1)
         in_cluster = counts.copy()
         labels_of = self._cluster_labels(perception)
         if labels_of is not None:
@@ -508,6 +529,7 @@ class EmptyBasketLoop:
         self._attempt = 0
         self._last_removal = 0
         self._last_push = 0
+        self._pushed_clusters = []
         self._targeted_refused = -1
         failures = consecutive = removed = 0
         stop_reason, message = StopReason.ERROR, ''
@@ -676,22 +698,29 @@ class EmptyBasketLoop:
         return StopReason.NO_GRASPS
 
     def _push_first(self, grasp: GraspCandidate, perception: Perception) -> bool:
-        """Whether to push the object of the chosen ``grasp`` before grasping it: it failed
-        ``push_after_object_failures`` times since the latest removal or push (failures
-        whose TCP lies within failure_near_radius of the grasp's, or in the same cluster of
-        ``perception``; with failure_other_planner_first only the failures of the grasp's
-        planner), pushes are left, and no targeted push was refused since the latest
-        failure. The chosen grasp is on such an object only when no hypothesis on another
-        object was feasible (their clusters go last in _choose)."""
+        """Whether to push the object of the chosen ``grasp`` before grasping it.
+
+        Counted are the failures still counted (_counted_failures: since the latest
+        removal, not on a cluster pushed since) of every planner: the object has failed
+        ``push_after_object_failures`` times within failure_near_radius of the grasp's TCP
+        or in its cluster of ``perception`` (grasps on a bowl's rim lie up to 15 cm apart),
+        and the grasp's own spot has failed (a failure within failure_near_radius; with
+        failure_other_planner_first one of the grasp's planner: the other planner's first
+        grasp on the object is tried, not pushed). Objects that touch share a cluster, so
+        the cluster count alone would push an untried neighbour of the object that keeps
+        failing; per planner, 2 HAF + 2 LoCoMo failures would never count 3. Pushes must
+        be left and no targeted push refused since the latest failure. The chosen grasp is
+        on such an object only when no hypothesis on another object was feasible (their
+        clusters go last in _choose)."""
         limit = self.settings.push_after_object_failures
         if limit <= 0 or self._recovery is None or len(perception.object_points) == 0 \
                 or self._recoveries >= self.settings.max_recoveries \
                 or self._targeted_refused == len(self.memory):
             return False
-        # with the other planner first, its first grasp on the object is no retry: only
-        # the failures of the chosen grasp's planner count
-        planner = grasp.planner if self.settings.failure_other_planner_first else ''
-        return self._failures_on_object(grasp.position, perception, planner) >= limit
+        own = grasp.planner if self.settings.failure_other_planner_first else ''
+        if self._failures_on_object(grasp.position, perception, own, cluster=False) == 0:
+            return False
+        return self._failures_on_object(grasp.position, perception) >= limit
 
     def _recover(self, request: RunRequest, perception: Perception, failures: int,
                  consecutive: int, target: Optional[np.ndarray] = None):
@@ -755,6 +784,7 @@ class EmptyBasketLoop:
         result = self._recovery.execute(chosen)     # DriverFailure ends the run
         self._last_push = self._attempt
         self._pushes_done.append((chosen.pose[:3, 3].copy(), chosen.direction.copy()))
+        self._pushed_clusters.append((self._attempt, self._pushed_cluster(chosen, perception)))
         verify_started = self._clock()
         fresh = self._perception()
         record = dict(
@@ -783,6 +813,23 @@ class EmptyBasketLoop:
                             object_name=record['object_name'],
                             objects_seen_left=fresh.objects_seen, elapsed=record['elapsed']))
         return fresh
+
+    def _pushed_cluster(self, push: PushCandidate, perception: Perception) -> np.ndarray:
+        """(P, 2) world x y (m) of the points of the cluster of ``perception`` that ``push``
+        pushes (the cluster whose centroid is nearest the push's cluster centroid; the
+        centroid alone when the cloud has no cluster)."""
+        centroid = np.asarray(push.cluster_centroid, dtype=float).reshape(3)
+        points = np.asarray(perception.object_points, dtype=float).reshape(-1, 3)
+        try:
+            groups = object_clusters(points, self.settings.cluster_voxel,
+                                     self.settings.cluster_min_points) if len(points) else []
+        except ValueError:      # a cloud too large to grid
+            groups = []
+        if not groups:
+            return centroid[None, :2].copy()
+        group = min(groups, key=lambda g: float(np.linalg.norm(points[g].mean(axis=0)
+                                                               - centroid)))
+        return points[group, :2].copy()
 
     def _limits(self, request: RunRequest, failures: int,
                 consecutive: int) -> Optional[Tuple[StopReason, str]]:

@@ -810,3 +810,151 @@ def test_both_sends_a_planner_that_failed_on_an_object_after_the_other_on_it(
         assert result.stop_reason == 'emptied'
     else:
         assert planners[:3] == ['haf', 'haf', 'haf'], planners
+
+
+# --- session 6: a push forgets only the pushed cluster's failures; the push trigger counts
+# --- the failures on the grasp's own object, of every planner ---
+def _boxes_scene(tmp_path, settings, boxes, plan_grasps, grasp_holds, planner='locomo'):
+    """Boxes (name -> centre x, y, half size x, y, m) 5 cm tall on the basket floor; the
+    fake planner proposes ``plan_grasps(state)`` -> [(planner, name, dx, roll, score)]
+    (a top-down grasp dx m along x from the box's centre); ``grasp_holds(state, name,
+    planner)`` says whether a grasp on ``name`` holds. The push stages are the real design
+    and checks on the cloud; the push execution is the toy's (it records the pushed
+    cluster's centroid in ``state['pushed']``). Returns (result, loop, state)."""
+    from bin_picking.executive.recovery import recovery_stages
+    floor = BASKET.pose[2, 3]
+    state = dict(present=set(boxes), executed=[], pushed=[], tries={})
+
+    def top(name):
+        x, y, hx, hy = boxes[name]
+        gx, gy = np.meshgrid(np.linspace(x - hx, x + hx, int(hx * 500) + 1),
+                             np.linspace(y - hy, y + hy, int(hy * 500) + 1))
+        return np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, floor + 0.05)])
+
+    def perceive():
+        clouds = [top(name) for name in sorted(state['present'])]
+        return Perception(object_points=np.concatenate(clouds) if clouds
+                          else np.zeros((0, 3)), basket=BASKET, support_height=floor,
+                          duration=0.001)
+
+    def plan(which, perception):
+        grasps = []
+        for owner, name, dx, roll, score in plan_grasps(state):
+            if owner != which or name not in state['present']:
+                continue
+            x, y = boxes[name][:2]
+            pose = grasp_pose((x + dx, y, floor + 0.035), (0, 0, -1),
+                              (np.sin(roll), np.cos(roll), 0.0))
+            grasp = GraspCandidate(pose=pose, opening_width=0.06, score=score, planner=which,
+                                   finger_points=finger_points_of(pose, 0.04), roll=roll)
+            grasp.details['object'] = name
+            grasps.append(grasp)
+        return PlanResult(which, grasps, '' if grasps else 'nothing')
+
+    def execute(grasp):
+        names = [n for n in state['present']
+                 if abs(grasp.position[0] - boxes[n][0]) <= boxes[n][2] + 0.005
+                 and abs(grasp.position[1] - boxes[n][1]) <= boxes[n][3] + 0.005]
+        name = names[0] if names else ''
+        state['executed'].append(name)
+        state['tries'][(name, grasp.planner)] = state['tries'].get((name, grasp.planner), 0) + 1
+        if name and grasp_holds(state, name, grasp.planner):
+            state['present'].discard(name)
+            return ExecutionResult('success', [name], 'held', 0.01)
+        return ExecutionResult('slipped', [], 'slipped', 0.01)
+
+    def push(candidate):
+        state['pushed'].append(np.asarray(candidate.cluster_centroid)[:2].copy())
+        state['executed'].append('push')
+        return ExecutionResult('pushed', [], 'pushed', 0.01)
+
+    feasibility = feasibility_from_settings(settings, HAND, reachable=None)
+    loop = EmptyBasketLoop(settings, perceive, plan, feasibility, execute,
+                           AttemptLog.new_run(tmp_path),
+                           recovery=recovery_stages(settings, HAND, feasibility, push))
+    return loop.run(request(settings, planner=planner)), loop, state
+
+
+def _no_repeat(k):
+    """(dx m, roll rad) of the k-th grasp on a box: none repeats an earlier one (farther
+    than failure_radius or failure_angle), all lie within failure_near_radius."""
+    return ((-0.016, 0.0, 0.016)[k], 0.0) if k < 3 else (0.0, 0.5 * (k - 2))
+
+
+def test_a_push_forgets_the_failures_on_the_pushed_object_only(tmp_path):
+    """Review finding (session 5): after a push every object's failures were forgotten
+    (``since = max(last removal, last push)``), so an object that had failed 3 times (and
+    was skipped for it) was grasped again right after a push of another object. Here box
+    a slips at every grasp; box b (nearer a wall) slips until it has been pushed. After
+    a's 3 failures and b's 3 (both skipped for it: no feasible grasp) b is pushed, and the
+    next grasp is b's (a's failures still count), not a 4th on a."""
+    boxes = dict(a=(0.40, 0.0, 0.03, 0.02), b=(0.62, 0.0, 0.03, 0.02))
+
+    def plan_grasps(state):
+        k_a = state['tries'].get(('a', 'locomo'), 0)
+        k_b = state['tries'].get(('b', 'locomo'), 0)
+        grasps = [('locomo', 'a') + _no_repeat(k_a) + (2.0,)]
+        if k_a >= 3:        # the planner offers b only once a has failed 3 times
+            grasps.append(('locomo', 'b') + _no_repeat(k_b) + (1.0,))
+        return grasps
+
+    def holds(state, name, planner):
+        return name == 'b' and bool(state['pushed'])
+
+    settings = toy_settings(replan_captures=0, failure_other_planner_first=False)
+    result, loop, state = _boxes_scene(tmp_path, settings, boxes, plan_grasps, holds)
+    executed = state['executed']
+    assert executed[:7] == ['a'] * 3 + ['b'] * 3 + ['push'], executed
+    assert np.linalg.norm(state["pushed"][0] - [0.62, 0.0]) < 0.01, state["pushed"]
+    assert executed[7] == 'b', executed      # before: 'a' (its failures were forgotten)
+    assert loop.attempt_records[7]['outcome'] == 'success'
+
+
+def test_an_untried_neighbour_touching_a_failing_object_is_grasped_not_pushed(tmp_path):
+    """Review finding (session 5): the push trigger took the larger of the near-radius
+    count and the cluster count, and touching objects share a cluster: after 3 failures on
+    box a, the first grasp on its untried neighbour b (6 cm away, touching it) was turned
+    into a push. Now the grasp's own spot must have failed: b is grasped (and holds)."""
+    boxes = dict(a=(0.47, 0.0, 0.03, 0.02), b=(0.53, 0.0, 0.03, 0.02))
+
+    def plan_grasps(state):
+        k_a = state['tries'].get(('a', 'locomo'), 0)
+        grasps = [('locomo', 'a') + _no_repeat(k_a) + (2.0,)]
+        if k_a >= 3:        # the planner offers b only once a has failed 3 times
+            grasps.append(('locomo', 'b', 0.005, 0.0, 1.0))
+        return grasps
+
+    def holds(state, name, planner):
+        return name == 'b'
+
+    settings = toy_settings(replan_captures=0, failure_other_planner_first=False)
+    result, loop, state = _boxes_scene(tmp_path, settings, boxes, plan_grasps, holds)
+    executed = state['executed']
+    assert executed[:4] == ['a', 'a', 'a', 'b'], executed     # before: a, a, a, push
+    assert loop.attempt_records[3]['outcome'] == 'success'
+
+
+def test_failures_of_both_planners_on_one_object_add_up_to_the_push(tmp_path):
+    """Review finding (session 5): with failure_other_planner_first the push trigger
+    counted only the chosen planner's failures, so HAF and LoCoMo failing in turn on one
+    object (2 + 2) never reached 3. Now every planner's failures count, once the chosen
+    grasp's planner has failed there too: after H, L, H the next grasp is a push."""
+    boxes = dict(bar=(0.50, 0.0, 0.08, 0.02))
+
+    def plan_grasps(state):
+        k_h = state['tries'].get(('bar', 'haf'), 0)
+        k_l = state['tries'].get(('bar', 'locomo'), 0)
+        return [('haf', 'bar', -0.06 + 0.02 * k_h, 0.0, 1.0),
+                ('locomo', 'bar', 0.06 - 0.02 * k_l, 0.0, 1.0)]
+
+    def holds(state, name, planner):
+        return bool(state['pushed'])
+
+    settings = toy_settings(replan_captures=0, failure_other_planner_first=True)
+    result, loop, state = _boxes_scene(tmp_path, settings, boxes, plan_grasps, holds,
+                                       planner='both')
+    planners = [r['planner'] for r in loop.attempt_records]
+    outcomes = [r['outcome'] for r in loop.attempt_records]
+    assert outcomes == ['slipped'] * 3 + ['pushed', 'success'], (planners, outcomes)
+    assert len(set(planners[:3])) == 2, planners        # both planners failed on it
+    assert result.stop_reason == 'emptied', result.message
