@@ -75,6 +75,7 @@ executive:
     recovery_high_pushes: true       # also tall clusters with the palm over the wall tops
     recovery_flat_height: 0.025      # m: a flat cluster wider than the stroke is not pushed
     push_after_object_failures: 3    # the only feasible grasp's object failed 3 times: push it
+    max_pushes_per_object: 1         # an object a push moved and that fails again: not pushed again
     failure_other_planner_first: true   # both: the other planner's grasp on a failed object
     log_directory: ''
     record_file: ''                # FILE.mcap: record each run (see executive/recorder.py)

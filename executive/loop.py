@@ -40,6 +40,11 @@ SINGLE_PLANNERS = ('haf', 'locomo')
 # (the TCP lies between the pads, over the object's footprint as the camera sees it from
 # above; a slipped object lies a few cm from where it was grasped)
 OBJECT_TCP_DISTANCE = 0.025
+# a push moved its cluster when fewer than this share of the cluster's points have a point of
+# the fresh capture within PUSH_MOVED_DISTANCE m (household-train seeds 100 and 101, two
+# captures of the same scene: 0.996-1.0 per cluster; a cluster shifted 14 mm: 0.65-0.92)
+PUSH_MOVED_DISTANCE = 0.005
+PUSH_MOVED_SHARE = 0.95
 
 
 class StageError(RuntimeError):
@@ -188,6 +193,8 @@ class EmptyBasketLoop:
         # (attempt number, (P, 2) world x y m of the pushed cluster's points) of each push:
         # a push forgets the failures within failure_near_radius of the cluster it pushed
         self._pushed_clusters: List[Tuple[int, np.ndarray]] = []
+        # (P, 2) world x y m swept by the pushes that moved their cluster (max_pushes_per_object)
+        self._moved_zones: List[np.ndarray] = []
         self._targeted_refused = -1     # failures remembered when a targeted push was refused
         self._labelled = None           # (perception, cluster labeller) of _cluster_labels
 
@@ -530,6 +537,7 @@ class EmptyBasketLoop:
         self._last_removal = 0
         self._last_push = 0
         self._pushed_clusters = []
+        self._moved_zones = []
         self._targeted_refused = -1
         failures = consecutive = removed = 0
         stop_reason, message = StopReason.ERROR, ''
@@ -711,7 +719,11 @@ class EmptyBasketLoop:
         failing; per planner, 2 HAF + 2 LoCoMo failures would never count 3. Pushes must
         be left and no targeted push refused since the latest failure. The chosen grasp is
         on such an object only when no hypothesis on another object was feasible (their
-        clusters go last in _choose)."""
+        clusters go last in _choose). Not when ``max_pushes_per_object`` earlier pushes of
+        the run moved a cluster to within failure_near_radius of the grasp's TCP (their
+        swept areas): a push already failed to make that object graspable (household-train
+        seeds 100 and 502: a box and a compound pushed 6-7 cm slipped again, and again
+        after a second push)."""
         limit = self.settings.push_after_object_failures
         if limit <= 0 or self._recovery is None or len(perception.object_points) == 0 \
                 or self._recoveries >= self.settings.max_recoveries \
@@ -720,7 +732,20 @@ class EmptyBasketLoop:
         own = grasp.planner if self.settings.failure_other_planner_first else ''
         if self._failures_on_object(grasp.position, perception, own, cluster=False) == 0:
             return False
-        return self._failures_on_object(grasp.position, perception) >= limit
+        if self._failures_on_object(grasp.position, perception) < limit:
+            return False
+        most = self.settings.max_pushes_per_object
+        radius = self.settings.failure_near_radius
+        moved = sum(1 for zone in self._moved_zones if float(np.min(np.linalg.norm(
+            zone - np.asarray(grasp.position, dtype=float)[:2], axis=1))) <= radius)
+        if most > 0 and moved >= most:
+            if self._targeted_refused != len(self.memory):
+                self._event('push_skipped', f'the object of the chosen grasp failed {limit} '
+                            f'times again after {moved} push(es) moved it: not pushed again '
+                            '(max_pushes_per_object)', 'recovery')
+            self._targeted_refused = len(self.memory)
+            return False
+        return True
 
     def _recover(self, request: RunRequest, perception: Perception, failures: int,
                  consecutive: int, target: Optional[np.ndarray] = None):
@@ -784,9 +809,15 @@ class EmptyBasketLoop:
         result = self._recovery.execute(chosen)     # DriverFailure ends the run
         self._last_push = self._attempt
         self._pushes_done.append((chosen.pose[:3, 3].copy(), chosen.direction.copy()))
-        self._pushed_clusters.append((self._attempt, self._pushed_cluster(chosen, perception)))
+        cluster = self._pushed_cluster(chosen, perception)
+        self._pushed_clusters.append((self._attempt, cluster[:, :2]))
         verify_started = self._clock()
         fresh = self._perception()
+        if _cloud_moved(cluster, fresh.object_points):
+            direction = np.asarray(chosen.direction, dtype=float)[:2]
+            self._moved_zones.append(np.concatenate(
+                [cluster[:, :2] + share * chosen.distance * direction
+                 for share in (0.0, 0.5, 1.0)]))
         record = dict(
             type='attempt', kind='push', attempt=self._attempt, planner='recovery',
             requested_planner=request.planner, score=0.0, merged_score=0.0,
@@ -815,9 +846,9 @@ class EmptyBasketLoop:
         return fresh
 
     def _pushed_cluster(self, push: PushCandidate, perception: Perception) -> np.ndarray:
-        """(P, 2) world x y (m) of the points of the cluster of ``perception`` that ``push``
-        pushes (the cluster whose centroid is nearest the push's cluster centroid; the
-        centroid alone when the cloud has no cluster)."""
+        """(P, 3) world points (m) of the cluster of ``perception`` that ``push`` pushes
+        (the cluster whose centroid is nearest the push's cluster centroid; the centroid
+        alone when the cloud has no cluster)."""
         centroid = np.asarray(push.cluster_centroid, dtype=float).reshape(3)
         points = np.asarray(perception.object_points, dtype=float).reshape(-1, 3)
         try:
@@ -826,10 +857,10 @@ class EmptyBasketLoop:
         except ValueError:      # a cloud too large to grid
             groups = []
         if not groups:
-            return centroid[None, :2].copy()
+            return centroid[None].copy()
         group = min(groups, key=lambda g: float(np.linalg.norm(points[g].mean(axis=0)
                                                                - centroid)))
-        return points[group, :2].copy()
+        return points[group].copy()
 
     def _limits(self, request: RunRequest, failures: int,
                 consecutive: int) -> Optional[Tuple[StopReason, str]]:
@@ -904,6 +935,21 @@ class EmptyBasketLoop:
             pass
         return RunResult(summary=summary, stop_reason=stop_reason, message=message,
                          log_file=str(self.log.path), no_grasp_cause=cause)
+
+
+def _cloud_moved(before: np.ndarray, after: np.ndarray) -> bool:
+    """Whether the surface of the (P, 3) world points ``before`` (m) changed in the (N, 3)
+    cloud ``after``: fewer than PUSH_MOVED_SHARE of them have a point of ``after`` within
+    PUSH_MOVED_DISTANCE."""
+    before = np.asarray(before, dtype=float).reshape(-1, 3)
+    after = np.asarray(after, dtype=float).reshape(-1, 3)
+    after = after[np.isfinite(after).all(axis=1)]
+    if len(before) < 2:
+        return False
+    if not len(after):
+        return True
+    distance, _ = cKDTree(after).query(before, distance_upper_bound=PUSH_MOVED_DISTANCE)
+    return float(np.mean(np.isfinite(distance))) < PUSH_MOVED_SHARE
 
 
 def _planning_rejections(kinds: List[List[FeasibilityRejection]]) -> int:

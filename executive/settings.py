@@ -193,9 +193,16 @@ class ExecutiveSettings:
                                           dynamic=True)
     push_after_object_failures: int = setting('when the only feasible grasp is on an object '
                                               'that failed this many times since the latest '
-                                              'removal or push, push that object first (a '
+                                              'removal or a push of it, push it first (a '
                                               'recovery push, counted as an attempt; 0 = '
                                               'off)', 0, 100, dynamic=True)
+    max_pushes_per_object: int = setting('a push for an object\'s failures '
+                                         '(push_after_object_failures) is skipped, its grasp '
+                                         'goes ahead, when the grasp\'s TCP lies within '
+                                         'failure_near_radius of where this many earlier '
+                                         'pushes of the run moved a cluster (the cloud '
+                                         'changed there): a push already failed to make it '
+                                         'graspable (0 = no limit)', 0, 100, dynamic=True)
     failure_other_planner_first: bool = setting('`both`: after a failure on an object, its '
                                                 'hypotheses of the other planner go before '
                                                 'other rolls of the planner that failed',

@@ -958,3 +958,63 @@ def test_failures_of_both_planners_on_one_object_add_up_to_the_push(tmp_path):
     assert outcomes == ['slipped'] * 3 + ['pushed', 'success'], (planners, outcomes)
     assert len(set(planners[:3])) == 2, planners        # both planners failed on it
     assert result.stop_reason == 'emptied', result.message
+
+
+def _moving_bar_scene(tmp_path, settings):
+    """The bar of _bar_scene (grasps 3-12 cm apart along it, all slip), which every push
+    moves 3 cm across (+y): the fresh capture shows it moved."""
+    from bin_picking.executive.recovery import recovery_stages
+    floor = BASKET.pose[2, 3]
+    xs, ys = np.meshgrid(np.linspace(-0.08, 0.08, 41), np.linspace(-0.02, 0.02, 11))
+    along = [-0.06, 0.0, 0.06, -0.03, 0.03, 0.06, 0.0, -0.05, 0.05, -0.015, 0.015]
+    state = dict(y=-0.03, tries=0)
+
+    def perceive():
+        bar = np.column_stack([xs.ravel() + 0.5, ys.ravel() + state['y'],
+                               np.full(xs.size, floor + 0.05)])
+        return Perception(object_points=bar, basket=BASKET, support_height=floor,
+                          duration=0.001)
+
+    def plan(planner, perception):
+        x = 0.5 + along[state['tries'] % len(along)]
+        pose = grasp_pose((x, state['y'], floor + 0.035), (0, 0, -1), (0, 1, 0))
+        return PlanResult(planner, [GraspCandidate(pose=pose, opening_width=0.06, score=1.0,
+                                                   planner=planner,
+                                                   finger_points=finger_points_of(pose,
+                                                                                  0.04))])
+
+    def execute(grasp):
+        state['tries'] += 1
+        return ExecutionResult('slipped', [], 'slipped', 0.01)
+
+    def push(candidate):
+        state['y'] += 0.03
+        return ExecutionResult('pushed', [], 'pushed: bar', 0.01, touched_objects=['bar'])
+
+    feasibility = feasibility_from_settings(settings, HAND, reachable=None)
+    loop = EmptyBasketLoop(settings, perceive, plan, feasibility, execute,
+                           AttemptLog.new_run(tmp_path),
+                           recovery=recovery_stages(settings, HAND, feasibility, push))
+    return loop.run(request(settings)), loop
+
+
+@pytest.mark.parametrize('most', [0, 1])
+def test_an_object_a_push_moved_that_fails_again_is_not_pushed_again(tmp_path, most):
+    """Household-train both seed 100 and HAF seed 502: a box (a compound) failed 3 times,
+    was pushed 6-7 cm, failed 3 times again and was pushed again, and failed again (each
+    push an attempt that removed nothing). With max_pushes_per_object 1 the second push
+    for its failures is skipped (event push_skipped) and its grasp goes ahead (a push when
+    no grasp is feasible at all is not affected)."""
+    settings = toy_settings(replan_captures=0, max_pushes_per_object=most,
+                            max_consecutive_failures=10)
+    result, loop = _moving_bar_scene(tmp_path, settings)
+    outcomes = [r['outcome'] for r in loop.attempt_records]
+    assert outcomes[:4] == ['slipped'] * 3 + ['pushed'], outcomes
+    targeted = [r['attempt'] for r in loop.attempt_records
+                if r.get('trigger') == 'object_failures']
+    if most:
+        assert outcomes[4:8] == ['slipped'] * 4 and targeted == [4], (outcomes, targeted)
+        events = [r['event'] for r in read_log(loop.log.path) if r['type'] == 'event']
+        assert 'push_skipped' in events, events
+    else:
+        assert outcomes[4:8] == ['slipped'] * 3 + ['pushed'], outcomes
