@@ -45,6 +45,9 @@ OBJECT_TCP_DISTANCE = 0.025
 # captures of the same scene: 0.996-1.0 per cluster; a cluster shifted 14 mm: 0.65-0.92)
 PUSH_MOVED_DISTANCE = 0.005
 PUSH_MOVED_SHARE = 0.95
+# m: a cluster this far from every wall is clear of them (the PG70's palm needs about 4 cm
+# between an object and a wall taller than its lowest point)
+PUSH_CLEAR_GAP = 0.04
 
 
 class StageError(RuntimeError):
@@ -193,8 +196,9 @@ class EmptyBasketLoop:
         # (attempt number, (P, 2) world x y m of the pushed cluster's points) of each push:
         # a push forgets the failures within failure_near_radius of the cluster it pushed
         self._pushed_clusters: List[Tuple[int, np.ndarray]] = []
-        # (P, 2) world x y m swept by the pushes that moved their cluster (max_pushes_per_object)
-        self._moved_zones: List[np.ndarray] = []
+        # (attempt number, (P, 2) world x y m) swept by the pushes that moved their cluster
+        # (max_pushes_per_object)
+        self._moved_zones: List[Tuple[int, np.ndarray]] = []
         self._targeted_refused = -1     # failures remembered when a targeted push was refused
         self._labelled = None           # (perception, cluster labeller) of _cluster_labels
 
@@ -736,7 +740,7 @@ class EmptyBasketLoop:
             return False
         most = self.settings.max_pushes_per_object
         radius = self.settings.failure_near_radius
-        moved = sum(1 for zone in self._moved_zones if float(np.min(np.linalg.norm(
+        moved = sum(1 for _, zone in self._moved_zones if float(np.min(np.linalg.norm(
             zone - np.asarray(grasp.position, dtype=float)[:2], axis=1))) <= radius)
         if most > 0 and moved >= most:
             if self._targeted_refused != len(self.memory):
@@ -770,6 +774,8 @@ class EmptyBasketLoop:
         except ValueError as error:
             self._event('no_feasible_push', f'no recovery push designed: {error}', 'recovery')
             return None
+        if target is None:
+            candidates = self._unmoved_again(candidates)
         chosen: Optional[PushCandidate] = None
         chosen_reason = ''
         rejections: List[str] = []
@@ -815,9 +821,9 @@ class EmptyBasketLoop:
         fresh = self._perception()
         if _cloud_moved(cluster, fresh.object_points):
             direction = np.asarray(chosen.direction, dtype=float)[:2]
-            self._moved_zones.append(np.concatenate(
+            self._moved_zones.append((self._attempt, np.concatenate(
                 [cluster[:, :2] + share * chosen.distance * direction
-                 for share in (0.0, 0.5, 1.0)]))
+                 for share in (0.0, 0.5, 1.0)])))
         record = dict(
             type='attempt', kind='push', attempt=self._attempt, planner='recovery',
             requested_planner=request.planner, score=0.0, merged_score=0.0,
@@ -844,6 +850,34 @@ class EmptyBasketLoop:
                             object_name=record['object_name'],
                             objects_seen_left=fresh.objects_seen, elapsed=record['elapsed']))
         return fresh
+
+    def _unmoved_again(self, candidates: List[PushCandidate]) -> List[PushCandidate]:
+        """The push candidates (no feasible grasp) without those of a cluster at least
+        PUSH_CLEAR_GAP m from every wall whose centroid lies (horizontally) within
+        failure_near_radius of where ``max_pushes_per_object`` earlier pushes moved a
+        cluster with no grasp attempted since: the push moved that object clear of the
+        walls and still nothing on it is feasible, so another push of it would not make it
+        graspable (household-train LoCoMo seeds 501 and 502: a ring and a compound pushed
+        6-7 cm from a wall, then pushed again at once, and the run ended the same)."""
+        most = self.settings.max_pushes_per_object
+        if most <= 0 or not self._moved_zones:
+            return candidates
+        last_grasp = max((r['attempt'] for r in self.attempt_records
+                          if r.get('kind') != 'push'), default=0)
+        zones = [zone for attempt, zone in self._moved_zones if attempt > last_grasp]
+        radius = self.settings.failure_near_radius
+
+        def pushed_in_vain(candidate: PushCandidate) -> bool:
+            centre = np.asarray(candidate.cluster_centroid, dtype=float)[:2]
+            return candidate.wall_gap >= PUSH_CLEAR_GAP and sum(
+                1 for zone in zones
+                if float(np.min(np.linalg.norm(zone - centre, axis=1))) <= radius) >= most
+        kept = [c for c in candidates if not pushed_in_vain(c)]
+        if len(kept) < len(candidates):
+            self._event('push_skipped', f'{len(candidates) - len(kept)} push candidates of '
+                        'an object that a push moved clear of the walls, with still no '
+                        'feasible grasp: left out (max_pushes_per_object)', 'recovery')
+        return kept
 
     def _pushed_cluster(self, push: PushCandidate, perception: Perception) -> np.ndarray:
         """(P, 3) world points (m) of the cluster of ``perception`` that ``push`` pushes

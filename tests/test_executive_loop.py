@@ -1018,3 +1018,44 @@ def test_an_object_a_push_moved_that_fails_again_is_not_pushed_again(tmp_path, m
         assert 'push_skipped' in events, events
     else:
         assert outcomes[4:8] == ['slipped'] * 3 + ['pushed'], outcomes
+
+
+@pytest.mark.parametrize('most', [0, 1])
+def test_an_object_pushed_clear_of_the_walls_without_a_grasp_is_not_pushed_again(
+        tmp_path, most):
+    """Household-train LoCoMo seeds 501 and 502: no grasp was feasible on a ring (a
+    compound) 7 cm from the walls; a push moved it 6-7 cm, still nothing was feasible, and
+    it was pushed again at once (each push an attempt, the run ended the same). With
+    max_pushes_per_object 1 that second push is left out and the run ends (no_grasps)."""
+    from bin_picking.executive.recovery import recovery_stages
+    floor = BASKET.pose[2, 3]
+    state = dict(centre=np.array([0.5, 0.0]), pushes=0)
+    grid = np.linspace(-0.02, 0.02, 11)
+    gx, gy = np.meshgrid(grid, grid)
+
+    def perceive():
+        top = np.column_stack([gx.ravel() + state['centre'][0], gy.ravel() + state['centre'][1],
+                               np.full(gx.size, floor + 0.05)])
+        return Perception(object_points=top, basket=BASKET, support_height=floor,
+                          duration=0.001)
+
+    def plan(planner, perception):
+        return PlanResult(planner, [], 'nothing')
+
+    def push(candidate):
+        state['pushes'] += 1
+        state['centre'] = state['centre'] + 0.03 * np.asarray(candidate.direction)[:2]
+        return ExecutionResult('pushed', [], 'pushed: box', 0.01, touched_objects=['box'])
+
+    settings = toy_settings(replan_captures=0, max_pushes_per_object=most)
+    feasibility = feasibility_from_settings(settings, HAND, reachable=None)
+    loop = EmptyBasketLoop(settings, perceive, plan, feasibility, lambda grasp: None,
+                           AttemptLog.new_run(tmp_path),
+                           recovery=recovery_stages(settings, HAND, feasibility, push))
+    result = loop.run(request(settings))
+    if most:
+        assert state['pushes'] == 1 and result.stop_reason == 'no_grasps', result.message
+        events = [r['event'] for r in read_log(loop.log.path) if r['type'] == 'event']
+        assert 'push_skipped' in events, events
+    else:
+        assert state['pushes'] >= 2, (state, result.message)   # pushed again
