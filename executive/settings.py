@@ -144,10 +144,11 @@ class ExecutiveSettings:
                                       'captures and recovery pushes (0 = off)', 0, 50,
                                       dynamic=True)
     max_failures_per_object: int = setting('hypotheses within failure_near_radius of this '
-                                           'many failures since the latest removal or '
-                                           'recovery push (any '
+                                           'many failures since the latest removal (and not '
+                                           'on a cluster pushed since; any '
                                            'roll, approach or planner: the same object) are '
-                                           'not tried until an object is removed, those in '
+                                           'not tried until an object is removed or '
+                                           'theirs is pushed, those in '
                                            'a cluster with this many go last (0 = off)',
                                            0, 1000, dynamic=True)
     retry_after_removal: bool = setting('when only repeats of failed grasps are left, a '

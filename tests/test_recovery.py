@@ -182,8 +182,11 @@ def test_the_loop_pushes_when_nothing_is_graspable_then_grasps(tmp_path):
 
 
 def test_pushes_are_bounded_and_the_run_stops_when_they_are_used_up(tmp_path):
-    world = WallWorld(gap=0.045, graspable_gap=1.0)    # never graspable
-    result, feedback, records = run_world(world, tmp_path, settings(max_recoveries=2))
+    # never graspable; max_pushes_per_object 0: push the box again although the first push
+    # moved it clear of the wall (here the bound is tested)
+    world = WallWorld(gap=0.045, graspable_gap=1.0)
+    result, feedback, records = run_world(world, tmp_path, settings(max_recoveries=2,
+                                                                    max_pushes_per_object=0))
     assert result.stop_reason == 'recoveries_exhausted', result.message
     assert 'recovery pushes' in result.message
     attempts = [r for r in records if r['type'] == 'attempt']
@@ -191,7 +194,8 @@ def test_pushes_are_bounded_and_the_run_stops_when_they_are_used_up(tmp_path):
     assert result.summary.grasp_attempts == 2
     # pushes that moved nothing are not repeated identically
     world = WallWorld(gap=0.045, graspable_gap=1.0)
-    result, _, records = run_world(world, tmp_path / 'stuck', settings(max_recoveries=3),
+    result, _, records = run_world(world, tmp_path / 'stuck',
+                                   settings(max_recoveries=3, max_pushes_per_object=0),
                                    stuck=True)
     pushes = [r['push'] for r in records if r['type'] == 'attempt']
     starts = {(round(p['pose'][0][3], 3), round(p['pose'][1][3], 3), p['tilt'])
