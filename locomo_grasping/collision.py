@@ -112,6 +112,7 @@ class SphereGrid:
             self.centroids = far.astype(np.float32)[None, :]
             self.cubes = np.full((1, 3), np.float32(1e9))
             self.nearest = np.zeros(cells, dtype=np.int32)
+            self._by_axis()
             return
         flat = index[inside] @ self.strides
         occupied_cells, member = np.unique(flat, return_inverse=True)
@@ -143,6 +144,15 @@ class SphereGrid:
         # never queried; the lowest kept layer's answers, so that every index is valid
         nearest[:, :, :skip] = nearest[:, :, skip:skip + 1]
         self.nearest = nearest.ravel()
+        self._by_axis()
+
+    def _by_axis(self) -> None:
+        """The look-ups' copies: the centroids' and occupied cubes' coordinates one array
+        per axis (contiguous gathers) and the strides as int32 (every flat cube index is
+        below ``DistanceGrid.MAX_CELLS`` < 2**31; int32 casts and sums are cheaper)."""
+        self.centroid_axes = [np.ascontiguousarray(self.centroids[:, axis]) for axis in range(3)]
+        self.cube_axes = [np.ascontiguousarray(self.cubes[:, axis]) for axis in range(3)]
+        self.strides32 = [np.int32(stride) for stride in self.strides]
 
     def to_cells(self, points: np.ndarray) -> np.ndarray:
         """(..., 3) cloud-frame points (m) as float32 cube coordinates."""
@@ -176,13 +186,15 @@ class SphereGrid:
         for start in range(0, count, SPHERE_BLOCK):
             rot = rotations[start:start + SPHERE_BLOCK]
             origin = origins[start:start + SPHERE_BLOCK]
-            coords, flat = self._look_up(rot, origin, spheres.group_centres)
-            occupied = self.cubes[self.nearest[flat]]
+            coords, flat, clipped = self._look_up(rot, origin, spheres.group_centres,
+                                                  clipped=True)
+            occupied = self.nearest[flat]
             to_occupied = np.zeros(flat.shape, dtype=np.float32)
             to_cube = np.zeros(flat.shape, dtype=np.float32)
             for axis in range(3):
-                cube = np.floor(np.minimum(np.maximum(coords[axis], 0), self.high[axis]))
-                gap = occupied[..., axis] - cube
+                # the cube of the clipped centre (the one ``flat`` holds), float32
+                cube = np.floor(clipped[axis])
+                gap = self.cube_axes[axis][occupied] - cube
                 to_occupied += gap * gap
                 gap = coords[axis] - cube - np.float32(0.5)
                 to_cube += gap * gap
@@ -193,7 +205,7 @@ class SphereGrid:
             member = [centres[group_index] for centres in spheres.member_centres]  # (P, m)
             turn = rot[pose]                                                  # (P, 3, 3)
             shift = origin[pose]
-            flat = np.zeros(member[0].shape, dtype=np.int64)
+            flat = np.zeros(member[0].shape, dtype=np.int32)
             coords = []
             for axis in range(3):
                 u = member[0] * turn[:, axis, 0, None]
@@ -203,7 +215,9 @@ class SphereGrid:
                 coords.append(u)
                 cell = np.maximum(u, np.float32(0.0))
                 np.minimum(cell, self.high[axis], out=cell)
-                flat += cell.astype(np.int64) * self.strides[axis]
+                cell = cell.astype(np.int32)
+                cell *= self.strides32[axis]
+                flat += cell
             squared = self._squared_to_nearest(coords, flat)
             blocked = pose[np.any(squared <= limit, axis=1)]
             clear[start + blocked] = False
@@ -213,20 +227,22 @@ class SphereGrid:
         """Squared distance (cube units^2, float32, the shape of ``flat``) from each looked-up
         sphere centre (``coords``: 3 arrays of cube coordinates) to the centroid nearest its
         cube (``flat``: flat cube indices)."""
-        nearest = self.centroids[self.nearest[flat]]
+        nearest = self.nearest[flat]
         squared = np.zeros(flat.shape, dtype=np.float32)
         for axis in range(3):
-            gap = nearest[..., axis] - coords[axis]
+            gap = self.centroid_axes[axis][nearest] - coords[axis]
             gap *= gap
             squared += gap
         return squared
 
-    def _look_up(self, rot: np.ndarray, origin: np.ndarray, centres: np.ndarray
-                 ) -> Tuple[List[np.ndarray], np.ndarray]:
-        """Cube coordinates (3 x (S, n)) and flat cube indices (S, n) of ``centres`` (S, 3,
-        cube units) for ``n`` poses (rotations (n, 3, 3), origins (n, 3), float32)."""
-        flat = np.zeros((centres.shape[0], rot.shape[0]), dtype=np.int64)
+    def _look_up(self, rot: np.ndarray, origin: np.ndarray, centres: np.ndarray,
+                 clipped: bool = False) -> Tuple:
+        """Cube coordinates (3 x (S, n)) and flat cube indices (S, n, int32) of ``centres``
+        (S, 3, cube units) for ``n`` poses (rotations (n, 3, 3), origins (n, 3), float32);
+        with ``clipped`` also the coordinates clipped to the grid (3 x (S, n))."""
+        flat = np.zeros((centres.shape[0], rot.shape[0]), dtype=np.int32)
         coords = []
+        cells = []
         cx, cy, cz = (centres[:, axis, None] for axis in range(3))
         for axis in range(3):
             u = cx * rot[None, :, axis, 0]
@@ -236,8 +252,11 @@ class SphereGrid:
             coords.append(u)
             cell = np.maximum(u, np.float32(0.0))
             np.minimum(cell, self.high[axis], out=cell)
-            flat += cell.astype(np.int64) * self.strides[axis]
-        return coords, flat
+            cells.append(cell)
+            index = cell.astype(np.int32)
+            index *= self.strides32[axis]
+            flat += index
+        return (coords, flat, cells) if clipped else (coords, flat)
 
     def clear_each(self, rotations: np.ndarray, origins: np.ndarray, centres: np.ndarray,
                    radius: float) -> np.ndarray:
