@@ -134,9 +134,11 @@ class SphereGrid:
             skip = max(0, min(below, int(index[inside, 2].min())))
         feature = ndimage.distance_transform_edt(
             empty[:, :, skip:], return_distances=False, return_indices=True)
-        nearest_cell = feature[0].astype(np.int64) * self.strides[0]
-        nearest_cell += feature[1] * self.strides[1]
-        nearest_cell += feature[2] + skip
+        # int32 (feature's own type; every flat index is below MAX_CELLS < 2**31)
+        nearest_cell = feature[0].astype(np.int32) * np.int32(self.strides[0])
+        nearest_cell += feature[1] * np.int32(self.strides[1])
+        nearest_cell += feature[2]
+        nearest_cell += np.int32(skip)
         rank = np.zeros(cells, dtype=np.int32)
         rank[occupied_cells] = np.arange(occupied_cells.size, dtype=np.int32)
         nearest = np.empty(tuple(dims), dtype=np.int32)

@@ -190,16 +190,23 @@ def finger_pose_probabilities(points: np.ndarray, shift_normal: np.ndarray,
         contact_index, weight, u1, u2 = contact_index[keep], weight[keep], u1[keep], u2[keep]
     for k, angle in enumerate(angles):
         cos_a, sin_a = np.cos(angle), np.sin(angle)
-        along_centre = u1 * cos_a + u2 * sin_a   # pad z (approach) of a centred pad
         across = -u1 * sin_a + u2 * cos_a        # pad x (width)
         inside_width = np.abs(across) <= finger.width / 2
+        if uniform:
+            # the points within the pad's width, in their order (the same sums as masking
+            # all points per depth: the same terms added in the same order)
+            within = np.flatnonzero(inside_width)
+            along_within = u1[within] * cos_a + u2[within] * sin_a
+            contact_within, weight_within = contact_index[within], weight[within]
+            for d, depth in enumerate(depth_offsets):
+                inside = np.abs(along_within + depth) <= finger.length / 2
+                sums[:, k, d] = np.bincount(contact_within[inside],
+                                            weights=weight_within[inside],
+                                            minlength=n_contacts)
+            continue
+        along_centre = u1 * cos_a + u2 * sin_a   # pad z (approach) of a centred pad
         for d, depth in enumerate(depth_offsets):
             along = along_centre + depth
-            if uniform:
-                inside = inside_width & (np.abs(along) <= finger.length / 2)
-                sums[:, k, d] = np.bincount(contact_index[inside], weights=weight[inside],
-                                            minlength=n_contacts)
-                continue
             probability = patch_probability(
                 finger, np.column_stack([across, pad_y, along]), object_normal,
                 object_tangential, sigma_normal, sigma_tangential, max_distance)
