@@ -84,10 +84,19 @@ class SphereGrid:
     """
 
     def __init__(self, points: np.ndarray, voxel_size: float, lower: np.ndarray,
-                 upper: np.ndarray, floor: Optional[float] = None):
+                 upper: np.ndarray, floor: Optional[float] = None,
+                 far_cubes: Optional[int] = None):
         """``floor`` (z, m): no query lies below it (the support plane's test comes first),
         so the feature transform may skip the layers of cubes below it that hold no point
-        (the layers above keep their answers: the skipped layers are empty)."""
+        (the layers above keep their answers: the skipped layers are empty).
+
+        ``far_cubes`` (cube units): the feature transform covers only the occupied cubes'
+        box plus ``far_cubes`` cubes on each side (the same nearest cube inside it as over
+        the whole grid: every occupied cube is inside; tested); a cube outside is answered
+        with a centroid far away. The queries' answers stay the same when ``far_cubes`` >
+        s + r + 1 for every sphere set queried (r its radius, s its groups' radius, cube
+        units): a sphere centre in such a cube is at least ``far_cubes`` from every
+        centroid, and so is every member of a group whose centre is in one, less s."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if voxel_size <= 0:
             raise ValueError('sphere grid voxel size must be positive')
@@ -132,17 +141,30 @@ class SphereGrid:
         if floor is not None:
             below = int(np.floor((floor - lower[2]) / voxel_size)) - 1
             skip = max(0, min(below, int(index[inside, 2].min())))
+        start = np.array([0, 0, skip])
+        stop = dims.copy()
+        if far_cubes is not None:
+            start = np.maximum(start, index[inside].min(axis=0) - int(far_cubes))
+            stop = np.minimum(stop, index[inside].max(axis=0) + 1 + int(far_cubes))
+        box = tuple(slice(int(a), int(b)) for a, b in zip(start, stop))
         feature = ndimage.distance_transform_edt(
-            empty[:, :, skip:], return_distances=False, return_indices=True)
+            empty[box], return_distances=False, return_indices=True)
         # int32 (feature's own type; every flat index is below MAX_CELLS < 2**31)
-        nearest_cell = feature[0].astype(np.int32) * np.int32(self.strides[0])
-        nearest_cell += feature[1] * np.int32(self.strides[1])
+        nearest_cell = (feature[0] + np.int32(start[0])) * np.int32(self.strides[0])
+        nearest_cell += (feature[1] + np.int32(start[1])) * np.int32(self.strides[1])
         nearest_cell += feature[2]
-        nearest_cell += np.int32(skip)
+        nearest_cell += np.int32(start[2])
         rank = np.zeros(cells, dtype=np.int32)
         rank[occupied_cells] = np.arange(occupied_cells.size, dtype=np.int32)
-        nearest = np.empty(tuple(dims), dtype=np.int32)
-        nearest[:, :, skip:] = rank[nearest_cell]
+        if far_cubes is not None:
+            # the far centroid (as DistanceGrid's empty grid) for the cubes outside the box
+            far = (np.float32(1e6) - lower) / voxel_size
+            self.centroids = np.vstack([self.centroids, far.astype(np.float32)[None, :]])
+            self.cubes = np.vstack([self.cubes, np.full((1, 3), np.float32(1e9))])
+            nearest = np.full(tuple(dims), occupied_cells.size, dtype=np.int32)
+        else:
+            nearest = np.empty(tuple(dims), dtype=np.int32)
+        nearest[box] = rank[nearest_cell]
         # never queried; the lowest kept layer's answers, so that every index is valid
         nearest[:, :, :skip] = nearest[:, :, skip:skip + 1]
         self.nearest = nearest.ravel()
@@ -384,7 +406,6 @@ class HandCollision:
             voxel *= 1.5          # a huge planning volume: coarser but still bounded
         stats['collision_voxel_mm'] = int(round(voxel * 1000))
         lowest = None if support_height is None else support_height + s.support_clearance
-        spheres = SphereGrid(nearby, voxel, lower, upper, floor=lowest)
         boxes = self._hand_boxes(0.0, sweep)
         palm_centres, palm_radius = sphere_cover(boxes[0][0], boxes[0][1],
                                                  s.palm_sample_spacing)
@@ -414,6 +435,12 @@ class HandCollision:
                             (0, cover), (1, cover),
                             (2, SphereSet(palm_centres, palm_radius, voxel))]
             self.__dict__['_sphere_tests'] = {key: sphere_tests}
+        # the feature transform's box: beyond every set's group radius plus sphere radius
+        # plus one cube (SphereGrid), two cubes more as margin
+        far_cubes = int(np.ceil(max(float(np.max(sphere_set.group_radius))
+                                    + sphere_set.radius / voxel
+                                    for _, sphere_set in sphere_tests))) + 3
+        spheres = SphereGrid(nearby, voxel, lower, upper, floor=lowest, far_cubes=far_cubes)
         opening = np.minimum(hyp.width + 2 * s.finger_clearance, stroke)
         basket_boxes = basket.boxes() if basket is not None else []
         free: List[np.ndarray] = []

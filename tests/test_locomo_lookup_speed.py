@@ -136,3 +136,54 @@ def test_uniform_pad_sums_match_the_masked_reference_bit_for_bit(seed):
     reference = _reference_uniform_sums(*args, depths)
     assert (reference > 0).mean() > 0.3
     np.testing.assert_array_equal(fast, reference)
+
+
+def test_feature_transform_of_a_box_holding_every_occupied_cube_is_the_whole_grids():
+    # SphereGrid(far_cubes=...) relies on it; small lattices give many equidistant cubes
+    from scipy import ndimage
+    rng = np.random.default_rng(7)
+    for _ in range(150):
+        dims = tuple(int(d) for d in rng.integers(10, 32, 3))
+        empty = np.ones(dims, dtype=bool)
+        count = int(rng.integers(1, 50))
+        cells = np.column_stack([rng.integers(d // 4, 3 * d // 4, count) for d in dims])
+        empty[tuple(cells.T)] = False
+        whole = ndimage.distance_transform_edt(empty, return_distances=False,
+                                               return_indices=True)
+        start = np.maximum(cells.min(axis=0) - rng.integers(0, 3, 3), 0)
+        stop = np.minimum(cells.max(axis=0) + 1 + rng.integers(0, 3, 3), dims)
+        box = tuple(slice(int(a), int(b)) for a, b in zip(start, stop))
+        part = ndimage.distance_transform_edt(empty[box], return_distances=False,
+                                              return_indices=True)
+        for axis in range(3):
+            np.testing.assert_array_equal(part[axis] + start[axis], whole[axis][box])
+
+
+def test_sphere_grid_with_a_feature_box_gives_the_same_answers(cloud):
+    from bin_picking.locomo_grasping.collision import SphereSet
+    from bin_picking.locomo_grasping.geometry import sphere_cover
+    rng = np.random.default_rng(9)
+    voxel = 0.004
+    lower, upper = cloud.min(axis=0) - 0.05, cloud.max(axis=0) + 0.05
+    count = 800
+    rotations = Rotation.random(count, random_state=10).as_matrix().astype(np.float32)
+    origins = cloud[rng.integers(0, len(cloud), count)] + rng.normal(0, 0.03, (count, 3))
+    origins[:20] = upper + 0.1
+    for half, spacing in (((0.01, 0.005, 0.03), 0.006), ((0.02, 0.04, 0.05), 0.016)):
+        centres, radius = sphere_cover((0.0, 0.0, -0.03), half, spacing)
+        sphere_set = SphereSet(centres, radius, voxel)
+        far = int(np.ceil(sphere_set.group_radius.max() + radius / voxel)) + 2
+        whole = SphereGrid(cloud, voxel, lower, upper)
+        cut = SphereGrid(cloud, voxel, lower, upper, far_cubes=far)
+        assert (cut.nearest == cut.centroids.shape[0] - 1).mean() > 0.1  # cubes cut off
+        cells = whole.to_cells(origins)
+        expected = whole.clear(rotations, cells, sphere_set)
+        assert 0.1 < expected.mean() < 0.9
+        np.testing.assert_array_equal(cut.clear(rotations, cells, sphere_set), expected)
+        np.testing.assert_array_equal(
+            cut.clear_each(rotations, cells, sphere_set.centres, radius),
+            whole.clear_each(rotations, cells, sphere_set.centres, radius))
+        # inside the box every cube keeps its nearest centroid
+        kept = cut.nearest != cut.centroids.shape[0] - 1
+        np.testing.assert_array_equal(cut.nearest_centroids()[kept],
+                                      whole.nearest_centroids()[kept])
