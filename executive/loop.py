@@ -371,12 +371,14 @@ class EmptyBasketLoop:
         return np.asarray(kept, dtype=float).reshape(-1, 3)
 
     def _failures_on_object(self, position: np.ndarray, perception: Perception,
-                            planner: str = '', cluster: bool = True) -> int:
+                            planner: str = '', cluster: bool = True,
+                            failed: Optional[np.ndarray] = None) -> int:
         """Failures still counted (_counted_failures) whose TCP lies within
         failure_near_radius of ``position`` (3,) world m, or (``cluster``) in its object
         cluster of ``perception`` (the larger count); only those of ``planner`` when
-        given."""
-        failed = self._counted_failures(planner)
+        given. ``failed``: those failures' (F, 3) positions when the caller has them."""
+        if failed is None:
+            failed = self._counted_failures(planner)
         if not len(failed):
             return 0
         count = int(np.sum(np.linalg.norm(failed - position, axis=1)
@@ -400,9 +402,12 @@ class EmptyBasketLoop:
         if not self.settings.failure_other_planner_first \
                 or len({g.planner for g in candidates}) < 2:
             return flags
+        failed = {planner: self._counted_failures(planner)
+                  for planner in {g.planner for g in candidates}}
         for index, grasp in enumerate(candidates):
             flags[index] = self._failures_on_object(grasp.position, perception,
-                                                    grasp.planner) > 0
+                                                    grasp.planner,
+                                                    failed=failed[grasp.planner]) > 0
         return flags
 
     def _object_failures(self, poses: np.ndarray, perception: Perception
@@ -768,9 +773,7 @@ class EmptyBasketLoop:
             return stop
         started = self._clock()
         try:
-            candidates = self._recovery.design(perception, self._pushes_done) \
-                if target is None else \
-                self._recovery.design(perception, self._pushes_done, target=target)
+            candidates = self._recovery.design(perception, self._pushes_done, target=target)
         except ValueError as error:
             self._event('no_feasible_push', f'no recovery push designed: {error}', 'recovery')
             return None

@@ -114,6 +114,16 @@ def make_loop(world: ToyWorld, tmp_path, settings=None, **kwargs):
     return loop, feedback
 
 
+def push_loop(settings, perceive, plan, execute, push, tmp_path) -> EmptyBasketLoop:
+    """A loop over the given stand-ins whose recovery stage pushes with ``push`` (no
+    reachability check)."""
+    from bin_picking.executive.recovery import recovery_stages
+    feasibility = feasibility_from_settings(settings, HAND, reachable=None)
+    return EmptyBasketLoop(settings, perceive, plan, feasibility, execute,
+                           AttemptLog.new_run(tmp_path),
+                           recovery=recovery_stages(settings, HAND, feasibility, push))
+
+
 def request(settings=None, **overrides) -> RunRequest:
     """A goal for one planner unless given (the default planner is both since issue 14;
     these tests count the calls of one planner, both is asked for where it is tested)."""
@@ -695,7 +705,6 @@ def _bar_scene(tmp_path, settings):
     (a bowl's rim stands for it: beyond failure_near_radius, in one cluster), all slip
     until the bar has been pushed; then a grasp holds. The push stages are the real design
     and checks on the cloud; the push execution is the toy's (it disturbs the bar)."""
-    from bin_picking.executive.recovery import recovery_stages
     floor = BASKET.pose[2, 3]
     xs, ys = np.meshgrid(np.linspace(-0.08, 0.08, 41), np.linspace(-0.02, 0.02, 11))
     bar = np.column_stack([xs.ravel() + 0.5, ys.ravel(), np.full(xs.size, floor + 0.05)])
@@ -727,10 +736,7 @@ def _bar_scene(tmp_path, settings):
         state['pushed'] += 1
         return ExecutionResult('pushed', [], 'pushed: bar', 0.01, touched_objects=['bar'])
 
-    feasibility = feasibility_from_settings(settings, HAND, reachable=None)
-    loop = EmptyBasketLoop(settings, perceive, plan, feasibility, execute,
-                           AttemptLog.new_run(tmp_path),
-                           recovery=recovery_stages(settings, HAND, feasibility, push))
+    loop = push_loop(settings, perceive, plan, execute, push, tmp_path)
     return loop.run(request(settings)), loop, state
 
 
@@ -821,7 +827,6 @@ def _boxes_scene(tmp_path, settings, boxes, plan_grasps, grasp_holds, planner='l
     planner)`` says whether a grasp on ``name`` holds. The push stages are the real design
     and checks on the cloud; the push execution is the toy's (it records the pushed
     cluster's centroid in ``state['pushed']``). Returns (result, loop, state)."""
-    from bin_picking.executive.recovery import recovery_stages
     floor = BASKET.pose[2, 3]
     state = dict(present=set(boxes), executed=[], pushed=[], tries={})
 
@@ -868,10 +873,7 @@ def _boxes_scene(tmp_path, settings, boxes, plan_grasps, grasp_holds, planner='l
         state['executed'].append('push')
         return ExecutionResult('pushed', [], 'pushed', 0.01)
 
-    feasibility = feasibility_from_settings(settings, HAND, reachable=None)
-    loop = EmptyBasketLoop(settings, perceive, plan, feasibility, execute,
-                           AttemptLog.new_run(tmp_path),
-                           recovery=recovery_stages(settings, HAND, feasibility, push))
+    loop = push_loop(settings, perceive, plan, execute, push, tmp_path)
     return loop.run(request(settings, planner=planner)), loop, state
 
 
@@ -963,7 +965,6 @@ def test_failures_of_both_planners_on_one_object_add_up_to_the_push(tmp_path):
 def _moving_bar_scene(tmp_path, settings):
     """The bar of _bar_scene (grasps 3-12 cm apart along it, all slip), which every push
     moves 3 cm across (+y): the fresh capture shows it moved."""
-    from bin_picking.executive.recovery import recovery_stages
     floor = BASKET.pose[2, 3]
     xs, ys = np.meshgrid(np.linspace(-0.08, 0.08, 41), np.linspace(-0.02, 0.02, 11))
     along = [-0.06, 0.0, 0.06, -0.03, 0.03, 0.06, 0.0, -0.05, 0.05, -0.015, 0.015]
@@ -991,10 +992,7 @@ def _moving_bar_scene(tmp_path, settings):
         state['y'] += 0.03
         return ExecutionResult('pushed', [], 'pushed: bar', 0.01, touched_objects=['bar'])
 
-    feasibility = feasibility_from_settings(settings, HAND, reachable=None)
-    loop = EmptyBasketLoop(settings, perceive, plan, feasibility, execute,
-                           AttemptLog.new_run(tmp_path),
-                           recovery=recovery_stages(settings, HAND, feasibility, push))
+    loop = push_loop(settings, perceive, plan, execute, push, tmp_path)
     return loop.run(request(settings)), loop
 
 
@@ -1027,7 +1025,6 @@ def test_an_object_pushed_clear_of_the_walls_without_a_grasp_is_not_pushed_again
     compound) 7 cm from the walls; a push moved it 6-7 cm, still nothing was feasible, and
     it was pushed again at once (each push an attempt, the run ended the same). With
     max_pushes_per_object 1 that second push is left out and the run ends (no_grasps)."""
-    from bin_picking.executive.recovery import recovery_stages
     floor = BASKET.pose[2, 3]
     state = dict(centre=np.array([0.5, 0.0]), pushes=0)
     grid = np.linspace(-0.02, 0.02, 11)
@@ -1048,10 +1045,7 @@ def test_an_object_pushed_clear_of_the_walls_without_a_grasp_is_not_pushed_again
         return ExecutionResult('pushed', [], 'pushed: box', 0.01, touched_objects=['box'])
 
     settings = toy_settings(replan_captures=0, max_pushes_per_object=most)
-    feasibility = feasibility_from_settings(settings, HAND, reachable=None)
-    loop = EmptyBasketLoop(settings, perceive, plan, feasibility, lambda grasp: None,
-                           AttemptLog.new_run(tmp_path),
-                           recovery=recovery_stages(settings, HAND, feasibility, push))
+    loop = push_loop(settings, perceive, plan, lambda grasp: None, push, tmp_path)
     result = loop.run(request(settings))
     if most:
         assert state['pushes'] == 1 and result.stop_reason == 'no_grasps', result.message

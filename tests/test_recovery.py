@@ -255,8 +255,8 @@ def test_a_push_check_that_raises_is_a_rejection_not_an_aborted_run(tmp_path):
     feasibility = feasibility_from_settings(s, HAND, reachable=None)
     real = recovery_stages(s, HAND, feasibility, world.push)
 
-    def design(perception, done):       # the most tilted first: only the upright one fits
-        return sorted(real.design(perception, done), key=lambda c: -c.tilt)
+    def design(perception, done, target=None):  # the most tilted first: only the upright fits
+        return sorted(real.design(perception, done, target), key=lambda c: -c.tilt)
 
     def check(candidate, perception):
         if candidate.tilt == max(s.recovery_max_tilt, 0.0):
