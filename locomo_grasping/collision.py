@@ -26,9 +26,17 @@ PLANNER_NAME = 'locomo'
 SAT_MARGIN = 1e-9          # m: a separation this clear decides a box pair without the reference
 AXIS_NORM_UNUSABLE = 1e-10  # |cross axis| below: degenerate (the reference skips below 1e-9)
 AXIS_NORM_USABLE = 1e-6     # |cross axis| above: normalised without loss (between: reference)
-SPHERE_BLOCK = 256          # hypotheses per block of the sphere tests (cache-sized arrays)
+SPHERE_BLOCK = 1024         # hypotheses per block of the sphere tests at most
+SPHERE_BLOCK_VALUES = 65536  # (spheres or groups) x hypotheses per block (cache-sized arrays)
 MAX_BATCH_CHUNKS = 8         # chunks of 1024 hypotheses checked in one call at most
 GROUP_MARGIN = 1e-3         # cube units: float32 rounding of the centres and distances
+
+
+def _block(rows: int) -> int:
+    """Hypotheses per block of a sphere test over ``rows`` spheres or groups: about
+    ``SPHERE_BLOCK_VALUES`` values per array, 256 to ``SPHERE_BLOCK`` hypotheses (every
+    pose is answered on its own: the block size changes the work, never an answer)."""
+    return int(min(SPHERE_BLOCK, max(256, SPHERE_BLOCK_VALUES // max(int(rows), 1))))
 
 
 class SphereSet:
@@ -36,7 +44,12 @@ class SphereSet:
     one radius (m), and groups of up to 8 neighbouring spheres (2 x 2 x 2 of the cover's
     lattice) with each group's centre and the largest distance of a member from it (cube
     units): a group far enough from every observed centroid is clear without its members
-    being looked up (:meth:`SphereGrid.clear`)."""
+    being looked up (:meth:`SphereGrid.clear`).
+
+    ``each``: look every sphere up instead (:meth:`SphereGrid.clear_each`, the same
+    answers), the default for sets whose groups hold fewer than 8 spheres: the group test
+    costs about one sphere's look-up and opens too many such groups to pay (measured on
+    saved household-train requests: 15-75 spheres in groups of 2-4, 30-60 % cheaper each)."""
 
     def __init__(self, centres: np.ndarray, radius: float, voxel: float):
         centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
@@ -63,6 +76,7 @@ class SphereSet:
         self.group_centres = local[members].mean(axis=1).astype(np.float32)
         self.group_radius = np.linalg.norm(local[members] - self.group_centres[:, None, :],
                                            axis=2).max(axis=1)
+        self.each = bool(size < 8 or members.shape[0] < 4)
 
 
 class SphereGrid:
@@ -199,17 +213,19 @@ class SphereGrid:
         rounding margin): every centroid lies in an occupied cube, within sqrt(3) / 2 of
         that cube's centre, so at least e - sqrt(3) / 2 from k; every member centre is then
         farther than r from every centroid, the one its own cube stores included. The
-        members of the other groups are looked up one by one."""
+        members of the other groups are looked up one by one. A set with ``each`` (or
+        fewer than 4 groups) has every sphere looked up (:meth:`clear_each`)."""
         count = rotations.shape[0]
         clear = np.ones(count, dtype=bool)
-        if spheres.members.shape[0] < 4:
+        if spheres.each or spheres.members.shape[0] < 4:
             return self.clear_each(rotations, origins, spheres.centres, spheres.radius)
         limit = np.float32((spheres.radius / self.voxel) ** 2)
         slack = np.sqrt(0.75) + spheres.group_radius[:, None] + spheres.radius / self.voxel \
             + GROUP_MARGIN                                              # (G, 1) cube units
-        for start in range(0, count, SPHERE_BLOCK):
-            rot = rotations[start:start + SPHERE_BLOCK]
-            origin = origins[start:start + SPHERE_BLOCK]
+        block = _block(spheres.members.shape[0])
+        for start in range(0, count, block):
+            rot = rotations[start:start + block]
+            origin = origins[start:start + block]
             coords, flat, clipped = self._look_up(rot, origin, spheres.group_centres,
                                                   clipped=True)
             occupied = self.nearest[flat]
@@ -290,9 +306,10 @@ class SphereGrid:
         limit = np.float32((radius / self.voxel) ** 2)
         count = rotations.shape[0]
         clear = np.ones(count, dtype=bool)
-        for start in range(0, count, SPHERE_BLOCK):
-            rot = rotations[start:start + SPHERE_BLOCK]
-            coords, flat = self._look_up(rot, origins[start:start + SPHERE_BLOCK], centres)
+        block = _block(centres.shape[0])
+        for start in range(0, count, block):
+            rot = rotations[start:start + block]
+            coords, flat = self._look_up(rot, origins[start:start + block], centres)
             squared = self._squared_to_nearest(coords, flat)
             clear[start:start + rot.shape[0]] = squared.min(axis=0) > limit
         return clear

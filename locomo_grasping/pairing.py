@@ -18,6 +18,8 @@ from .contact import expected_points_on_pad, finger_pose_probabilities
 from .contact import locomo_probability
 from .features import tangent_bases
 
+WALL_BALL_MARGIN = 1e-3   # m: beyond what a wall pair can use (float rounding of distances)
+
 
 def _row_keys(rows: np.ndarray) -> np.ndarray:
     """One int64 per row of a 2-D integer array, equal exactly when the rows are equal
@@ -308,11 +310,10 @@ class ContactPairing:
             return empty
         step = 1.5 * s.voxel_size
         gap = s.finger_clearance + self.hand.finger_thickness
-        reach = s.max_wall_thickness + step + gap
         tree = cKDTree(points)
         centres = points[candidates]
         inward = -features.normals[candidates]
-        lists = tree.query_ball_point(centres, np.hypot(reach, step))
+        lists = tree.query_ball_point(centres, self._wall_ball(step, gap))
         counts = np.fromiter((len(x) for x in lists), dtype=np.intp, count=len(lists))
         if counts.sum() == 0:
             return empty
@@ -358,6 +359,25 @@ class ContactPairing:
         direction = inward[who]
         middle = centres[who] + 0.5 * thickness[:, None] * direction
         return (candidates[who], np.maximum(thickness, s.min_wall_width), direction, middle)
+
+    def _wall_ball(self, step: float, gap: float) -> float:
+        """Radius (m) of :meth:`_wall_pairs`' neighbour search around a contact (line
+        radius ``step``, room ``gap`` for the far finger, m): hypot(A, step) with
+        A = max_wall_thickness + max(step, gap) + ``WALL_BALL_MARGIN``.
+
+        Every point that can change a wall pair is inside it: a point on the line (across
+        <= step) beyond A along it is not. A kept pair's thickness t is at most
+        max_wall_thickness; the run up to t (steps of at most ``step``) and the point after
+        the break, when within t + gap, lie within A, and a following point beyond A only
+        makes ``free`` true, as it is with t + gap < A. A run reaching past
+        max_wall_thickness has a point within max_wall_thickness + step < A, so its first
+        break stays beyond max_wall_thickness (no pair either way). The points dropped are
+        a suffix of each contact's sorted line, and only the values along it are used: the
+        same pairs, widths, directions and centres as the former
+        hypot(max_wall_thickness + step + gap, step) ball, about 0.6 of its volume with the
+        PG70's 18 mm gap."""
+        s = self.settings
+        return float(np.hypot(s.max_wall_thickness + max(step, gap) + WALL_BALL_MARGIN, step))
 
     def _tilted_pairs(self, features, pairs, approach: np.ndarray, max_tilt: float,
                       tilts, include_untilted: bool = False
