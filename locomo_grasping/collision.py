@@ -228,13 +228,14 @@ class SphereGrid:
             origin = origins[start:start + block]
             coords, flat, clipped = self._look_up(rot, origin, spheres.group_centres,
                                                   clipped=True)
-            occupied = self.nearest[flat]
+            occupied = np.take(self.nearest, flat)
             to_occupied = np.zeros(flat.shape, dtype=np.float32)
             to_cube = np.zeros(flat.shape, dtype=np.float32)
             for axis in range(3):
                 # the cube of the clipped centre (the one ``flat`` holds), float32
                 cube = np.floor(clipped[axis])
-                gap = self.cube_axes[axis][occupied] - cube
+                gap = np.take(self.cube_axes[axis], occupied)
+                gap -= cube
                 to_occupied += gap * gap
                 gap = coords[axis] - cube - np.float32(0.5)
                 to_cube += gap * gap
@@ -242,9 +243,10 @@ class SphereGrid:
             group_index, pose = np.nonzero(open_groups)
             if group_index.size == 0:
                 continue
-            member = [centres[group_index] for centres in spheres.member_centres]  # (P, m)
-            turn = rot[pose]                                                  # (P, 3, 3)
-            shift = origin[pose]
+            member = [np.take(centres, group_index, axis=0)
+                      for centres in spheres.member_centres]                  # (P, m)
+            turn = np.take(rot, pose, axis=0)                                 # (P, 3, 3)
+            shift = np.take(origin, pose, axis=0)
             flat = np.zeros(member[0].shape, dtype=np.int32)
             coords = []
             for axis in range(3):
@@ -267,10 +269,12 @@ class SphereGrid:
         """Squared distance (cube units^2, float32, the shape of ``flat``) from each looked-up
         sphere centre (``coords``: 3 arrays of cube coordinates) to the centroid nearest its
         cube (``flat``: flat cube indices)."""
-        nearest = self.nearest[flat]
+        nearest = np.take(self.nearest, flat)
         squared = np.zeros(flat.shape, dtype=np.float32)
         for axis in range(3):
-            gap = self.centroid_axes[axis][nearest] - coords[axis]
+            # np.take: cheaper than fancy indexing, the same values
+            gap = np.take(self.centroid_axes[axis], nearest)
+            gap -= coords[axis]
             gap *= gap
             squared += gap
         return squared
@@ -468,7 +472,7 @@ class HandCollision:
             # every test is a per-pose predicate and a pose is free when all hold, so the
             # order only decides the work: the cheap exact ones (support plane, basket
             # boxes) first, then the spheres, small and certain collisions first
-            rot, centre = hyp.rotation[ids], hyp.centre[ids]
+            rot, centre = np.take(hyp.rotation, ids, axis=0), np.take(hyp.centre, ids, axis=0)
             offset_y = opening[ids] / 2 + hand.finger_thickness / 2
             ok = np.ones(ids.size, dtype=bool)
             finger_origins = []
@@ -496,7 +500,8 @@ class HandCollision:
                 alive = np.flatnonzero(ok)
                 if alive.size == 0:
                     break
-                ok[alive] = spheres.clear(rot32[alive], origins[which][alive], sphere_set)
+                ok[alive] = spheres.clear(np.take(rot32, alive, axis=0),
+                                          np.take(origins[which], alive, axis=0), sphere_set)
             return ids[ok]
 
         # Best first in chunks of ``chunk`` ranks, stopping after the chunk that completes

@@ -165,8 +165,19 @@ def finger_pose_probabilities(points: np.ndarray, shift_normal: np.ndarray,
     neighbours = contact_tree.sparse_distance_matrix(tree, reach, output_type='ndarray')
     contact_index = neighbours['i'].astype(np.intp)
     point_index = neighbours['j'].astype(np.intp)
-    offset = points[point_index] - contact_points[contact_index]
-    height = np.einsum('ij,ij->i', offset, contact_normals[contact_index])
+    # row gathers with np.take (cheaper than fancy indexing; the same values)
+    offset = np.take(points, point_index, axis=0)
+    offset -= np.take(contact_points, contact_index, axis=0)
+    height = np.einsum('ij,ij->i', offset, np.take(contact_normals, contact_index, axis=0))
+    # features that vary by less than 0.1 mm over the pad are uniform (sigmas are mm)
+    uniform = finger.pad_radius <= 0 and np.ptp(finger.shift_normal) < 1e-4 \
+        and np.ptp(finger.shift_tangential) < 1e-4
+    if uniform:
+        _uniform_pad_sums(sums, finger, shift_normal, shift_tangential, tangent_first,
+                          tangent_second, angles, sigma_normal, sigma_tangential,
+                          max_distance, depth_offsets, contact_index, point_index, offset,
+                          height)
+        return np.clip(sums / np.maximum(expected_points, 1.0)[:, None, None], 0.0, 1.0)
     # near the pad plane at all (cheap pre-filter before the pose loop)
     near = np.abs(height) <= max_distance + max(finger.pad_radius, 0.0)
     contact_index, point_index, offset = contact_index[near], point_index[near], offset[near]
@@ -176,34 +187,9 @@ def finger_pose_probabilities(points: np.ndarray, shift_normal: np.ndarray,
     object_normal = shift_normal[point_index]
     object_tangential = shift_tangential[point_index]
     pad_y = -height   # pad +y points into the object, i.e. along -normal
-    # features that vary by less than 0.1 mm over the pad are uniform (sigmas are mm)
-    uniform = finger.pad_radius <= 0 and np.ptp(finger.shift_normal) < 1e-4 \
-        and np.ptp(finger.shift_tangential) < 1e-4
-    if uniform:
-        pad_normal = float(finger.shift_normal.mean())
-        pad_tangential = float(finger.shift_tangential.mean())
-        weight = locomo_probability(object_normal + pad_normal,
-                                    object_tangential - pad_tangential,
-                                    sigma_normal, sigma_tangential)
-        weight = np.where(np.abs(pad_y) <= max_distance, weight, 0.0)
-        keep = weight > 0
-        contact_index, weight, u1, u2 = contact_index[keep], weight[keep], u1[keep], u2[keep]
     for k, angle in enumerate(angles):
         cos_a, sin_a = np.cos(angle), np.sin(angle)
         across = -u1 * sin_a + u2 * cos_a        # pad x (width)
-        inside_width = np.abs(across) <= finger.width / 2
-        if uniform:
-            # the points within the pad's width, in their order (the same sums as masking
-            # all points per depth: the same terms added in the same order)
-            within = np.flatnonzero(inside_width)
-            along_within = u1[within] * cos_a + u2[within] * sin_a
-            contact_within, weight_within = contact_index[within], weight[within]
-            for d, depth in enumerate(depth_offsets):
-                inside = np.abs(along_within + depth) <= finger.length / 2
-                sums[:, k, d] = np.bincount(contact_within[inside],
-                                            weights=weight_within[inside],
-                                            minlength=n_contacts)
-            continue
         along_centre = u1 * cos_a + u2 * sin_a   # pad z (approach) of a centred pad
         for d, depth in enumerate(depth_offsets):
             along = along_centre + depth
@@ -213,6 +199,56 @@ def finger_pose_probabilities(points: np.ndarray, shift_normal: np.ndarray,
             sums[:, k, d] = np.bincount(contact_index, weights=probability,
                                         minlength=n_contacts)
     return np.clip(sums / np.maximum(expected_points, 1.0)[:, None, None], 0.0, 1.0)
+
+
+def _uniform_pad_sums(sums: np.ndarray, finger: FingerModel, shift_normal: np.ndarray,
+                      shift_tangential: np.ndarray, tangent_first: np.ndarray,
+                      tangent_second: np.ndarray, angles: np.ndarray, sigma_normal: float,
+                      sigma_tangential: float, max_distance: float,
+                      depth_offsets: np.ndarray, contact_index: np.ndarray,
+                      point_index: np.ndarray, offset: np.ndarray, height: np.ndarray
+                      ) -> None:
+    """The probability sums (C, K, D, into ``sums``) of :func:`finger_pose_probabilities`
+    for a pad of uniform features: the (contact, point) pairs ``contact_index`` /
+    ``point_index`` with the point's ``offset`` (m, (P, 3)) from the contact and its
+    ``height`` (m) along the contact's normal. Only the pairs within ``max_distance`` of
+    the pad plane with a positive probability are kept, before their tangential
+    coordinates are computed; per approach angle only those within the pad's width go
+    through the depth offsets. The same terms summed in the same order as masking every
+    pair per pose (session 6's code, tested bit for bit)."""
+    pad_normal = float(finger.shift_normal.mean())
+    pad_tangential = float(finger.shift_tangential.mean())
+    n_contacts = sums.shape[0]
+    index = np.flatnonzero(np.abs(height) <= max_distance)
+    contact_index = np.take(contact_index, index)
+    point_index = np.take(point_index, index)
+    weight = locomo_probability(np.take(shift_normal, point_index) + pad_normal,
+                                np.take(shift_tangential, point_index) - pad_tangential,
+                                sigma_normal, sigma_tangential)
+    keep = np.flatnonzero(weight > 0)
+    index = np.take(index, keep)
+    contact_index, weight = np.take(contact_index, keep), np.take(weight, keep)
+    offset = np.take(offset, index, axis=0)
+    u1 = np.einsum('ij,ij->i', offset, np.take(tangent_first, contact_index, axis=0))
+    u2 = np.einsum('ij,ij->i', offset, np.take(tangent_second, contact_index, axis=0))
+    minus_u1 = -u1
+    half_width, half_length = finger.width / 2, finger.length / 2
+    for k, angle in enumerate(angles):
+        cos_a, sin_a = np.cos(angle), np.sin(angle)
+        across = minus_u1 * sin_a              # pad x (width): -u1 sin + u2 cos
+        across += u2 * cos_a
+        np.abs(across, out=across)
+        within = np.flatnonzero(across <= half_width)
+        along = np.take(u1, within) * cos_a    # pad z (approach) of a centred pad
+        along += np.take(u2, within) * sin_a
+        contact_within, weight_within = np.take(contact_index, within), np.take(weight, within)
+        for d, depth in enumerate(depth_offsets):
+            shifted = along + depth
+            np.abs(shifted, out=shifted)
+            inside = np.flatnonzero(shifted <= half_length)
+            sums[:, k, d] = np.bincount(np.take(contact_within, inside),
+                                        weights=np.take(weight_within, inside),
+                                        minlength=n_contacts)
 
 
 def expected_points_on_pad(finger: FingerModel, neighbours: np.ndarray, shift: np.ndarray,

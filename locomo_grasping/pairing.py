@@ -313,12 +313,15 @@ class ContactPairing:
         tree = cKDTree(points)
         centres = points[candidates]
         inward = -features.normals[candidates]
-        lists = tree.query_ball_point(centres, self._wall_ball(step, gap))
-        counts = np.fromiter((len(x) for x in lists), dtype=np.intp, count=len(lists))
-        if counts.sum() == 0:
+        # every (contact, point) pair within the ball as arrays (no per-contact lists); their
+        # order does not matter: each contact's line is sorted below and only the values
+        # along it are used (ties in ``along`` are the same value whichever point it is)
+        near = cKDTree(centres).sparse_distance_matrix(tree, self._wall_ball(step, gap),
+                                                       output_type='ndarray')
+        if near.size == 0:
             return empty
-        owner = np.repeat(np.arange(candidates.size), counts)
-        neighbour = np.concatenate([np.asarray(x, dtype=np.intp) for x in lists])
+        owner = near['i'].astype(np.intp)
+        neighbour = near['j'].astype(np.intp)
         rel = points[neighbour] - centres[owner]
         along = np.einsum('ij,ij->i', rel, inward[owner])
         across = np.linalg.norm(rel - along[:, None] * inward[owner], axis=1)

@@ -1,17 +1,24 @@
 """LoCoMo speed-ups of session 7 that must not change a single bit: the sphere sets whose
 groups hold fewer than 8 spheres looked up sphere by sphere, the sphere tests' block size
-(collision.py), and the thin-wall pairs' smaller neighbour ball (pairing.py), each against
-the code it replaced (the grouped test, 256-pose blocks, the former ball) on seeded
-data (exact equality, not a tolerance)."""
+(collision.py), the thin-wall pairs' smaller neighbour ball (pairing.py) and the finger
+poses' sums with np.take gathers and the uniform pad's early filter (contact.py), each
+against the code it replaced (the grouped test, 256-pose blocks, the former ball, session
+6's function verbatim) on seeded data (exact equality, not a tolerance)."""
 from __future__ import annotations
+
+from typing import Optional, Tuple
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from bin_picking.hand_geometry import hand_profile
 from bin_picking.locomo_grasping import collision, synthetic
 from bin_picking.locomo_grasping.collision import SphereGrid, SphereSet
+from bin_picking.locomo_grasping.contact import (finger_model, finger_pose_probabilities,
+                                                 locomo_probability, patch_probability)
+from bin_picking.locomo_grasping.features import tangent_bases
 from bin_picking.locomo_grasping.geometry import inscribed_spheres, sphere_cover
 from bin_picking.locomo_grasping.planner import LocomoPlanner
 from bin_picking.locomo_grasping.settings import load_locomo_settings
@@ -83,6 +90,78 @@ def _former_wall_ball(planner: LocomoPlanner, step: float, gap: float) -> float:
     return float(np.hypot(planner.settings.max_wall_thickness + step + gap, step))
 
 
+def _session6_wall_pairs(self, features, candidates: np.ndarray,
+                         observed: Optional[np.ndarray] = None,
+                         support_height: Optional[float] = None
+                         ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Session 6's ``ContactPairing._wall_pairs`` (the lists of query_ball_point,
+    the former ball), verbatim."""
+    s = self.settings
+    empty = (np.zeros(0, dtype=np.intp), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+    if candidates.size == 0 or s.max_wall_thickness <= 0:
+        return empty
+    points = features.points
+    # only closing axes within max_wall_incline of the horizontal (checked first: the
+    # neighbour search below is the cost)
+    inward = -features.normals[candidates]
+    level = np.linalg.norm(inward[:, :2], axis=1)
+    candidates = candidates[(level >= np.cos(s.max_wall_incline) - 1e-9) & (level > 1e-6)]
+    if candidates.size == 0:
+        return empty
+    step = 1.5 * s.voxel_size
+    gap = s.finger_clearance + self.hand.finger_thickness
+    reach = s.max_wall_thickness + step + gap
+    tree = cKDTree(points)
+    centres = points[candidates]
+    inward = -features.normals[candidates]
+    lists = tree.query_ball_point(centres, np.hypot(reach, step))
+    counts = np.fromiter((len(x) for x in lists), dtype=np.intp, count=len(lists))
+    if counts.sum() == 0:
+        return empty
+    owner = np.repeat(np.arange(candidates.size), counts)
+    neighbour = np.concatenate([np.asarray(x, dtype=np.intp) for x in lists])
+    rel = points[neighbour] - centres[owner]
+    along = np.einsum('ij,ij->i', rel, inward[owner])
+    across = np.linalg.norm(rel - along[:, None] * inward[owner], axis=1)
+    line = (across <= step) & (along >= -step)
+    owner, along = owner[line], along[line]
+    order = np.lexsort((along, owner))
+    owner, along = owner[order], along[order]
+    # per owner, sorted along u: the wall ends at the first step wider than ``step``
+    # at or beyond the contact (along >= 0)
+    last = np.r_[owner[1:] != owner[:-1], True]
+    following = np.r_[along[1:], np.inf]
+    following[last] = np.inf
+    breaks = (following - along > step) & (along >= -1e-9)
+    # the first break of each owner (every owner has one: its last point breaks)
+    index = np.flatnonzero(breaks)
+    first_break = index[np.r_[True, owner[index[1:]] != owner[index[:-1]]]]
+    who = owner[first_break]
+    thickness = np.maximum(along[first_break], 0.0)
+    free = following[first_break] - thickness > gap
+    horizontal = inward[who].copy()
+    horizontal[:, 2] = 0.0
+    level = np.linalg.norm(horizontal, axis=1)
+    ok = free & (thickness <= s.max_wall_thickness)
+    who, thickness = who[ok], thickness[ok]
+    horizontal = horizontal[ok] / level[ok, None]
+    # the far finger's column: observed, and lower than the contact
+    seen = points if observed is None else np.asarray(observed, dtype=np.float64)
+    half = 0.5 * self.hand.finger_thickness
+    probe = centres[who, :2] + (thickness + s.finger_clearance + half)[:, None] \
+        * horizontal[:, :2]
+    columns = cKDTree(seen[:, :2]).query_ball_point(probe, half)
+    heights = seen[:, 2]
+    limit = centres[who, 2] - step
+    unseen = np.inf if support_height is None else float(support_height)
+    lower = np.fromiter((heights[c].max() <= z if len(c) else unseen <= z
+                         for c, z in zip(columns, limit)), dtype=bool, count=who.size)
+    who, thickness = who[lower], thickness[lower]
+    direction = inward[who]
+    middle = centres[who] + 0.5 * thickness[:, None] * direction
+    return (candidates[who], np.maximum(thickness, s.min_wall_width), direction, middle)
+
+
 @pytest.mark.parametrize('seed', [0, 1, 2])
 def test_wall_pairs_with_the_smaller_ball_are_the_former_ones(seed, monkeypatch):
     planner = LocomoPlanner(load_locomo_settings(), hand_profile('pg70'))
@@ -108,10 +187,107 @@ def test_wall_pairs_with_the_smaller_ball_are_the_former_ones(seed, monkeypatch)
                                 s.free_space_reach, s.voxel_size)
     candidates = np.flatnonzero(features.valid)
     new = planner._wall_pairs(features, candidates, cloud, 0.0)
-    with monkeypatch.context() as patch:
-        patch.setattr(LocomoPlanner, '_wall_ball',
-                      lambda self, step, gap: _former_wall_ball(self, step, gap))
-        old = planner._wall_pairs(features, candidates, cloud, 0.0)
+    old = _session6_wall_pairs(planner, features, candidates, cloud, 0.0)
     assert old[0].size > 5
     for a, b in zip(new, old):
         np.testing.assert_array_equal(a, b)
+    # the former ball with the pair arrays: the same too
+    with monkeypatch.context() as patch:
+        patch.setattr(LocomoPlanner, '_wall_ball',
+                      lambda self, step, gap: _former_wall_ball(self, step, gap))
+        wide = planner._wall_pairs(features, candidates, cloud, 0.0)
+    for a, b in zip(wide, old):
+        np.testing.assert_array_equal(a, b)
+
+
+def _session6_finger_pose_probabilities(points, shift_normal, shift_tangential,
+                                        contact_points, contact_normals, tangent_first,
+                                        tangent_second, angles, finger, sigma_normal,
+                                        sigma_tangential, max_distance, expected_points,
+                                        tree=None, depth_offsets=(0.0,)) -> np.ndarray:
+    """Session 6's finger_pose_probabilities (contact.py before the np.take gathers
+    and the uniform pad's early filter), verbatim."""
+    tree = cKDTree(points) if tree is None else tree
+    depth_offsets = np.atleast_1d(np.asarray(depth_offsets, dtype=np.float64))
+    n_contacts, n_angles, n_depths = contact_points.shape[0], len(angles), depth_offsets.size
+    sums = np.zeros((n_contacts, n_angles, n_depths))
+    if n_contacts == 0:
+        return sums
+    reach = float(np.hypot(finger.width / 2, finger.length / 2
+                           + np.abs(depth_offsets).max())) + 1e-6
+    contact_tree = cKDTree(contact_points)
+    neighbours = contact_tree.sparse_distance_matrix(tree, reach, output_type='ndarray')
+    contact_index = neighbours['i'].astype(np.intp)
+    point_index = neighbours['j'].astype(np.intp)
+    offset = points[point_index] - contact_points[contact_index]
+    height = np.einsum('ij,ij->i', offset, contact_normals[contact_index])
+    # near the pad plane at all (cheap pre-filter before the pose loop)
+    near = np.abs(height) <= max_distance + max(finger.pad_radius, 0.0)
+    contact_index, point_index, offset = contact_index[near], point_index[near], offset[near]
+    height = height[near]
+    u1 = np.einsum('ij,ij->i', offset, tangent_first[contact_index])
+    u2 = np.einsum('ij,ij->i', offset, tangent_second[contact_index])
+    object_normal = shift_normal[point_index]
+    object_tangential = shift_tangential[point_index]
+    pad_y = -height   # pad +y points into the object, i.e. along -normal
+    # features that vary by less than 0.1 mm over the pad are uniform (sigmas are mm)
+    uniform = finger.pad_radius <= 0 and np.ptp(finger.shift_normal) < 1e-4 \
+        and np.ptp(finger.shift_tangential) < 1e-4
+    if uniform:
+        pad_normal = float(finger.shift_normal.mean())
+        pad_tangential = float(finger.shift_tangential.mean())
+        weight = locomo_probability(object_normal + pad_normal,
+                                    object_tangential - pad_tangential,
+                                    sigma_normal, sigma_tangential)
+        weight = np.where(np.abs(pad_y) <= max_distance, weight, 0.0)
+        keep = weight > 0
+        contact_index, weight, u1, u2 = contact_index[keep], weight[keep], u1[keep], u2[keep]
+    for k, angle in enumerate(angles):
+        cos_a, sin_a = np.cos(angle), np.sin(angle)
+        across = -u1 * sin_a + u2 * cos_a        # pad x (width)
+        inside_width = np.abs(across) <= finger.width / 2
+        if uniform:
+            # the points within the pad's width, in their order (the same sums as masking
+            # all points per depth: the same terms added in the same order)
+            within = np.flatnonzero(inside_width)
+            along_within = u1[within] * cos_a + u2[within] * sin_a
+            contact_within, weight_within = contact_index[within], weight[within]
+            for d, depth in enumerate(depth_offsets):
+                inside = np.abs(along_within + depth) <= finger.length / 2
+                sums[:, k, d] = np.bincount(contact_within[inside],
+                                            weights=weight_within[inside],
+                                            minlength=n_contacts)
+            continue
+        along_centre = u1 * cos_a + u2 * sin_a   # pad z (approach) of a centred pad
+        for d, depth in enumerate(depth_offsets):
+            along = along_centre + depth
+            probability = patch_probability(
+                finger, np.column_stack([across, pad_y, along]), object_normal,
+                object_tangential, sigma_normal, sigma_tangential, max_distance)
+            sums[:, k, d] = np.bincount(contact_index, weights=probability,
+                                        minlength=n_contacts)
+    return np.clip(sums / np.maximum(expected_points, 1.0)[:, None, None], 0.0, 1.0)
+
+
+@pytest.mark.parametrize('profile, seed', [('pg70', 0), ('pg70', 1), ('sensorhand', 2)])
+def test_finger_pose_probabilities_match_session_6_bit_for_bit(profile, seed):
+    rng = np.random.default_rng(seed)
+    finger = finger_model(hand_profile(profile), 0.012, spacing=0.001)
+    count = 1500
+    xy = rng.uniform(-0.05, 0.05, (count, 2))
+    points = np.column_stack([xy, 0.004 * np.sin(40 * xy[:, 0]) + rng.normal(0, 5e-4, count)])
+    shift_normal = rng.normal(0, 0.002, count)
+    shift_tangential = np.abs(rng.normal(0, 0.003, count))
+    contacts = rng.choice(count, 120, replace=False)
+    normals = rng.normal([0, 0, 1], 0.2, (120, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    first, second = tangent_bases(normals)
+    angles = np.arange(12) * 2 * np.pi / 12
+    expected = rng.uniform(5.0, 40.0, 120)
+    args = (points, shift_normal, shift_tangential, points[contacts], normals, first, second,
+            angles, finger, 0.0015, 0.003, 0.004, expected)
+    for depths in (np.array([0.0, 0.01, 0.017]), np.array([0.0])):
+        fast = finger_pose_probabilities(*args, depth_offsets=depths)
+        reference = _session6_finger_pose_probabilities(*args, depth_offsets=depths)
+        assert (reference > 0).mean() > 0.2
+        np.testing.assert_array_equal(fast, reference)
