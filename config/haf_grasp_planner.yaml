@@ -52,6 +52,8 @@ haf_grasp_planner:
     segment_cell: 0.004             # m, top view of the objects for the centre of mass
     segment_min_height: 0.003       # m above the support
     segment_max_jump: 0.012         # m, touching cells higher/lower than this: another object
+    segment_crease_depth: 0.0       # m, cells with both sides this much higher: a crease between touching objects; 0 = off
+    segment_crease_span: 3          # cells, half-width of a crease at most
     nms_distance: 0.02              # m
     nms_angle_deg: 20.0
     max_grasps: 10

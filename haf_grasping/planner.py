@@ -202,7 +202,8 @@ class HafPlanner(HafGeometry):
         if settings.com_offset_penalty > 0:
             segments = segment_objects(region_points, support_point, support_normal,
                                        settings.segment_cell, settings.segment_min_height,
-                                       settings.segment_max_jump)
+                                       settings.segment_max_jump, settings.segment_crease_depth,
+                                       settings.segment_crease_span)
         grasps = self._select(grids, obstacle, obstacle_only, opening, cell, max_grasps,
                               support_point, support_normal, segments)
         timings['refine'] = time.perf_counter() - refine_started

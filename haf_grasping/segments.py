@@ -92,17 +92,55 @@ class ObjectSegments:
         return across, abs(along), index
 
 
+def _shifted(values: np.ndarray, di: int, dj: int, fill: float) -> np.ndarray:
+    """``values`` moved so that result[i, j] = values[i + di, j + dj] (``fill`` outside)."""
+    result = np.full_like(values, fill)
+    nx, ny = values.shape
+    src_i = slice(max(0, di), nx + min(0, di))
+    src_j = slice(max(0, dj), ny + min(0, dj))
+    dst_i = slice(max(0, -di), nx + min(0, -di))
+    dst_j = slice(max(0, -dj), ny + min(0, -dj))
+    result[dst_i, dst_j] = values[src_i, src_j]
+    return result
+
+
+def crease_cells(heights: np.ndarray, depth: float, span: int) -> np.ndarray:
+    """Cells at the bottom of a narrow valley of the top view ``heights`` ((nx, ny) m, -inf
+    where nothing is observed): along some grid direction (x, y or a diagonal) the cells k
+    steps to both sides (1 <= k <= ``span``) are both at least ``depth`` m higher. Where two
+    convex objects touch (a lying cone against a mug, a pen beside a box) their tops meet in
+    such a crease; a single convex top has none, and a flat floor wider than 2 ``span``
+    cells (a bowl's inside) neither. Returns an (nx, ny) bool mask; none when depth <= 0 or
+    span < 1."""
+    crease = np.zeros(heights.shape, dtype=bool)
+    if depth <= 0 or span < 1:
+        return crease
+    occupied = np.isfinite(heights)
+    for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        for k in range(1, span + 1):
+            ahead = _shifted(heights, k * di, k * dj, -np.inf)
+            behind = _shifted(heights, -k * di, -k * dj, -np.inf)
+            with np.errstate(invalid='ignore'):
+                crease |= occupied & (np.minimum(ahead, behind) - heights >= depth)
+    return crease
+
+
 def segment_objects(points: np.ndarray, support_point: np.ndarray,
                     support_normal: np.ndarray, cell: float, min_height: float,
-                    max_jump: float) -> ObjectSegments:
+                    max_jump: float, crease_depth: float = 0.0,
+                    crease_span: int = 0) -> ObjectSegments:
     """Objects of the observed ``points`` ((N, 3) world, m; objects only, no basket walls)
     seen from above the support plane through ``support_point`` with unit normal
     ``support_normal``.
 
     Cells of ``cell`` m hold the highest point above the plane; cells at least
     ``min_height`` m up are object cells, and two of them that touch (8-neighbourhood) are
-    one object when their heights differ by at most ``max_jump`` m. Raises ValueError for a
-    non-positive cell or jump.
+    one object when their heights differ by at most ``max_jump`` m. With ``crease_depth``
+    > 0 m and ``crease_span`` >= 1 cells, the bottoms of narrow valleys
+    (:func:`crease_cells`: where touching objects meet with no height jump) join nothing
+    at first; afterwards each takes the object of its nearest-height neighbour within
+    ``max_jump`` (else it stays an object of its own). Raises ValueError for a non-positive
+    cell or jump.
     """
     if not (cell > 0 and math.isfinite(cell)) or not (max_jump > 0 and math.isfinite(max_jump)):
         raise ValueError(f'segment cell ({cell} m) and height jump ({max_jump} m) must be '
@@ -125,19 +163,37 @@ def segment_objects(points: np.ndarray, support_point: np.ndarray,
     np.maximum.at(flat, index[:, 0] * shape[1] + index[:, 1], local[:, 2])
     heights = flat.reshape(shape)
     occupied = np.isfinite(heights)
+    crease = crease_cells(heights, crease_depth, crease_span)
+    joins = occupied & ~crease
     cell_ids = -np.ones(shape, dtype=np.int64)
     cell_ids[occupied] = np.arange(int(occupied.sum()))
+    flat_heights = np.where(occupied, heights, 0.0)
     rows, cols = [], []
     for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
         a = (slice(0, shape[0] - di), slice(max(0, -dj), shape[1] - max(0, dj)))
         b = (slice(di, shape[0]), slice(max(0, dj), shape[1] - max(0, -dj)))
-        joined = occupied[a] & occupied[b] & (np.abs(np.where(occupied[a], heights[a], 0.0)
-                                                     - np.where(occupied[b], heights[b], 0.0))
-                                              <= max_jump)
+        joined = joins[a] & joins[b] & (np.abs(flat_heights[a] - flat_heights[b]) <= max_jump)
         rows.append(cell_ids[a][joined])
         cols.append(cell_ids[b][joined])
     count = int(occupied.sum())
     rows_all, cols_all = np.concatenate(rows), np.concatenate(cols)
+    if crease.any():
+        # each crease cell joins its nearest-height non-crease neighbour within max_jump
+        best = np.full(shape, np.inf)
+        partner = -np.ones(shape, dtype=np.int64)
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                if di == 0 and dj == 0:
+                    continue
+                other = _shifted(np.where(joins, flat_heights, -np.inf), di, dj, -np.inf)
+                other_id = _shifted(cell_ids.astype(float), di, dj, -1.0).astype(np.int64)
+                gap = np.abs(other - flat_heights)
+                better = crease & np.isfinite(other) & (gap <= max_jump) & (gap < best)
+                best[better] = gap[better]
+                partner[better] = other_id[better]
+        linked = partner >= 0
+        rows_all = np.concatenate([rows_all, cell_ids[linked]])
+        cols_all = np.concatenate([cols_all, partner[linked]])
     graph = coo_matrix((np.ones(len(rows_all)), (rows_all, cols_all)), shape=(count, count))
     n, component = connected_components(graph, directed=False)
     labels = np.zeros(shape, dtype=np.int64)

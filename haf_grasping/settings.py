@@ -128,6 +128,13 @@ class HafSettings:
                                         '(segmentation)', 0.0, 0.05)
     segment_max_jump: float = setting('m, touching top-view cells whose heights differ by more '
                                       'belong to different objects', 0.001, 0.2)
+    segment_crease_depth: float = setting(
+        'm, a top-view cell with cells on both sides (within segment_crease_span, along x, y '
+        'or a diagonal) at least this much higher is a crease where touching objects meet '
+        'without a height jump (clutter): it joins no neighbour until the objects are found, '
+        'then the nearest-height one; 0 = off', 0.0, 0.05)
+    segment_crease_span: int = setting('cells, widest half-width of a crease '
+                                       '(segment_crease_depth)', 0, 10)
     nms_distance: float = setting('m, grasps closer than this to a better one are dropped',
                                   0.0, 0.2, dynamic=True)
     nms_angle_deg: float = setting('deg, ... if their orientations differ by less', 0.0, 180.0,
