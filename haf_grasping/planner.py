@@ -369,6 +369,21 @@ class HafPlanner(HafGeometry):
                         contact = self.contact_length(pose, nearby, opening, nearby_fixed)
                     shortfall = max(0.0, 1.0 - contact / settings.min_contact_length)
                     final -= settings.short_contact_penalty * shortfall
+            segment_index, rim_grasp = -1, False
+            if segments is not None and offsets is not None:
+                # which object it grasps, and whether it holds one wall of it (a rim)
+                segment_index = int(offsets[2])
+                rim_grasp = com_along > width / 2.0 + settings.rim_grasp_margin
+                if settings.same_object_contact_penalty > 0 and settings.min_contact_length > 0:
+                    if math.isnan(grasped_height):
+                        grasped_height = self.grasped_height(pose, nearby, width,
+                                                             support_point, support_normal,
+                                                             nearby_fixed)
+                    if grasped_height < settings.low_object_height:
+                        # low objects (pens, flat parts) are ranked by the low-object rules
+                        segment_index = -1
+                    elif math.isnan(contact):
+                        contact = self.contact_length(pose, nearby, opening, nearby_fixed)
             refined.append(GraspCandidate(
                 pose=pose, opening_width=opening, score=final, planner=PLANNER_NAME,
                 finger_points=finger_points, roll=float(grid.roll), tilt=float(grid.tilt),
@@ -379,11 +394,15 @@ class HafPlanner(HafGeometry):
                          'closing_along_axis': along, 'elongation': elongation,
                          'grasped_height': grasped_height,
                          'com_offset_across': com_across, 'com_offset_along': com_along,
-                         'contact_length': contact,
+                         'contact_length': contact, 'segment': segment_index,
+                         'rim_grasp': rim_grasp,
                          'grid_index': int(index), 'vertex': (vi, vj), 'cell_size': cell}))
             per_grid[int(index)] += 1
             if len(refined) >= pool and settings.refine_per_grid <= 0:
                 break
+        if settings.same_object_contact_penalty > 0 and settings.min_contact_length > 0:
+            _prefer_long_contacts_per_object(refined, settings.min_contact_length,
+                                             settings.same_object_contact_penalty)
         refined.sort(key=lambda g: -g.score)
         accepted: List[GraspCandidate] = []
         cos_limit = math.cos(math.radians(settings.nms_angle_deg))
@@ -395,6 +414,32 @@ class HafPlanner(HafGeometry):
             if len(accepted) >= max_grasps:
                 break
         return accepted
+
+
+def _prefer_long_contacts_per_object(grasps: List[GraspCandidate], min_contact: float,
+                                     penalty: float) -> None:
+    """Lower, in place, the score of every grasp whose shorter pad contact
+    (``details['contact_length']``, m) is below ``min_contact`` m by ``penalty`` x the
+    missing fraction, when another grasp on the same segmented object
+    (``details['segment']``, >= 0) touches over at least ``min_contact``. Rim grasps
+    (``details['rim_grasp']``: the inner face of the wall is seldom observed) are neither
+    lowered nor counted. Adds ``same_object_contact_penalty`` (the amount) to the details."""
+    best = {}
+    for grasp in grasps:
+        details = grasp.details
+        contact, segment = details.get('contact_length', math.nan), details.get('segment', -1)
+        if segment < 0 or details.get('rim_grasp') or math.isnan(contact):
+            continue
+        best[segment] = max(best.get(segment, 0.0), contact)
+    for grasp in grasps:
+        details = grasp.details
+        contact, segment = details.get('contact_length', math.nan), details.get('segment', -1)
+        amount = 0.0
+        if (segment >= 0 and not details.get('rim_grasp') and not math.isnan(contact)
+                and contact < min_contact and best.get(segment, 0.0) >= min_contact):
+            amount = penalty * (1.0 - contact / min_contact)
+            grasp.score -= amount
+        details['same_object_contact_penalty'] = amount
 
 
 def _same_grasp_axes(pose_a: np.ndarray, pose_b: np.ndarray, cos_limit: float) -> bool:

@@ -114,6 +114,16 @@ class HafSettings:
     short_contact_penalty: float = setting(
         'score subtracted x (1 - contact length / min_contact_length) for a grasp whose '
         'shorter pad contact is below min_contact_length; 0 = off', 0.0, 10.0, dynamic=True)
+    same_object_contact_penalty: float = setting(
+        'score subtracted x (1 - contact length / min_contact_length) from a grasp whose '
+        'shorter pad contact (HafGeometry.contact_length) is below min_contact_length while '
+        'another refined grasp on the same segmented object (haf_grasping/segments.py) '
+        'touches over at least min_contact_length: in clutter a point contact lets the '
+        'object squeeze out between the pads, so a face grasp of the same object is '
+        'preferred, but objects that offer only point contacts keep their order (a box '
+        'wider than the stroke); rim grasps (rim_grasp_margin) and low objects '
+        '(low_object_height) are exempt; 0 = off',
+        0.0, 10.0, dynamic=True)
     rim_grasp_margin: float = setting(
         'm, a grasp whose grasped object\'s estimated centre lies this much beyond a pad '
         'along the closing line holds one wall between its pads (the rim of a bowl, box or '

@@ -96,8 +96,9 @@ def test_a_corner_pinch_drops_out_of_the_top_grasps_of_a_box_with_faces_to_hold(
     top five grasps hold a corner pinch (a contact of 1-2 mm); with the rule a face grasp
     takes its place and every one of the five touches over at least min_contact_length."""
     points = box_points((0.06, 0.06, 0.05), 0.3)
-    planner, before = plan(model, points, short_contact_penalty=0.0)
-    _, after = plan(model, points, **RULE)
+    planner, before = plan(model, points, short_contact_penalty=0.0,
+                           same_object_contact_penalty=0.0)
+    _, after = plan(model, points, same_object_contact_penalty=0.0, **RULE)
     minimum = planner.settings.min_contact_length
 
     def contacts(grasps):
