@@ -418,6 +418,31 @@ def test_both_planners_are_asked_at_the_same_time(tmp_path):
     assert set(record['timings']['planner_core']) == {'haf', 'locomo'}
 
 
+def test_both_ranks_by_the_chance_of_holding_in_the_basket(tmp_path):
+    """Issue 14, session 7: by default `both` ranks the two planners' grasps by the chance
+    that they hold in the basket (merge_haf_calibration / merge_locomo_calibration, fitted
+    on household-train basket runs, docs/executive.md), not by relative score and rank,
+    which put HAF's best first as often as LoCoMo's. A LoCoMo grasp of a usual score (0.15)
+    goes before a HAF grasp of HAF's median score (0.5), a weak LoCoMo grasp (0.03) after
+    it. (The plain merge: HAF's 0.5 and LoCoMo's 0.15 tie at 1.0 and HAF goes first.)"""
+    world = ToyWorld(3, seed=3)
+    scores = {'haf': {'obj0': 0.5}, 'locomo': {'obj1': 0.15, 'obj2': 0.03}}
+
+    def plan(planner, perception):
+        return PlanResult(planner, [world.grasp_for(name, planner, score)
+                                    for name, score in scores[planner].items()
+                                    if name in world.objects])
+
+    settings = toy_settings()
+    loop, _ = make_loop(world, tmp_path, settings=settings, plan=plan)
+    result = loop.run(request(settings, planner='both'))
+    assert result.stop_reason == 'emptied', result.message
+    assert [(r['planner'], r['object_name']) for r in loop.attempt_records] == [
+        ('locomo', 'obj1'), ('haf', 'obj0'), ('locomo', 'obj2')]
+    merged = [r['merged_score'] for r in loop.attempt_records]
+    assert 0.0 < merged[2] < merged[1] < merged[0] <= 1.0
+
+
 def test_after_a_failure_another_object_goes_first_then_another_roll(tmp_path):
     """Issue 14: no near-identical retry on the object that just failed while other
     objects or other rolls are left (the planner ranks obj0's grasps first throughout)."""
@@ -769,7 +794,8 @@ def test_both_sends_a_planner_that_failed_on_an_object_after_the_other_on_it(
     each new one more than failure_near_radius from the failures (so not a retry by the
     memory's tiers) and ranked above LoCoMo's grasp on it, which took it at last. With
     failure_other_planner_first the planner that failed on the object (its cluster) goes
-    after the other one there."""
+    after the other one there. (The plain merge, which ranks HAF's grasp first here: the
+    calibrated default of session 7 would rank LoCoMo's first and test nothing.)"""
     floor = BASKET.pose[2, 3]
     xs, ys = np.meshgrid(np.linspace(-0.08, 0.08, 41), np.linspace(-0.02, 0.02, 11))
     bar = np.column_stack([xs.ravel() + 0.5, ys.ravel(), np.full(xs.size, floor + 0.05)])
@@ -805,7 +831,7 @@ def test_both_sends_a_planner_that_failed_on_an_object_after_the_other_on_it(
         return ExecutionResult('success', ['bar'], 'held', 0.01)
 
     settings = toy_settings(failure_other_planner_first=other_first, max_recoveries=0,
-                            replan_captures=0)
+                            replan_captures=0, merge_haf_calibration=[0.0, 0.0])
     loop = EmptyBasketLoop(settings, perceive, plan,
                            feasibility_from_settings(settings, HAND, reachable=None),
                            execute, AttemptLog.new_run(tmp_path))
