@@ -79,9 +79,12 @@ def _pair_sums(pairs: np.ndarray, n: int, values: np.ndarray) -> np.ndarray:
     """For each point, the sum of ``values`` (N, k) over itself and its paired neighbours."""
     first, second = pairs[:, 0], pairs[:, 1]
     sums = values.copy()
+    columns = np.ascontiguousarray(values.T)     # one row per column: np.take gathers
     for column in range(values.shape[1]):
-        sums[:, column] += np.bincount(first, weights=values[second, column], minlength=n)
-        sums[:, column] += np.bincount(second, weights=values[first, column], minlength=n)
+        sums[:, column] += np.bincount(first, weights=np.take(columns[column], second),
+                                       minlength=n)
+        sums[:, column] += np.bincount(second, weights=np.take(columns[column], first),
+                                       minlength=n)
     return sums
 
 
@@ -278,14 +281,17 @@ def orient_by_free_space(points: np.ndarray, normals: np.ndarray, valid: np.ndar
     flat_occupied = occupied.ravel()
     distances = voxel_size * np.arange(skip, steps + 0.5, 0.5)
 
-    def blocked(direction_sign: float) -> np.ndarray:
-        rays = points[index, None, :] + direction_sign * distances[None, :, None] \
-            * normals[index, None, :]
+    def blocked(direction_sign: float, rows: np.ndarray) -> np.ndarray:
+        rays = points[rows, None, :] + direction_sign * distances[None, :, None] \
+            * normals[rows, None, :]
         ray_cells = np.floor((rays - origin) / voxel_size).astype(np.intp)
         np.clip(ray_cells, 0, dims - 1, out=ray_cells)
         flat = np.ravel_multi_index(tuple(np.moveaxis(ray_cells, -1, 0)), occupied.shape)
         return flat_occupied[flat].any(axis=1)
 
-    flip = blocked(1.0) & ~blocked(-1.0)
-    normals[index[flip]] *= -1.0
+    # the ray along -n only for the points whose ray along +n is blocked (each point's
+    # rays are its own: the same flips as testing both rays of every point)
+    ahead = index[blocked(1.0, index)]
+    flip = ahead[~blocked(-1.0, ahead)] if ahead.size else ahead
+    normals[flip] *= -1.0
     return normals

@@ -1,9 +1,11 @@
 """LoCoMo speed-ups of session 7 that must not change a single bit: the sphere sets whose
 groups hold fewer than 8 spheres looked up sphere by sphere, the sphere tests' block size
-(collision.py), the thin-wall pairs' smaller neighbour ball (pairing.py) and the finger
-poses' sums with np.take gathers and the uniform pad's early filter (contact.py), each
-against the code it replaced (the grouped test, 256-pose blocks, the former ball, session
-6's function verbatim) on seeded data (exact equality, not a tolerance)."""
+(collision.py), the thin-wall pairs' smaller neighbour ball (pairing.py), the finger
+poses' sums with np.take gathers and the uniform pad's early filter (contact.py), the
+free-space rays along -n only where the ray along +n is blocked and the pair sums' np.take
+columns (features.py), each against the code it replaced (the grouped test, 256-pose
+blocks, the former ball, session 6's functions verbatim) on seeded data (exact equality,
+not a tolerance)."""
 from __future__ import annotations
 
 from typing import Optional, Tuple
@@ -18,7 +20,9 @@ from bin_picking.locomo_grasping import collision, synthetic
 from bin_picking.locomo_grasping.collision import SphereGrid, SphereSet
 from bin_picking.locomo_grasping.contact import (finger_model, finger_pose_probabilities,
                                                  locomo_probability, patch_probability)
-from bin_picking.locomo_grasping.features import tangent_bases
+from bin_picking.locomo_grasping.features import (_pair_sums, dilated_occupancy,
+                                                  neighbour_pairs, orient_by_free_space,
+                                                  tangent_bases)
 from bin_picking.locomo_grasping.geometry import inscribed_spheres, sphere_cover
 from bin_picking.locomo_grasping.planner import LocomoPlanner
 from bin_picking.locomo_grasping.settings import load_locomo_settings
@@ -291,3 +295,66 @@ def test_finger_pose_probabilities_match_session_6_bit_for_bit(profile, seed):
         reference = _session6_finger_pose_probabilities(*args, depth_offsets=depths)
         assert (reference > 0).mean() > 0.2
         np.testing.assert_array_equal(fast, reference)
+
+
+def _session6_orient_by_free_space(points: np.ndarray, normals: np.ndarray,
+                                   valid: np.ndarray, voxel_size: float, reach: float,
+                                   skip: int = 3) -> np.ndarray:
+    """Session 6's ``features.orient_by_free_space`` (both rays of every point),
+    verbatim."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    normals = np.array(normals, dtype=np.float64, copy=True).reshape(-1, 3)
+    index = np.flatnonzero(valid)
+    steps = int(np.floor(reach / voxel_size))
+    if index.size == 0 or steps <= skip:
+        return normals
+    origin = points.min(axis=0) - (steps + 2) * voxel_size
+    cells = np.floor((points - origin) / voxel_size).astype(np.intp)
+    dims = cells.max(axis=0) + steps + 3
+    # one cube of dilation and half-cube steps: a ray cannot slip through a thin surface
+    occupied = dilated_occupancy(cells, dims)
+    flat_occupied = occupied.ravel()
+    distances = voxel_size * np.arange(skip, steps + 0.5, 0.5)
+
+    def blocked(direction_sign: float) -> np.ndarray:
+        rays = points[index, None, :] + direction_sign * distances[None, :, None] \
+            * normals[index, None, :]
+        ray_cells = np.floor((rays - origin) / voxel_size).astype(np.intp)
+        np.clip(ray_cells, 0, dims - 1, out=ray_cells)
+        flat = np.ravel_multi_index(tuple(np.moveaxis(ray_cells, -1, 0)), occupied.shape)
+        return flat_occupied[flat].any(axis=1)
+
+    flip = blocked(1.0) & ~blocked(-1.0)
+    normals[index[flip]] *= -1.0
+    return normals
+
+
+def _session6_pair_sums(pairs: np.ndarray, n: int, values: np.ndarray) -> np.ndarray:
+    """Session 6's ``features._pair_sums`` (fancy-indexed columns), verbatim."""
+    first, second = pairs[:, 0], pairs[:, 1]
+    sums = values.copy()
+    for column in range(values.shape[1]):
+        sums[:, column] += np.bincount(first, weights=values[second, column], minlength=n)
+        sums[:, column] += np.bincount(second, weights=values[first, column], minlength=n)
+    return sums
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_free_space_flips_and_pair_sums_match_session_6_bit_for_bit(seed):
+    rng = np.random.default_rng(seed)
+    # a closed box (a stitched scan: rays cross it), an open table scene, random normals
+    points = np.vstack([synthetic.box((0.05, 0.04, 0.06), 0.003, centre=(0.0, 0.0, 0.03),
+                                      bottom=True),
+                        synthetic.table_scene(noise=0.0005, seed=seed)['points'][::3]])
+    normals = rng.normal(size=points.shape)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    valid = rng.random(points.shape[0]) > 0.1
+    for reach, skip in ((0.07, 3), (0.03, 1)):
+        new = orient_by_free_space(points, normals, valid, 0.004, reach, skip)
+        old = _session6_orient_by_free_space(points, normals, valid, 0.004, reach, skip)
+        assert (new != normals).any()
+        np.testing.assert_array_equal(new, old)
+    pairs = neighbour_pairs(points, 0.012)
+    values = rng.normal(size=(points.shape[0], 10)) * rng.random(10)
+    np.testing.assert_array_equal(_pair_sums(pairs, points.shape[0], values),
+                                  _session6_pair_sums(pairs, points.shape[0], values))
