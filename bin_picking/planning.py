@@ -487,16 +487,20 @@ def make_planner(name: str, hand: HandGeometry, time_budget: float = 0.0,
 
     ``time_budget`` (s, 0 = each planner's setting) bounds HAF's and LoCoMo's search;
     ``overrides`` maps a planner name to setting overrides (``{'haf': {'max_tilt_deg':
-    20}}``). Raises ValueError for an unknown name and PlannerNotAvailable when a core
-    cannot be built here (no trained model, missing module, invalid settings).
+    20}}``); its ``'executive'`` entry overrides the executive settings that a combination
+    takes its merge from (``merge_haf_calibration``, ``merge_locomo_calibration``). Raises
+    ValueError for an unknown name and PlannerNotAvailable when a core cannot be built here
+    (no trained model, missing module, invalid settings).
     """
     overrides = overrides or {}
     if name in COMBINATIONS:
-        # the merge of the executive's settings (config/executive.yaml), as the loop merges
+        # the merge of the executive's settings (config/executive.yaml and the caller's
+        # executive overrides), as the loop merges
         from bin_picking.executive.settings import load_executive_settings, merge_calibration
+        executive = load_executive_settings(**overrides.get('executive', {}))
         return CombinedPlanner([make_planner(member, hand, time_budget, overrides)
                                 for member in COMBINATIONS[name]], name,
-                               merge_calibration(load_executive_settings()))
+                               merge_calibration(executive))
     if name not in PLANNER_FACTORIES:
         raise ValueError(f'unknown planner {name!r}: use one of {list(PLANNER_NAMES)}')
     values = overrides.get(name, {})

@@ -77,6 +77,25 @@ def test_the_executive_settings_carry_the_calibration_to_the_merge():
     assert both.calibration == settings_calibration(load_executive_settings())
 
 
+def test_executive_overrides_reach_the_merge_of_both_in_every_protocol():
+    # `bench single-object|pile --set executive.merge_*` used to be ignored there: the
+    # in-process `both` read config/executive.yaml only
+    from bin_picking.benchmarks.overrides import parse_overrides
+    from bin_picking.benchmarks.scenes import _planner_for, SceneSpec
+    hand = hand_profile('pg70')
+    off = make_planner('both', hand, overrides={'executive': {
+        'merge_haf_calibration': (0.0, 0.0)}})
+    assert off.calibration == {}
+    chosen = make_planner('both', hand, overrides={'executive': {
+        'merge_haf_calibration': (-1.0, 2.0), 'merge_locomo_calibration': (0.5, 9.0)}})
+    assert chosen.calibration == {'haf': (-1.0, 2.0), 'locomo': (0.5, 9.0)}
+    for protocol, table_top in (('single-object', True), ('pile', True)):
+        spec = SceneSpec(protocol, 'both', 0, seed=0, object_count=1, object_set='cube',
+                         table_top=table_top, overrides=parse_overrides(
+                             ['executive.merge_locomo_calibration=[0, 0]']))
+        assert _planner_for(spec, hand).calibration == {}
+
+
 def scene(object_set: str, attempts):
     return dict(spec=dict(object_set=object_set), attempts=attempts)
 

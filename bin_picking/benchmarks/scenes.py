@@ -119,7 +119,9 @@ _PLANNER_CACHE: Dict[Tuple, object] = {}
 
 def _planner_for(spec: SceneSpec, hand):
     from bin_picking.planning import make_planner
-    overrides = {name: section_values(spec.overrides, name) for name in ('haf', 'locomo')}
+    # the executive section carries the merge calibration of ``both``
+    overrides = {name: section_values(spec.overrides, name)
+                 for name in ('haf', 'locomo', 'executive')}
     key = (spec.planner, hand, spec.planner_time_budget,
            tuple((name, tuple(sorted(values.items()))) for name, values in overrides.items()))
     if key not in _PLANNER_CACHE:
