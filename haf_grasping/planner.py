@@ -199,7 +199,10 @@ class HafPlanner(HafGeometry):
                 break
         refine_started = time.perf_counter()
         segments = None
-        if settings.com_offset_penalty > 0:
+        if (settings.com_offset_penalty > 0 or settings.same_object_contact_penalty > 0
+                or settings.short_contact_penalty > 0):
+            # the rules that read the grasped object (its centre, rim grasps, its other
+            # grasps) need the segmentation, whichever of them is on
             segments = segment_objects(region_points, support_point, support_normal,
                                        settings.segment_cell, settings.segment_min_height,
                                        settings.segment_max_jump, settings.segment_crease_depth,

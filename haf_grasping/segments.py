@@ -96,6 +96,8 @@ def _shifted(values: np.ndarray, di: int, dj: int, fill: float) -> np.ndarray:
     """``values`` moved so that result[i, j] = values[i + di, j + dj] (``fill`` outside)."""
     result = np.full_like(values, fill)
     nx, ny = values.shape
+    if abs(di) >= nx or abs(dj) >= ny:
+        return result       # moved off the grid (a slice end would wrap round)
     src_i = slice(max(0, di), nx + min(0, di))
     src_j = slice(max(0, dj), ny + min(0, dj))
     dst_i = slice(max(0, -di), nx + min(0, -di))

@@ -377,7 +377,7 @@ class ContactPairing:
         break stays beyond max_wall_thickness (no pair either way). The points dropped are
         a suffix of each contact's sorted line, and only the values along it are used: the
         same pairs, widths, directions and centres as the former
-        hypot(max_wall_thickness + step + gap, step) ball, about 0.6 of its volume with the
+        hypot(max_wall_thickness + step + gap, step) ball, about 0.65 of its volume with the
         PG70's 18 mm gap."""
         s = self.settings
         return float(np.hypot(s.max_wall_thickness + max(step, gap) + WALL_BALL_MARGIN, step))

@@ -103,3 +103,16 @@ def test_the_planner_measures_the_centre_offset_on_the_grasped_cylinder_only(mod
         assert grasp.details['com_offset_across'] == pytest.approx(expected, abs=0.005)
         checked += 1
     assert checked, [g.pose[:3, 3] for g in result.grasps]
+
+
+def test_creases_wider_than_the_grid_do_not_break_the_segmentation():
+    """A pen one or two cells wide gives a grid narrower than a crease span of up to 10
+    cells (the setting's range): the shifted views beyond the grid are empty, not wrapped
+    round (spans 4-6 raised a broadcast ValueError before)."""
+    rng = np.random.default_rng(3)
+    pen = np.column_stack([rng.uniform(-0.06, 0.06, 400), rng.uniform(-0.003, 0.003, 400),
+                           rng.uniform(0.008, 0.010, 400)])
+    for span in (3, 4, 6, 10):
+        segments = segment_objects(pen, np.zeros(3), UP, 0.004, 0.003, 0.012,
+                                   crease_depth=0.004, crease_span=span)
+        assert segments.object_at(np.array([[0.0, 0.0, 0.01]])) >= 0

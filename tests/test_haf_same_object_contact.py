@@ -62,3 +62,16 @@ def test_a_box_with_nothing_but_point_contacts_keeps_its_grasps(model):  # noqa:
     _, after = plan(model, points, **ON)
     assert [g.score for g in after] == pytest.approx([g.score for g in before])
     assert all(g.details['same_object_contact_penalty'] == 0.0 for g in after)
+
+
+def test_the_rule_works_with_the_centre_of_mass_rule_off(model):  # noqa: F811
+    """The segmentation the rule reads was built only when com_offset_penalty > 0, so with
+    the centre-of-mass rule off the same-object rule silently did nothing."""
+    points = box_points((0.06, 0.06, 0.05), 0.3)
+    planner, before = plan(model, points, com_offset_penalty=0.0, **OFF)
+    _, after = plan(model, points, com_offset_penalty=0.0, **ON)
+
+    def contacts(grasps):
+        return [planner.contact_length(g.pose, points, g.opening_width) for g in grasps[:5]]
+    assert min(contacts(before)) < 0.003
+    assert min(contacts(after)) >= 0.006
