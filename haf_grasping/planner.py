@@ -345,6 +345,11 @@ class HafPlanner(HafGeometry):
                         contact = self.contact_length(pose, nearby, opening, nearby_fixed)
                         free += settings.com_free_offset_per_contact * contact
                     final -= settings.com_offset_penalty * max(0.0, com_across - free)
+            # a rim grasp (the object's centre beyond a pad along the closing line: one wall
+            # of a bowl or box between the pads) holds by the wall's faces, whose inner side
+            # the camera seldom sees
+            rim_grasp = (not math.isnan(com_along)
+                         and com_along > width / 2.0 + settings.rim_grasp_margin)
             grasped_height = math.nan
             if settings.low_object_tilt_penalty > 0 and abs(grid.tilt) > 1e-6:
                 # a tilted hand on a low object (a pen, a flat part) closes with one pad
@@ -362,21 +367,15 @@ class HafPlanner(HafGeometry):
                 if math.isnan(grasped_height):
                     grasped_height = self.grasped_height(pose, nearby, width, support_point,
                                                          support_normal, nearby_fixed)
-                # a rim grasp (the object's centre beyond a pad along the closing line: one
-                # wall of a bowl or box between the pads) holds by the wall's faces, whose
-                # inner side the camera seldom sees
-                rim = (not math.isnan(com_along)
-                       and com_along > width / 2.0 + settings.rim_grasp_margin)
-                if grasped_height >= settings.low_object_height and not rim:
+                if grasped_height >= settings.low_object_height and not rim_grasp:
                     if math.isnan(contact):
                         contact = self.contact_length(pose, nearby, opening, nearby_fixed)
                     shortfall = max(0.0, 1.0 - contact / settings.min_contact_length)
                     final -= settings.short_contact_penalty * shortfall
-            segment_index, rim_grasp = -1, False
+            segment_index = -1
             if segments is not None and offsets is not None:
-                # which object it grasps, and whether it holds one wall of it (a rim)
+                # which object it grasps
                 segment_index = int(offsets[2])
-                rim_grasp = com_along > width / 2.0 + settings.rim_grasp_margin
                 if settings.same_object_contact_penalty > 0 and settings.min_contact_length > 0:
                     if math.isnan(grasped_height):
                         grasped_height = self.grasped_height(pose, nearby, width,
