@@ -124,23 +124,6 @@ class FailureMemory:
             & (closing_cos >= cos_limit)
         return same.sum(axis=1)
 
-    def positions_after(self, after_attempt: int = 0) -> np.ndarray:
-        """(F, 3) world TCP positions (m) of the failures of attempts after number
-        ``after_attempt``."""
-        return np.asarray([f.pose[:3, 3] for f in self.failures if f.attempt > after_attempt],
-                          dtype=float).reshape(-1, 3)
-
-    def object_failures(self, poses: np.ndarray, after_attempt: int = 0) -> np.ndarray:
-        """(K,) number of remembered failures (of attempts after number ``after_attempt``)
-        whose TCP lies within ``near_radius`` of each of the (K, 4, 4) ``poses``, whatever
-        their roll, approach or planner: the failures on the object each pose aims at."""
-        poses = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
-        counted = [f.pose[:3, 3] for f in self.failures if f.attempt > after_attempt]
-        if not counted:
-            return np.zeros(poses.shape[0], dtype=int)
-        distance = np.linalg.norm(poses[:, None, :3, 3] - np.asarray(counted)[None], axis=2)
-        return (distance <= self.near_radius).sum(axis=1)
-
     def blocked(self, poses: np.ndarray, after_attempt: int = 0) -> np.ndarray:
         """(K,) True for the poses that have already failed ``max_failures`` times (in the
         attempts after number ``after_attempt``; 0: in the whole run)."""

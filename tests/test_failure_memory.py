@@ -78,13 +78,3 @@ def test_only_failures_after_a_given_attempt_block_when_asked():
     assert failures.blocked(candidates, after_attempt=3).tolist() == [False, True, False]
     np.testing.assert_allclose(failures.recent_positions(6), [[0.60, 0.0, 0.05]])
     assert memory(recent_attempts=0).recent_positions(6).shape == (0, 3)
-
-
-def test_failures_on_one_object_are_counted_whatever_the_roll():
-    failures = memory()
-    failures.remember(pose(0.50, roll=0.0), 'slipped', attempt=1, planner='haf')
-    failures.remember(pose(0.51, roll=1.2), 'slipped', attempt=2, planner='locomo')
-    failures.remember(pose(0.70), 'slipped', attempt=3, planner='haf')
-    candidates = np.stack([pose(0.52, roll=0.6), pose(0.70), pose(0.90)])
-    assert failures.object_failures(candidates).tolist() == [2, 1, 0]
-    assert failures.object_failures(candidates, after_attempt=1).tolist() == [1, 1, 0]
