@@ -322,8 +322,120 @@ def timed(planner_name: str, started: float, result: PlanResult) -> PlanResult:
     return result
 
 
-ScoreCalibration = Mapping[str, Tuple[float, float]]
-"""planner name -> (offset, slope): P(grasp holds) = 1 / (1 + exp(-(offset + slope * score)))."""
+ScoreCalibration = Mapping[str, Any]
+"""planner name -> (offset, slope): P(grasp holds) = 1 / (1 + exp(-(offset + slope * score))),
+or a :class:`FeatureCalibration` (offset, slope and one weight per named grasp feature)."""
+
+FINGERTIP_OFFSET = 0.02     # m, TCP to fingertips along the approach (half the PG70's pad)
+SHORT_CONTACT = 0.002       # m, HAF's pad-contact estimate at or below which grasps slipped
+GRASP_FEATURES = ('rank', 'tilt_deg', 'opening_mm', 'tcp_clearance_mm',
+                  'fingertip_clearance_mm', 'contact_length_mm', 'short_contact',
+                  'closed_width_mm', 'grasped_height_mm', 'rim_grasp', 'contact_width_mm',
+                  'min_contact_probability', 'contact_probability_product', 'imbalance_mm',
+                  'low_fingertips', 'locomo_ranking')
+"""Names of :func:`grasp_features` (units in the names: mm, deg; flags 0 / 1)."""
+LOW_FINGERTIPS = 10.0       # mm above the support: ``low_fingertips`` is 1 at or below it
+
+
+def json_features(features: Mapping[str, float]) -> Dict[str, Optional[float]]:
+    """``features`` for a JSON record: NaN as None (null), the rest rounded to 6 digits."""
+    return {name: (round(float(value), 6) if value is not None and math.isfinite(value)
+                   else None) for name, value in features.items()}
+
+
+@dataclass(frozen=True)
+class FeatureCalibration:
+    """P(grasp holds) = sigmoid(offset + slope * score + sum(weight_i * feature_i)), the
+    features named by ``features`` (:data:`GRASP_FEATURES`, from :func:`grasp_features`; a
+    feature a grasp lacks counts 0)."""
+
+    offset: float
+    slope: float
+    features: Tuple[str, ...] = ()
+    weights: Tuple[float, ...] = ()
+
+    def probability(self, score: float, features: Mapping[str, float]) -> float:
+        """Estimated chance in [0, 1] that a grasp of ``score`` with ``features`` holds; 0
+        for a non-finite score."""
+        if not np.isfinite(score):
+            return 0.0
+        logit = self.offset + self.slope * float(score)
+        for name, weight in zip(self.features, self.weights):
+            value = features.get(name, math.nan)
+            if value is not None and np.isfinite(value):
+                logit += weight * float(value)
+        return float(0.5 * (1.0 + math.tanh(0.5 * logit)))
+
+
+def as_feature_calibration(value: Any) -> FeatureCalibration:
+    """A :class:`FeatureCalibration` from one (offset, slope) pair or a FeatureCalibration."""
+    if isinstance(value, FeatureCalibration):
+        return value
+    offset, slope = value
+    return FeatureCalibration(float(offset), float(slope))
+
+
+def _number(value: Any) -> float:
+    if isinstance(value, bool):
+        return float(value)
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return math.nan
+    return number if math.isfinite(number) else math.nan
+
+
+def grasp_features(grasp: GraspCandidate, rank: Optional[int] = None,
+                   support_height: Optional[float] = None) -> Dict[str, float]:
+    """The named per-grasp features (:data:`GRASP_FEATURES`) the merge of ``both`` may weigh,
+    from what the planner put into ``grasp.details`` and the grasp's pose (world frame, z up).
+
+    rank: 0-based rank within its own planner (default ``details['planner_rank']``).
+    support_height: z (m) of the basket floor / table; without it the clearances are NaN.
+    ``tcp_clearance_mm``: TCP height above the support; ``fingertip_clearance_mm``: the lower
+    fingertip's (TCP + FINGERTIP_OFFSET along the approach, +- half the opening along the
+    closing axis); ``low_fingertips``: 1 when that is at most LOW_FINGERTIPS mm.
+    HAF: ``contact_length_mm`` (the shorter pad contact estimate), ``short_contact`` (1 when
+    it is at most SHORT_CONTACT), ``closed_width_mm``, ``grasped_height_mm``, ``rim_grasp``.
+    LoCoMo: ``contact_width_mm``, ``min_contact_probability`` / ``contact_probability_product``
+    (of the two fingers' contact probabilities), ``imbalance_mm``, ``locomo_ranking`` (its
+    ``details['ranking']``). Missing values are NaN.
+    """
+    details = grasp.details or {}
+    nan = math.nan
+    if rank is None:
+        rank = details.get('planner_rank')
+    features = {name: nan for name in GRASP_FEATURES}
+    features['rank'] = _number(rank)
+    features['tilt_deg'] = math.degrees(_number(grasp.tilt))
+    features['opening_mm'] = 1e3 * _number(grasp.opening_width)
+    if support_height is not None and np.isfinite(support_height):
+        position = np.asarray(grasp.position, dtype=float)
+        tips = position + FINGERTIP_OFFSET * np.asarray(grasp.approach, dtype=float)
+        half = 0.5 * _number(grasp.opening_width)
+        half = half if np.isfinite(half) else 0.0
+        lowest = tips[2] - abs(float(grasp.closing_axis[2])) * half
+        features['tcp_clearance_mm'] = 1e3 * (float(position[2]) - float(support_height))
+        features['fingertip_clearance_mm'] = 1e3 * (lowest - float(support_height))
+        features['low_fingertips'] = float(features['fingertip_clearance_mm']
+                                           <= LOW_FINGERTIPS)
+    contact = _number(details.get('contact_length', nan))
+    features['contact_length_mm'] = 1e3 * contact
+    if 'contact_length' in details:
+        features['short_contact'] = float(np.isfinite(contact) and contact <= SHORT_CONTACT)
+    for name, key in (('closed_width_mm', 'closed_width'),
+                      ('grasped_height_mm', 'grasped_height'),
+                      ('contact_width_mm', 'contact_width'), ('imbalance_mm', 'imbalance')):
+        features[name] = 1e3 * _number(details.get(key, nan))
+    features['locomo_ranking'] = _number(details.get('ranking', nan))
+    if 'rim_grasp' in details:
+        features['rim_grasp'] = _number(details['rim_grasp'])
+    probabilities = details.get('C')
+    if probabilities is not None and len(probabilities) == 2:
+        pair = [_number(p) for p in probabilities]
+        features['min_contact_probability'] = min(pair)
+        features['contact_probability_product'] = pair[0] * pair[1]
+    return features
 
 
 def calibrated_probability(score: float, offset: float, slope: float) -> float:
@@ -341,6 +453,20 @@ def fit_score_calibration(scores: Sequence[float], held: Sequence[bool],
     benchmarks' judge: lifted and held). A small L2 ``regularisation`` keeps the fit finite
     when the outcomes are separable. Raises ValueError with fewer than 10 trials, non-finite
     scores, or outcomes that are all alike (nothing to calibrate)."""
+    offset, slope, _ = fit_feature_calibration(scores, np.zeros((len(scores), 0)), held,
+                                               regularisation)
+    return offset, slope
+
+
+def fit_feature_calibration(scores: Sequence[float], features: np.ndarray,
+                            held: Sequence[bool], regularisation: float = 1e-3
+                            ) -> Tuple[float, float, Tuple[float, ...]]:
+    """Logistic regression of executed outcomes on a planner's score and ``features`` (an
+    (N, K) array, one column per named feature in its units; NaN = the grasp lacks it and
+    counts 0, as in :meth:`FeatureCalibration.probability`): (offset, slope, K weights) of
+    P(held) = sigmoid(offset + slope * score + features @ weights). The L2
+    ``regularisation`` acts on the standardised slope and weights (a column that never varies
+    gets weight 0). Raises ValueError like :func:`fit_score_calibration`."""
     x = np.asarray(scores, dtype=float).ravel()
     y = np.asarray(held, dtype=float).ravel()
     if x.shape != y.shape or x.size < 10:
@@ -349,27 +475,58 @@ def fit_score_calibration(scores: Sequence[float], held: Sequence[bool],
         raise ValueError('scores must be finite')
     if y.min() == y.max():
         raise ValueError('every trial has the same outcome: nothing to calibrate')
-    centre, spread = float(x.mean()), float(x.std()) or 1.0
-    z_scores = (x - centre) / spread
-    weights = np.zeros(2)
+    extra = np.asarray(features, dtype=float).reshape(x.size, -1)
+    columns = np.column_stack([x, np.where(np.isfinite(extra), extra, 0.0)])
+    centre = columns.mean(axis=0)
+    spread = columns.std(axis=0)
+    constant = spread <= 1e-12
+    spread[constant] = 1.0
+    standard = (columns - centre) / spread
+    standard[:, constant] = 0.0
+    design = np.column_stack([np.ones(x.size), standard])
+    penalty = np.full(design.shape[1], float(regularisation))
+    penalty[0] = 1e-9
+    weights = np.zeros(design.shape[1])
     for _ in range(100):     # Newton's method on the penalised log-likelihood
-        logits = weights[0] + weights[1] * z_scores
-        probability = 0.5 * (1.0 + np.tanh(0.5 * logits))
-        design = np.column_stack([np.ones_like(z_scores), z_scores])
-        gradient = design.T @ (probability - y) + regularisation * np.array([0.0, weights[1]])
-        curvature = (design.T * (probability * (1 - probability))) @ design \
-            + regularisation * np.diag([1e-9, 1.0])
+        probability = 0.5 * (1.0 + np.tanh(0.5 * (design @ weights)))
+        gradient = design.T @ (probability - y) + penalty * weights
+        curvature = (design.T * (probability * (1 - probability))) @ design + np.diag(penalty)
         step = np.linalg.solve(curvature, gradient)
         weights -= step
         if np.max(np.abs(step)) < 1e-10:
             break
-    slope = weights[1] / spread
-    return float(weights[0] - slope * centre), float(slope)
+    scaled = weights[1:] / spread
+    scaled[constant] = 0.0
+    offset = float(weights[0] - scaled @ centre)
+    return offset, float(scaled[0]), tuple(float(w) for w in scaled[1:])
+
+
+def calibration_quality(probabilities: Sequence[float], held: Sequence[bool]
+                        ) -> Dict[str, float]:
+    """How well estimated chances of holding predict executed outcomes: ``log_loss`` (mean
+    negative log-likelihood, nats; lower is better), ``brier`` (mean squared error) and
+    ``auc`` (the chance that a held grasp is estimated above a missed one; NaN with one
+    class only), ``trials``."""
+    p = np.clip(np.asarray(probabilities, dtype=float).ravel(), 1e-6, 1 - 1e-6)
+    y = np.asarray(held, dtype=bool).ravel()
+    if p.size == 0:
+        return dict(log_loss=math.nan, brier=math.nan, auc=math.nan, trials=0)
+    log_loss = float(-np.mean(np.where(y, np.log(p), np.log(1 - p))))
+    brier = float(np.mean((p - y) ** 2))
+    positive, negative = p[y], p[~y]
+    if positive.size and negative.size:
+        above = (positive[:, None] > negative[None, :]).sum()
+        ties = (positive[:, None] == negative[None, :]).sum()
+        auc = float((above + 0.5 * ties) / (positive.size * negative.size))
+    else:
+        auc = math.nan
+    return dict(log_loss=log_loss, brier=brier, auc=auc, trials=int(p.size))
 
 
 def merge_ranked(results: Sequence[PlanResult],
                  failures_by_planner: Optional[Dict[str, int]] = None,
-                 calibration: Optional[ScoreCalibration] = None) -> List[GraspCandidate]:
+                 calibration: Optional[ScoreCalibration] = None,
+                 support_height: Optional[float] = None) -> List[GraspCandidate]:
     """All planners' grasps in one list, re-ranked on a common scale.
 
     Scores of different planners are not comparable (HAF's are weighted vote counts,
@@ -381,7 +538,10 @@ def merge_ranked(results: Sequence[PlanResult],
     that is positive) and half its rank within its planner (1 for the best, towards 0 for
     the last). Sorted by merged score; ties go to the planner with fewer failed executions
     in this run (``failures_by_planner``), then keep the planners' order. The merged score
-    is stored in ``details['merged_score']``.
+    is stored in ``details['merged_score']``, the grasp's 0-based rank within its planner in
+    ``details['planner_rank']``. A calibration may be a :class:`FeatureCalibration`: then
+    the estimate also weighs the grasp's named :func:`grasp_features` (``support_height``:
+    z in m of the basket floor / table, for the clearance features).
     """
     failures_by_planner = failures_by_planner or {}
     calibration = dict(calibration or {})
@@ -397,13 +557,15 @@ def merge_ranked(results: Sequence[PlanResult],
         ceiling = 1.0
         for rank, grasp in enumerate(grasps):
             if calibrated:
-                offset, slope = calibration[result.planner]
-                merged = min(ceiling, calibrated_probability(grasp.score, offset, slope))
+                model = as_feature_calibration(calibration[result.planner])
+                features = grasp_features(grasp, rank, support_height) if model.features \
+                    else {}
+                merged = min(ceiling, model.probability(grasp.score, features))
                 ceiling = merged
             else:
                 relative = grasp.score / best if best > 0 and np.isfinite(grasp.score) else 0.0
                 merged = 0.5 * float(np.clip(relative, 0.0, 1.0)) + 0.5 * (1.0 - rank / count)
-            grasp.details = dict(grasp.details, merged_score=merged)
+            grasp.details = dict(grasp.details, merged_score=merged, planner_rank=rank)
             scored.append((merged, failures_by_planner.get(result.planner, 0), rank,
                            planner_index, grasp))
     scored.sort(key=lambda item: (-item[0], item[1], item[2], item[3]))
@@ -433,7 +595,8 @@ class CombinedPlanner:
         (or the sum of what the members return)."""
         started = time.perf_counter()
         results = [member.plan(request) for member in self.members]
-        grasps = merge_ranked(results, calibration=self.calibration)
+        grasps = merge_ranked(results, calibration=self.calibration,
+                              support_height=request.support_height)
         if request.max_grasps:
             grasps = grasps[:int(request.max_grasps)]
         stage_times = {f'{r.planner}.{stage}': seconds for r in results

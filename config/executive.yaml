@@ -62,6 +62,9 @@ executive:
     # 0 = rank by relative score and rank instead
     merge_haf_calibration: [-0.4894, 1.7832]
     merge_locomo_calibration: [-1.6215, 26.1226]
+    # names of grasp features whose weights follow offset and slope above (2 values: ignored)
+    merge_haf_features: []
+    merge_locomo_features: []
     focus_max_clusters: 4            # clusters planned alone when nothing is feasible (0 = off)
     max_failures_per_object: 3       # failures near one spot since the last removal: skip it
     retry_after_removal: true        # failures before the latest removal may be retried once

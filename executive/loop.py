@@ -33,7 +33,7 @@ from bin_picking.executive.settings import ExecutiveSettings, merge_calibration,
 from bin_picking.grasp import GraspCandidate
 from bin_picking.outcomes import FeasibilityRejection, GraspOutcome, GraspPhase
 from bin_picking.outcomes import no_grasp_cause, NoGraspCause, REMOVAL_OUTCOMES, StopReason
-from bin_picking.planning import merge_ranked, PlanResult
+from bin_picking.planning import grasp_features, json_features, merge_ranked, PlanResult
 
 SINGLE_PLANNERS = ('haf', 'locomo')
 # m: a grasp TCP this close (horizontally) to an object cluster's points aims at that object
@@ -294,7 +294,8 @@ class EmptyBasketLoop:
             if record['outcome'] not in REMOVAL_OUTCOMES:
                 failures_by_planner[record['planner']] = \
                     failures_by_planner.get(record['planner'], 0) + 1
-        merged = merge_ranked(results, failures_by_planner, merge_calibration(self.settings))
+        merged = merge_ranked(results, failures_by_planner, merge_calibration(self.settings),
+                              support_height=perception.support_height)
         return merged, results, self._clock() - started
 
     def _choose(self, candidates: List[GraspCandidate], perception: Perception,
@@ -659,6 +660,8 @@ class EmptyBasketLoop:
                     requested_planner=request.planner, score=float(grasp.score),
                     merged_score=float(grasp.details.get('merged_score', grasp.score)),
                     grasp=grasp.to_dict(), pre_grasp_distance=float(grasp.pre_grasp_distance),
+                    features=json_features(grasp_features(
+                        grasp, support_height=perception_used.support_height)),
                     feasibility=dict(reason=feasibility.reason,
                                      variations_checked=feasibility.variations_checked,
                                      reachability_checks=feasibility.reachability_checks,

@@ -9,7 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Dict, Tuple
 
-from bin_picking.settings import load_settings, setting
+from bin_picking.planning import FeatureCalibration, GRASP_FEATURES
+from bin_picking.settings import load_settings, SettingsError, setting
 
 NODE_NAME = 'executive'
 PLANNERS = ('haf', 'locomo', 'both')
@@ -213,10 +214,22 @@ class ExecutiveSettings:
         'offset and slope of the logistic P(hold) = 1 / (1 + exp(-(offset + slope * score))) '
         'of a HAF grasp score, fitted on executed trials (bin-picking merge-calibration); '
         'with both planners calibrated, `both` ranks their grasps by this estimate, else by '
-        'relative score and rank', -1000.0, 1000.0, size=2, dynamic=True)
+        'relative score and rank; a slope of 0 turns the calibration off. 2 values (the '
+        'score alone) or 2 + one weight per name of merge_haf_features (added to the logit '
+        'times the feature, in its units; change the names first, then the values)',
+        -1000.0, 1000.0, dynamic=True)
     merge_locomo_calibration: Tuple[float, ...] = setting(
-        'offset and slope of the same logistic for a LoCoMo grasp score (see '
-        'merge_haf_calibration)', -1000.0, 1000.0, size=2, dynamic=True)
+        'offset and slope of the same logistic for a LoCoMo grasp score, optionally followed '
+        'by one weight per name of merge_locomo_features (see merge_haf_calibration)',
+        -1000.0, 1000.0, dynamic=True)
+    merge_haf_features: Tuple[str, ...] = setting(
+        'grasp features (bin_picking.planning.grasp_features: units in the names, mm / deg, '
+        'flags 0 or 1) whose weights follow offset and slope in merge_haf_calibration; '
+        'ignored while that has 2 values; empty = the score alone',
+        choices=GRASP_FEATURES, dynamic=True)
+    merge_locomo_features: Tuple[str, ...] = setting(
+        'grasp features weighed by merge_locomo_calibration (see merge_haf_features)',
+        choices=GRASP_FEATURES, dynamic=True)
     # --- records ---------------------------------------------------------------------------
     log_directory: str = setting('folder for the JSON Lines attempt logs and summaries; empty '
                                  '= $ROS_LOG_DIR/bin_picking_runs (or ~/.ros/log/...)')
@@ -227,15 +240,39 @@ class ExecutiveSettings:
                                fixed_reason='the recorder subscribes to the marker topics at '
                                             'start-up')
 
+    def check(self) -> None:
+        """Cross-field checks: each merge calibration has 2 values or 2 + one weight per
+        feature named for it (SettingsError otherwise)."""
+        for planner in ('haf', 'locomo'):
+            values = getattr(self, f'merge_{planner}_calibration')
+            names = getattr(self, f'merge_{planner}_features')
+            if len(values) not in (2, 2 + len(names)):
+                raise SettingsError(
+                    f'merge_{planner}_calibration has {len(values)} values: it takes 2 '
+                    f'(offset, slope) or {2 + len(names)} (offset, slope and one weight per '
+                    f'name of merge_{planner}_features {list(names)})')
+            if len(set(names)) != len(names):
+                raise SettingsError(f'merge_{planner}_features names a feature twice: '
+                                    f'{list(names)}')
 
-def merge_calibration(settings: ExecutiveSettings) -> Dict[str, Tuple[float, float]]:
-    """planner -> (offset, slope) of the score calibration of ``both`` (empty when a slope is
-    0: then the merge falls back to relative scores and ranks)."""
-    pairs = {'haf': settings.merge_haf_calibration,
-             'locomo': settings.merge_locomo_calibration}
-    if any(len(pair) != 2 or pair[1] == 0 for pair in pairs.values()):
-        return {}
-    return {name: (float(pair[0]), float(pair[1])) for name, pair in pairs.items()}
+
+def merge_calibration(settings: ExecutiveSettings) -> Dict[str, Any]:
+    """planner -> (offset, slope), or a FeatureCalibration when weights of named features
+    follow them, of the calibration of ``both`` (empty when a slope is 0: then the merge
+    falls back to relative scores and ranks)."""
+
+    calibrations: Dict[str, Any] = {}
+    for planner in ('haf', 'locomo'):
+        values = tuple(getattr(settings, f'merge_{planner}_calibration'))
+        names = tuple(getattr(settings, f'merge_{planner}_features'))
+        if len(values) < 2 or values[1] == 0:
+            return {}
+        if len(values) == 2 + len(names) and names:
+            calibrations[planner] = FeatureCalibration(float(values[0]), float(values[1]),
+                                                       names, tuple(map(float, values[2:])))
+        else:
+            calibrations[planner] = (float(values[0]), float(values[1]))
+    return calibrations
 
 
 def load_executive_settings(**overrides: Any) -> ExecutiveSettings:

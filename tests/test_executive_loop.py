@@ -1079,3 +1079,25 @@ def test_an_object_pushed_clear_of_the_walls_without_a_grasp_is_not_pushed_again
         assert 'push_skipped' in events, events
     else:
         assert state['pushes'] >= 2, (state, result.message)   # pushed again
+
+
+def test_attempt_records_carry_the_grasp_features_of_the_merge(tmp_path):
+    """Session 8: every executed grasp's record holds the named features the calibration of
+    `both` can weigh (bin_picking.planning.grasp_features; JSON: NaN as null), among them
+    its rank within its own planner and the fingertips' clearance above the support."""
+    from bin_picking.planning import GRASP_FEATURES
+    world = ToyWorld(2, seed=3)
+
+    def plan(planner, perception):
+        return PlanResult(planner, [world.grasp_for(name, planner, 1.0 - 0.1 * i)
+                                    for i, name in enumerate(sorted(world.objects))])
+
+    settings = toy_settings()
+    loop, _ = make_loop(world, tmp_path, settings=settings, plan=plan)
+    loop.run(request(settings, planner='haf'))
+    features = loop.attempt_records[0]['features']
+    assert set(features) == set(GRASP_FEATURES)
+    assert features['rank'] == 0 and features['fingertip_clearance_mm'] is not None
+    assert features['short_contact'] is None        # not a HAF grasp with a contact estimate
+    from bin_picking.benchmarks.scenes import _compact_attempt
+    assert _compact_attempt(loop.attempt_records[0])['features'] == features

@@ -152,3 +152,126 @@ def test_the_command_refuses_a_fit_the_settings_would_refuse(tmp_path, capsys):
         assert merge_calibration.run(args) == 2
         out = capsys.readouterr().out
         assert ('invert' in out) if name == 'inverted' else ('range' in out), out
+
+
+# --- session 8: a logistic of the score and named grasp features --------------------------
+def feature_grasp(planner: str, score: float, x: float = 0.0, z: float = 0.05,
+                  **details) -> GraspCandidate:
+    """A straight-down grasp (approach -z) at (x, 0, z) m with ``details``."""
+    pose = np.diag([1.0, -1.0, -1.0, 1.0])
+    pose[:3, 3] = (x, 0.0, z)
+    return GraspCandidate(pose=pose, opening_width=0.05, score=score, planner=planner,
+                          finger_points=np.zeros((2, 3)), details=dict(details))
+
+
+def test_the_feature_fit_recovers_a_known_weight_and_reduces_to_the_score_fit():
+    from bin_picking.planning import fit_feature_calibration
+    rng = np.random.default_rng(8)
+    scores = rng.uniform(-1.0, 2.0, 4000)
+    short = (rng.random(4000) < 0.4).astype(float)
+    missing = np.where(rng.random(4000) < 0.1, np.nan, short)   # NaN counts 0
+    logits = -0.5 + 2.0 * scores - 2.5 * np.nan_to_num(missing)
+    held = rng.random(4000) < 1.0 / (1.0 + np.exp(-logits))
+    offset, slope, weights = fit_feature_calibration(scores, missing[:, None], held)
+    assert (offset, slope) == (pytest.approx(-0.5, abs=0.2), pytest.approx(2.0, abs=0.25))
+    assert weights == (pytest.approx(-2.5, abs=0.3),)
+    # no feature columns: the score-only fit; a constant column: weight 0
+    assert fit_feature_calibration(scores, np.zeros((4000, 0)), held)[:2] == \
+        pytest.approx(fit_score_calibration(scores, held))
+    assert fit_feature_calibration(scores, np.ones((4000, 1)), held)[2] == (0.0,)
+
+
+def test_grasp_features_read_the_planners_details_and_the_fingertip_clearance():
+    from bin_picking.planning import grasp_features
+    haf = feature_grasp('haf', 1.0, z=0.05, contact_length=0.0015, rim_grasp=False,
+                        closed_width=0.03)
+    features = grasp_features(haf, rank=2, support_height=0.01)
+    assert features['rank'] == 2 and features['short_contact'] == 1.0
+    assert features['contact_length_mm'] == pytest.approx(1.5)
+    assert features['tcp_clearance_mm'] == pytest.approx(40.0)
+    # straight down: the fingertips are 20 mm below the TCP
+    assert features['fingertip_clearance_mm'] == pytest.approx(20.0)
+    assert features['low_fingertips'] == 0.0 and features['rim_grasp'] == 0.0
+    locomo = feature_grasp('locomo', 0.2, z=0.035, C=(0.3, 0.5), contact_width=0.04)
+    features = grasp_features(locomo, rank=0, support_height=0.01)
+    assert features['min_contact_probability'] == pytest.approx(0.3)
+    assert features['contact_probability_product'] == pytest.approx(0.15)
+    assert features['low_fingertips'] == 1.0 and np.isnan(features['short_contact'])
+    assert np.isnan(grasp_features(locomo)['fingertip_clearance_mm'])   # no support height
+
+
+def test_a_feature_calibration_sends_a_short_contact_haf_grasp_after_locomo():
+    from bin_picking.planning import FeatureCalibration
+    haf = PlanResult('haf', [feature_grasp('haf', 1.0, 0.0, contact_length=0.001),
+                             feature_grasp('haf', 0.8, 0.1, contact_length=0.01)])
+    locomo = PlanResult('locomo', [feature_grasp('locomo', 0.2, 0.2)])
+    score_only = {'haf': (0.0, 2.0), 'locomo': (0.0, 5.0)}     # HAF 0.88, LoCoMo 0.73
+    assert [g.planner for g in merge_ranked([haf, locomo], calibration=score_only)][0] == \
+        'haf'
+    with_contact = dict(score_only, haf=FeatureCalibration(0.0, 2.0, ('short_contact',),
+                                                           (-3.0,)))
+    merged = merge_ranked([haf, locomo], calibration=with_contact)
+    # HAF's best has a short contact (0.27) and goes after LoCoMo's; its second (0.83 alone)
+    # keeps the rule "never above a grasp its own planner ranked higher"
+    assert [(g.planner, g.score) for g in merged] == [
+        ('locomo', 0.2), ('haf', 1.0), ('haf', 0.8)]
+    assert merged[2].details['merged_score'] <= merged[1].details['merged_score']
+    assert [g.details['planner_rank'] for g in merged] == [0, 0, 1]
+
+
+def test_feature_settings_old_pairs_and_the_cross_check():
+    from bin_picking.planning import FeatureCalibration
+    from bin_picking.settings import SettingsError
+    chosen = load_executive_settings(merge_haf_features=['short_contact', 'rank'],
+                                     merge_haf_calibration=[-0.5, 1.8, -2.0, -0.1])
+    assert settings_calibration(chosen)['haf'] == FeatureCalibration(
+        -0.5, 1.8, ('short_contact', 'rank'), (-2.0, -0.1))
+    # features named but 2 values: the score alone (so a running node can change one at a time)
+    names_only = load_executive_settings(merge_haf_features=['short_contact'])
+    assert settings_calibration(names_only)['haf'] == tuple(names_only.merge_haf_calibration)
+    assert settings_calibration(load_executive_settings(
+        merge_locomo_calibration=[0.0, 0.0], merge_locomo_features=['rank'])) == {}
+    with pytest.raises(SettingsError, match='takes 2'):
+        load_executive_settings(merge_haf_calibration=[0.0, 1.0, 2.0])
+    with pytest.raises(SettingsError, match='must be one of'):
+        load_executive_settings(merge_haf_features=['no_such_feature'])
+    with pytest.raises(SettingsError, match='twice'):
+        load_executive_settings(merge_haf_features=['rank', 'rank'],
+                                merge_haf_calibration=[0.0, 1.0, 2.0, 3.0])
+
+
+def test_the_command_fits_features_and_judges_them_on_held_out_runs(tmp_path, capsys):
+    rng = np.random.default_rng(9)
+
+    def runs(name: str, count: int):
+        attempts = []
+        for planner in ('haf', 'locomo'):
+            for score in rng.uniform(0.0, 1.0, count):
+                short = float(rng.random() < 0.5)
+                held = rng.random() < 1.0 / (1.0 + np.exp(-(3.0 * score - 3.0 * short)))
+                record = attempt(planner, float(score), 'success' if held else 'slipped')
+                record['features'] = {'short_contact': short, 'rank': None}
+                attempts.append(record)
+        (tmp_path / name).mkdir()
+        (tmp_path / name / 'empty-basket_haf_scenes.json').write_text(
+            json.dumps([scene('household-train', attempts)]))
+    runs('fit', 300)
+    runs('held', 200)
+    args = argparse.Namespace(results=[str(tmp_path / 'fit')], json=True,
+                              haf_features='short_contact', locomo_features='',
+                              hold_out=[str(tmp_path / 'held')])
+    assert merge_calibration.run(args) == 0
+    fits = json.loads(capsys.readouterr().out)
+    assert fits['haf']['features'] == ['short_contact'] and fits['haf']['weights'][0] < -1.5
+    assert fits['locomo']['features'] == [] and fits['locomo']['weights'] == []
+    held_out = fits['haf']['held_out']
+    assert held_out['with_features']['log_loss'] < held_out['score_only']['log_loss']
+    assert held_out['with_features']['auc'] > held_out['score_only']['auc']
+    args.json = False
+    assert merge_calibration.run(args) == 0
+    out = capsys.readouterr().out
+    assert 'merge_haf_features: [short_contact]' in out and 'held out' in out
+    assert 'merge_locomo_features' not in out
+    args.haf_features = 'nonsense'
+    assert merge_calibration.run(args) == 2
+    assert 'unknown features' in capsys.readouterr().out

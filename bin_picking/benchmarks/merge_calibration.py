@@ -15,16 +15,25 @@ Runs on the evaluation split (``household-eval``) are refused: no parameter of t
 may be chosen on it (docs/objects.md); a folder made with the evaluation's sizes or seeds is
 not recognised, keep to the split yourself. A fit whose slope is not positive (higher scores
 holding less often) or that lies outside the settings' range is refused with the reason.
+
+``--haf-features`` / ``--locomo-features`` add named grasp features
+(:data:`bin_picking.planning.GRASP_FEATURES`, recorded in each attempt's ``features`` since
+session 8) to a planner's logistic; the command then also prints the ``merge_*_features``
+lines. ``--hold-out DIR...`` judges the fit on other runs (log-loss, Brier score, AUC of the
+score-only fit and of the fit with features, each fitted on the DIR arguments only).
 """
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
-from typing import Dict, Iterable, List, Sequence, Tuple
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple
+
+import numpy as np
 
 from bin_picking.outcomes import GraspOutcome
-from bin_picking.planning import calibrated_probability, fit_score_calibration
+from bin_picking.planning import (as_feature_calibration, calibration_quality,
+                                  FeatureCalibration, fit_feature_calibration, GRASP_FEATURES)
 
 EVALUATION_SETS = ('household-eval',)
 HOLD_OUTCOMES = (GraspOutcome.SUCCESS, GraspOutcome.MULTIPLE_OBJECTS)
@@ -57,7 +66,18 @@ def scene_files(paths: Sequence[str]) -> List[Path]:
 def executed_trials(scenes: Iterable[Dict]) -> Dict[str, List[Tuple[float, bool]]]:
     """planner -> [(score, held)] of the executed grasps of benchmark scenes (the records of
     ``*_scenes.json``). Raises CalibrationDataError for a scene of the evaluation split."""
-    trials: Dict[str, List[Tuple[float, bool]]] = {name: [] for name in PLANNERS}
+    return {planner: [(score, held) for score, _, held in trials]
+            for planner, trials in executed_feature_trials(scenes).items()}
+
+
+def executed_feature_trials(scenes: Iterable[Dict]
+                            ) -> Dict[str, List[Tuple[float, Dict[str, float], bool]]]:
+    """planner -> [(score, features, held)] of the executed grasps of benchmark scenes; the
+    features are the attempt's recorded ``features`` (None as NaN; an attempt recorded before
+    session 8 has none: every feature NaN). Raises CalibrationDataError for a scene of the
+    evaluation split."""
+    trials: Dict[str, List[Tuple[float, Dict[str, float], bool]]] = {
+        name: [] for name in PLANNERS}
     for scene in scenes:
         object_set = str(scene.get('spec', {}).get('object_set', ''))
         if object_set in EVALUATION_SETS:
@@ -69,9 +89,66 @@ def executed_trials(scenes: Iterable[Dict]) -> Dict[str, List[Tuple[float, bool]
                 continue
             outcome = attempt.get('outcome')
             if outcome in HOLD_OUTCOMES or outcome in MISS_OUTCOMES:
-                trials[attempt['planner']].append((float(attempt['score']),
+                features = {name: float('nan') if value is None else float(value)
+                            for name, value in (attempt.get('features') or {}).items()}
+                trials[attempt['planner']].append((float(attempt['score']), features,
                                                    outcome in HOLD_OUTCOMES))
     return trials
+
+
+def feature_matrix(trials: Sequence[Tuple[float, Dict[str, float], bool]],
+                   names: Sequence[str]) -> np.ndarray:
+    """(N, K) array of the named features of the trials (NaN where a trial lacks one)."""
+    rows = [[features.get(name, np.nan) for name in names] for _, features, _ in trials]
+    return np.array(rows, dtype=float).reshape(len(trials), len(names))
+
+
+def fit_planner(planner: str, trials: Sequence[Tuple[float, Dict[str, float], bool]],
+                names: Sequence[str] = ()) -> FeatureCalibration:
+    """The calibration of one planner on its trials, with the named features (may be
+    none); CalibrationDataError for too few or uniform trials, a slope that is not positive
+    or values outside the settings' range."""
+    scores = [score for score, _, _ in trials]
+    held = [was_held for _, _, was_held in trials]
+    try:
+        offset, slope, weights = fit_feature_calibration(
+            scores, feature_matrix(trials, names), held)
+    except ValueError as error:
+        raise CalibrationDataError(f'{planner}: {error}') from error
+    if slope <= 0:
+        raise CalibrationDataError(
+            f'{planner}: higher scores held less often in these trials (slope '
+            f'{slope:.3g}): a calibration would invert the planner\'s ranking')
+    if max(abs(v) for v in (offset, slope) + tuple(weights)) > CALIBRATION_LIMIT:
+        raise CalibrationDataError(
+            f'{planner}: the fit (offset {offset:.3g}, slope {slope:.3g}, weights '
+            f'{[round(w, 3) for w in weights]}) is outside the settings\' range '
+            f'+-{CALIBRATION_LIMIT:g}: the scores or features hardly vary in these trials')
+    return FeatureCalibration(offset, slope, tuple(names), tuple(weights))
+
+
+def quality(model: FeatureCalibration,
+            trials: Sequence[Tuple[float, Dict[str, float], bool]]) -> Dict[str, float]:
+    """:func:`bin_picking.planning.calibration_quality` of ``model`` on ``trials``."""
+    model = as_feature_calibration(model)
+    return calibration_quality([model.probability(score, features)
+                                for score, features, _ in trials],
+                               [held for _, _, held in trials])
+
+
+def _load(paths: Sequence[str]) -> List[Dict]:
+    scenes: List[Dict] = []
+    for path in scene_files(paths):
+        scenes.extend(json.loads(path.read_text()))
+    return scenes
+
+
+def _names(text: Optional[str]) -> Tuple[str, ...]:
+    names = tuple(name.strip() for name in (text or '').split(',') if name.strip())
+    unknown = [name for name in names if name not in GRASP_FEATURES]
+    if unknown:
+        raise CalibrationDataError(f'unknown features {unknown}; known: {list(GRASP_FEATURES)}')
+    return names
 
 
 def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
@@ -81,47 +158,58 @@ def configure(parser: argparse.ArgumentParser, command_name: str) -> None:
                         help='benchmark output folders (--out of bin-picking bench) or '
                              '*_scenes.json files')
     parser.add_argument('--json', action='store_true', help='print the fit as JSON')
+    parser.add_argument('--haf-features', default='', metavar='NAMES',
+                        help='comma-separated grasp features added to HAF\'s logistic (of '
+                             + ', '.join(GRASP_FEATURES) + '); default: the score alone')
+    parser.add_argument('--locomo-features', default='', metavar='NAMES',
+                        help='the same for LoCoMo')
+    parser.add_argument('--hold-out', nargs='+', default=[], metavar='DIR',
+                        help='benchmark folders not fitted on: print log-loss, Brier score '
+                             'and AUC of the score-only fit and of this fit on them')
 
 
 def run(args: argparse.Namespace) -> int:
     """Fit and print; exit code 2 when the data cannot be used."""
     try:
-        scenes: List[Dict] = []
-        for path in scene_files(args.results):
-            scenes.extend(json.loads(path.read_text()))
-        trials = executed_trials(scenes)
-        fits = {}
-        for planner, pairs in trials.items():
-            scores = [score for score, _ in pairs]
-            held = [was_held for _, was_held in pairs]
-            try:
-                offset, slope = fit_score_calibration(scores, held)
-            except ValueError as error:
-                raise CalibrationDataError(f'{planner}: {error}') from error
-            if slope <= 0:
-                raise CalibrationDataError(
-                    f'{planner}: higher scores held less often in these trials (slope '
-                    f'{slope:.3g}): a calibration would invert the planner\'s ranking')
-            if max(abs(offset), abs(slope)) > CALIBRATION_LIMIT:
-                raise CalibrationDataError(
-                    f'{planner}: the fit (offset {offset:.3g}, slope {slope:.3g}) is outside '
-                    f'the settings\' range +-{CALIBRATION_LIMIT:g}: the scores hardly vary '
-                    'in these trials')
-            fits[planner] = dict(offset=offset, slope=slope, trials=len(pairs),
-                                 held=int(sum(held)))
+        trials = executed_feature_trials(_load(args.results))
+        names = {'haf': _names(getattr(args, 'haf_features', '')),
+                 'locomo': _names(getattr(args, 'locomo_features', ''))}
+        fits = {planner: fit_planner(planner, pairs, names[planner])
+                for planner, pairs in trials.items()}
+        held_out = executed_feature_trials(_load(args.hold_out)) \
+            if getattr(args, 'hold_out', None) else None
+        plain = {planner: fit_planner(planner, pairs) for planner, pairs in trials.items()} \
+            if held_out is not None else {}
     except (CalibrationDataError, OSError, json.JSONDecodeError) as error:
         print(f'bin-picking merge-calibration: {error}')
         return 2
     if args.json:
-        print(json.dumps(fits, indent=2))
+        out = {planner: dict(offset=fit.offset, slope=fit.slope, features=list(fit.features),
+                             weights=list(fit.weights), trials=len(trials[planner]),
+                             held=int(sum(h for _, _, h in trials[planner])))
+               for planner, fit in fits.items()}
+        if held_out is not None:
+            for planner in fits:
+                out[planner]['held_out'] = dict(
+                    score_only=quality(plain[planner], held_out[planner]),
+                    with_features=quality(fits[planner], held_out[planner]))
+        print(json.dumps(out, indent=2))
         return 0
     for planner, fit in fits.items():
-        low = calibrated_probability(min(s for s, _ in trials[planner]), fit['offset'],
-                                     fit['slope'])
-        high = calibrated_probability(max(s for s, _ in trials[planner]), fit['offset'],
-                                      fit['slope'])
-        print(f'# {planner}: {fit["held"]} of {fit["trials"]} executed grasps held; '
-              f'estimate {low:.2f} at the lowest score, {high:.2f} at the highest')
+        estimates = [fit.probability(score, features)
+                     for score, features, _ in trials[planner]]
+        held = int(sum(h for _, _, h in trials[planner]))
+        print(f'# {planner}: {held} of {len(trials[planner])} executed grasps held; '
+              f'estimates {min(estimates):.2f} to {max(estimates):.2f}')
+        if held_out is not None:
+            for label, model in (('score only', plain[planner]), ('this fit', fit)):
+                q = quality(model, held_out[planner])
+                print(f'#   held out ({q["trials"]} grasps), {label}: log-loss '
+                      f'{q["log_loss"]:.3f}, Brier {q["brier"]:.3f}, AUC {q["auc"]:.3f}')
     for planner, fit in fits.items():
-        print(f'    merge_{planner}_calibration: [{fit["offset"]:.4f}, {fit["slope"]:.4f}]')
+        values = ', '.join(f'{v:.4f}' for v in (fit.offset, fit.slope) + tuple(fit.weights))
+        print(f'    merge_{planner}_calibration: [{values}]')
+    for planner, fit in fits.items():
+        if fit.features:
+            print(f'    merge_{planner}_features: [{", ".join(fit.features)}]')
     return 0

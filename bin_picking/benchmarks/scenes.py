@@ -254,7 +254,8 @@ def _compact_attempt(record: Dict) -> Dict:
                 motion_s=dict(record.get('timings', {}).get('motion', {})),
                 plan_failure=str(record.get('plan_failure', '')),
                 planning_rejections=int(record.get('feasibility', {})
-                                        .get('planning_rejections', 0)))
+                                        .get('planning_rejections', 0)),
+                features=dict(record.get('features', {})))
 
 
 # ----------------------------------------------------------------------------------------
