@@ -354,17 +354,32 @@ class FeatureCalibration:
     features: Tuple[str, ...] = ()
     weights: Tuple[float, ...] = ()
 
-    def probability(self, score: float, features: Mapping[str, float]) -> float:
-        """Estimated chance in [0, 1] that a grasp of ``score`` with ``features`` holds; 0
-        for a non-finite score."""
+    def score_logit(self, score: float) -> float:
+        """offset + slope * score; -inf for a non-finite score."""
         if not np.isfinite(score):
-            return 0.0
-        logit = self.offset + self.slope * float(score)
+            return -math.inf
+        return self.offset + self.slope * float(score)
+
+    def feature_logit(self, features: Mapping[str, float]) -> float:
+        """The weighted sum of the named features (a missing or non-finite one counts 0)."""
+        total = 0.0
         for name, weight in zip(self.features, self.weights):
             value = features.get(name, math.nan)
             if value is not None and np.isfinite(value):
-                logit += weight * float(value)
-        return float(0.5 * (1.0 + math.tanh(0.5 * logit)))
+                total += weight * float(value)
+        return total
+
+    def probability(self, score: float, features: Mapping[str, float]) -> float:
+        """Estimated chance in [0, 1] that a grasp of ``score`` with ``features`` holds; 0
+        for a non-finite score."""
+        return logistic(self.score_logit(score) + self.feature_logit(features))
+
+
+def logistic(logit: float) -> float:
+    """1 / (1 + exp(-logit)) in [0, 1] (0 for -inf)."""
+    if logit == -math.inf:
+        return 0.0
+    return float(0.5 * (1.0 + math.tanh(0.5 * logit)))
 
 
 def as_feature_calibration(value: Any) -> FeatureCalibration:
@@ -533,15 +548,17 @@ def merge_ranked(results: Sequence[PlanResult],
     LoCoMo's products of probabilities). With a ``calibration`` for every planner that has
     grasps (planner -> (offset, slope), fitted on executed trials by
     ``bin-picking merge-calibration``), a grasp's merged score is its estimated chance of
-    holding (:func:`calibrated_probability`), never above that of a grasp its own planner
-    ranked higher. Otherwise it is half its score divided by its planner's best score (when
-    that is positive) and half its rank within its planner (1 for the best, towards 0 for
+    holding (:func:`calibrated_probability`), its score's part never above that of a grasp
+    its own planner ranked higher (with a score alone: never above that grasp's estimate).
+    Otherwise it is half its score divided by its planner's best score (when that is
+    positive) and half its rank within its planner (1 for the best, towards 0 for
     the last). Sorted by merged score; ties go to the planner with fewer failed executions
     in this run (``failures_by_planner``), then keep the planners' order. The merged score
     is stored in ``details['merged_score']``, the grasp's 0-based rank within its planner in
     ``details['planner_rank']``. A calibration may be a :class:`FeatureCalibration`: then
     the estimate also weighs the grasp's named :func:`grasp_features` (``support_height``:
-    z in m of the basket floor / table, for the clearance features).
+    z in m of the basket floor / table, for the clearance features), and those may send a
+    grasp before one its planner ranked higher (a short pad contact after a long one).
     """
     failures_by_planner = failures_by_planner or {}
     calibration = dict(calibration or {})
@@ -554,14 +571,14 @@ def merge_ranked(results: Sequence[PlanResult],
         scores = np.array([g.score for g in grasps], dtype=float)
         best = float(np.max(scores))
         count = len(grasps)
-        ceiling = 1.0
+        ceiling = math.inf      # the score part of the logit of the grasps ranked higher
         for rank, grasp in enumerate(grasps):
             if calibrated:
                 model = as_feature_calibration(calibration[result.planner])
                 features = grasp_features(grasp, rank, support_height) if model.features \
                     else {}
-                merged = min(ceiling, model.probability(grasp.score, features))
-                ceiling = merged
+                ceiling = min(ceiling, model.score_logit(grasp.score))
+                merged = logistic(ceiling + model.feature_logit(features))
             else:
                 relative = grasp.score / best if best > 0 and np.isfinite(grasp.score) else 0.0
                 merged = 0.5 * float(np.clip(relative, 0.0, 1.0)) + 0.5 * (1.0 - rank / count)

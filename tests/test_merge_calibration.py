@@ -211,12 +211,19 @@ def test_a_feature_calibration_sends_a_short_contact_haf_grasp_after_locomo():
     with_contact = dict(score_only, haf=FeatureCalibration(0.0, 2.0, ('short_contact',),
                                                            (-3.0,)))
     merged = merge_ranked([haf, locomo], calibration=with_contact)
-    # HAF's best has a short contact (0.27) and goes after LoCoMo's; its second (0.83 alone)
-    # keeps the rule "never above a grasp its own planner ranked higher"
+    # HAF's best has a short contact (0.27) and goes after LoCoMo's (0.73) and after HAF's
+    # second, whose long contact keeps its score's estimate (0.83)
     assert [(g.planner, g.score) for g in merged] == [
-        ('locomo', 0.2), ('haf', 1.0), ('haf', 0.8)]
-    assert merged[2].details['merged_score'] <= merged[1].details['merged_score']
-    assert [g.details['planner_rank'] for g in merged] == [0, 0, 1]
+        ('haf', 0.8), ('locomo', 0.2), ('haf', 1.0)]
+    assert [g.details['planner_rank'] for g in merged] == [1, 0, 0]
+    assert merged[0].details['merged_score'] == pytest.approx(1 / (1 + np.exp(-1.6)))
+    # the score's part keeps the planner's order: a lower-ranked grasp with a higher score
+    # gets the estimate of the score above it (plus its own features)
+    unsorted = PlanResult('haf', [feature_grasp('haf', 0.2, 0.0, contact_length=0.01),
+                                  feature_grasp('haf', 0.9, 0.1, contact_length=0.01)])
+    values = [g.details['merged_score'] for g in merge_ranked(
+        [unsorted, locomo], calibration=with_contact) if g.planner == 'haf']
+    assert values == [pytest.approx(1 / (1 + np.exp(-0.4)))] * 2
 
 
 def test_feature_settings_old_pairs_and_the_cross_check():
