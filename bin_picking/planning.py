@@ -328,11 +328,12 @@ or a :class:`FeatureCalibration` (offset, slope and one weight per named grasp f
 
 FINGERTIP_OFFSET = 0.02     # m, TCP to fingertips along the approach (half the PG70's pad)
 SHORT_CONTACT = 0.002       # m, HAF's pad-contact estimate at or below which grasps slipped
+LONG_CONTACT = 0.010        # m: ``contact_shortfall_mm`` is the estimate's shortfall below it
 GRASP_FEATURES = ('rank', 'tilt_deg', 'opening_mm', 'tcp_clearance_mm',
                   'fingertip_clearance_mm', 'contact_length_mm', 'short_contact',
                   'closed_width_mm', 'grasped_height_mm', 'rim_grasp', 'contact_width_mm',
                   'min_contact_probability', 'contact_probability_product', 'imbalance_mm',
-                  'low_fingertips', 'locomo_ranking')
+                  'low_fingertips', 'locomo_ranking', 'contact_shortfall_mm')
 """Names of :func:`grasp_features` (units in the names: mm, deg; flags 0 / 1)."""
 LOW_FINGERTIPS = 10.0       # mm above the support: ``low_fingertips`` is 1 at or below it
 
@@ -411,7 +412,10 @@ def grasp_features(grasp: GraspCandidate, rank: Optional[int] = None,
     fingertip's (TCP + FINGERTIP_OFFSET along the approach, +- half the opening along the
     closing axis); ``low_fingertips``: 1 when that is at most LOW_FINGERTIPS mm.
     HAF: ``contact_length_mm`` (the shorter pad contact estimate), ``short_contact`` (1 when
-    it is at most SHORT_CONTACT), ``closed_width_mm``, ``grasped_height_mm``, ``rim_grasp``.
+    it is at most SHORT_CONTACT), ``contact_shortfall_mm`` (LONG_CONTACT minus the estimate,
+    at least 0; NaN, i.e. no shortfall, where HAF made no estimate: rim grasps, low objects,
+    or the rules that need it off), ``closed_width_mm``, ``grasped_height_mm``,
+    ``rim_grasp``.
     LoCoMo: ``contact_width_mm``, ``min_contact_probability`` / ``contact_probability_product``
     (of the two fingers' contact probabilities), ``imbalance_mm``, ``locomo_ranking`` (its
     ``details['ranking']``). Missing values are NaN.
@@ -438,6 +442,8 @@ def grasp_features(grasp: GraspCandidate, rank: Optional[int] = None,
     features['contact_length_mm'] = 1e3 * contact
     if 'contact_length' in details:
         features['short_contact'] = float(np.isfinite(contact) and contact <= SHORT_CONTACT)
+    if np.isfinite(contact):
+        features['contact_shortfall_mm'] = 1e3 * max(0.0, LONG_CONTACT - contact)
     for name, key in (('closed_width_mm', 'closed_width'),
                       ('grasped_height_mm', 'grasped_height'),
                       ('contact_width_mm', 'contact_width'), ('imbalance_mm', 'imbalance')):

@@ -188,6 +188,9 @@ def test_grasp_features_read_the_planners_details_and_the_fingertip_clearance():
     features = grasp_features(haf, rank=2, support_height=0.01)
     assert features['rank'] == 2 and features['short_contact'] == 1.0
     assert features['contact_length_mm'] == pytest.approx(1.5)
+    assert features['contact_shortfall_mm'] == pytest.approx(8.5)
+    assert np.isnan(grasp_features(feature_grasp('haf', 1.0, contact_length=float('nan')))[
+        'contact_shortfall_mm'])
     assert features['tcp_clearance_mm'] == pytest.approx(40.0)
     # straight down: the fingertips are 20 mm below the TCP
     assert features['fingertip_clearance_mm'] == pytest.approx(20.0)
