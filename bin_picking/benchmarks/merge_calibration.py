@@ -33,7 +33,8 @@ import numpy as np
 
 from bin_picking.outcomes import GraspOutcome
 from bin_picking.planning import (as_feature_calibration, calibration_quality,
-                                  FeatureCalibration, fit_feature_calibration, GRASP_FEATURES)
+                                  FeatureCalibration, fit_feature_calibration, GRASP_FEATURES,
+                                  LONG_CONTACT)
 
 EVALUATION_SETS = ('household-eval',)
 HOLD_OUTCOMES = (GraspOutcome.SUCCESS, GraspOutcome.MULTIPLE_OBJECTS)
@@ -91,6 +92,11 @@ def executed_feature_trials(scenes: Iterable[Dict]
             if outcome in HOLD_OUTCOMES or outcome in MISS_OUTCOMES:
                 features = {name: float('nan') if value is None else float(value)
                             for name, value in (attempt.get('features') or {}).items()}
+                if 'contact_shortfall_mm' not in features and 'contact_length_mm' in features:
+                    # recorded before the feature existed: derived as grasp_features does
+                    features['contact_shortfall_mm'] = max(
+                        0.0, 1e3 * LONG_CONTACT - features['contact_length_mm']) \
+                        if np.isfinite(features['contact_length_mm']) else float('nan')
                 trials[attempt['planner']].append((float(attempt['score']), features,
                                                    outcome in HOLD_OUTCOMES))
     return trials
