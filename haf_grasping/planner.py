@@ -200,7 +200,7 @@ class HafPlanner(HafGeometry):
         refine_started = time.perf_counter()
         segments = None
         if (settings.com_offset_penalty > 0 or settings.same_object_contact_penalty > 0
-                or settings.short_contact_penalty > 0):
+                or settings.short_contact_penalty > 0 or settings.point_contact_rule != 'off'):
             # the rules that read the grasped object (its centre, rim grasps, its other
             # grasps) need the segmentation, whichever of them is on
             segments = segment_objects(region_points, support_point, support_normal,
@@ -386,6 +386,22 @@ class HafPlanner(HafGeometry):
                         segment_index = -1
                     elif math.isnan(contact):
                         contact = self.contact_length(pose, nearby, opening, nearby_fixed)
+            point_contact = None
+            if settings.point_contact_rule != 'off':
+                # a hard rule, not a penalty: in the basket a pad touching a sloped flank at
+                # a point squeezes the object out; such grasps go after every grasp with a
+                # longer contact (or are dropped). Rim grasps and low objects exempt, as for
+                # the short-contact penalty
+                point_contact = False
+                if not rim_grasp:
+                    if math.isnan(grasped_height):
+                        grasped_height = self.grasped_height(pose, nearby, width,
+                                                             support_point, support_normal,
+                                                             nearby_fixed)
+                    if grasped_height >= settings.low_object_height:
+                        if math.isnan(contact):
+                            contact = self.contact_length(pose, nearby, opening, nearby_fixed)
+                        point_contact = bool(contact <= settings.point_contact_length)
             refined.append(GraspCandidate(
                 pose=pose, opening_width=opening, score=final, planner=PLANNER_NAME,
                 finger_points=finger_points, roll=float(grid.roll), tilt=float(grid.tilt),
@@ -399,6 +415,8 @@ class HafPlanner(HafGeometry):
                          'contact_length': contact, 'segment': segment_index,
                          'rim_grasp': rim_grasp,
                          'grid_index': int(index), 'vertex': (vi, vj), 'cell_size': cell}))
+            if point_contact is not None:
+                refined[-1].details['point_contact'] = point_contact
             per_grid[int(index)] += 1
             if len(refined) >= pool and settings.refine_per_grid <= 0:
                 break
@@ -406,6 +424,8 @@ class HafPlanner(HafGeometry):
             _prefer_long_contacts_per_object(refined, settings.min_contact_length,
                                              settings.same_object_contact_penalty)
         refined.sort(key=lambda g: -g.score)
+        if settings.point_contact_rule != 'off':
+            refined = _point_contacts_last(refined, settings.point_contact_rule == 'drop')
         accepted: List[GraspCandidate] = []
         cos_limit = math.cos(math.radians(settings.nms_angle_deg))
         for grasp in refined:
@@ -442,6 +462,16 @@ def _prefer_long_contacts_per_object(grasps: List[GraspCandidate], min_contact: 
             amount = penalty * (1.0 - contact / min_contact)
             grasp.score -= amount
         details['same_object_contact_penalty'] = amount
+
+
+def _point_contacts_last(grasps: List[GraspCandidate], drop: bool) -> List[GraspCandidate]:
+    """``grasps`` (sorted best first) with those flagged ``details['point_contact']`` (the
+    shorter estimated pad contact at most ``point_contact_length`` m) after all the others,
+    each group keeping its order; without them when ``drop``. Scores are not changed."""
+    longer = [g for g in grasps if not g.details.get('point_contact')]
+    if drop:
+        return longer
+    return longer + [g for g in grasps if g.details.get('point_contact')]
 
 
 def _same_grasp_axes(pose_a: np.ndarray, pose_b: np.ndarray, cos_limit: float) -> bool:

@@ -124,6 +124,16 @@ class HafSettings:
         'wider than the stroke); rim grasps (rim_grasp_margin) and low objects '
         '(low_object_height) are exempt; 0 = off',
         0.0, 10.0, dynamic=True)
+    point_contact_rule: str = setting(
+        'what happens to a point-contact grasp (shorter estimated pad contact, '
+        'HafGeometry.contact_length, at most point_contact_length; rim grasps '
+        '(rim_grasp_margin) and low objects (low_object_height) exempt): off = nothing, '
+        'last = returned only after every grasp of the request with a longer contact (a hard '
+        'rule, not a penalty: in the basket a point contact on a sloped flank squeezes out), '
+        'drop = not returned', choices=('off', 'last', 'drop'), dynamic=True)
+    point_contact_length: float = setting(
+        'm, a shorter estimated pad contact at most this is a point contact for '
+        'point_contact_rule', 0.0, 0.05, dynamic=True)
     rim_grasp_margin: float = setting(
         'm, a grasp whose grasped object\'s estimated centre lies this much beyond a pad '
         'along the closing line holds one wall between its pads (the rim of a bowl, box or '
