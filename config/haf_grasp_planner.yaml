@@ -50,6 +50,7 @@ haf_grasp_planner:
     same_object_contact_penalty: 0.0   # ... this x the missing fraction, only when the same segmented object has a grasp touching over min_contact_length; 0 = off
     point_contact_rule: 'off'      # off | last | drop: grasps with a point contact (<= point_contact_length; not rims, low objects) go after all others / are dropped
     point_contact_length: 0.002     # m, shorter estimated pad contact that counts as a point contact
+    point_contact_rims: false       # true: rim grasps are judged by point_contact_rule too
     rim_grasp_margin: 0.005         # m, centre beyond a pad along the closing line: a rim grasp, no short-contact penalty
     contact_tolerance: 0.002        # m, points this close to a pad's first contact touch it
     segment_cell: 0.004             # m, top view of the objects for the centre of mass

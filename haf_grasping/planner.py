@@ -390,10 +390,10 @@ class HafPlanner(HafGeometry):
             if settings.point_contact_rule != 'off':
                 # a hard rule, not a penalty: in the basket a pad touching a sloped flank at
                 # a point squeezes the object out; such grasps go after every grasp with a
-                # longer contact (or are dropped). Rim grasps and low objects exempt, as for
-                # the short-contact penalty
+                # longer contact (or are dropped). Low objects exempt, as for the
+                # short-contact penalty, and rim grasps unless point_contact_rims
                 point_contact = False
-                if not rim_grasp:
+                if settings.point_contact_rims or not rim_grasp:
                     if math.isnan(grasped_height):
                         grasped_height = self.grasped_height(pose, nearby, width,
                                                              support_point, support_normal,

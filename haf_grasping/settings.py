@@ -126,14 +126,19 @@ class HafSettings:
         0.0, 10.0, dynamic=True)
     point_contact_rule: str = setting(
         'what happens to a point-contact grasp (shorter estimated pad contact, '
-        'HafGeometry.contact_length, at most point_contact_length; rim grasps '
-        '(rim_grasp_margin) and low objects (low_object_height) exempt): off = nothing, '
+        'HafGeometry.contact_length, at most point_contact_length; low objects '
+        '(low_object_height) exempt, rim grasps unless point_contact_rims): off = nothing, '
         'last = returned only after every grasp of the request with a longer contact (a hard '
         'rule, not a penalty: in the basket a point contact on a sloped flank squeezes out), '
         'drop = not returned', choices=('off', 'last', 'drop'), dynamic=True)
     point_contact_length: float = setting(
         'm, a shorter estimated pad contact at most this is a point contact for '
         'point_contact_rule', 0.0, 0.05, dynamic=True)
+    point_contact_rims: bool = setting(
+        'true: rim grasps (rim_grasp_margin) are judged by point_contact_rule too (their '
+        'inner face is seldom observed, so their estimate is often 0; a lying cone merged '
+        'with its neighbours by the segmentation can look like one); false: exempt',
+        dynamic=True)
     rim_grasp_margin: float = setting(
         'm, a grasp whose grasped object\'s estimated centre lies this much beyond a pad '
         'along the closing line holds one wall between its pads (the rim of a bowl, box or '

@@ -16,7 +16,7 @@ from bin_picking.haf_grasping.planner import _point_contacts_last
 from bin_picking.haf_grasping.settings import load_haf_settings
 from bin_picking.settings import SettingsError
 from test_haf_centre_of_mass import box_points
-from test_haf_contact import model, plan  # noqa: F401  (the model fixture)
+from test_haf_contact import model, open_box, plan  # noqa: F401  (the model fixture)
 
 OFF = dict(short_contact_penalty=0.0, same_object_contact_penalty=0.0)
 
@@ -67,6 +67,25 @@ def test_a_box_wider_than_the_stroke_still_gets_its_pinches_last_none_when_dropp
     assert not after[0].details['point_contact']
     assert dropped and len(dropped) < len(after)
     assert not any(g.details['point_contact'] for g in dropped)
+
+
+def test_rim_grasps_are_exempt_unless_point_contact_rims(model):  # noqa: F811
+    """An open box (inner faces not seen): its rim grasps' estimated contact is often 0.
+    Exempt by default, they keep the planner's order; with point_contact_rims the rim
+    grasps with a point contact go after those touching the wall over 2 mm."""
+    points = open_box()
+    planner, exempt = plan(model, points, point_contact_rule='last',
+                           short_contact_penalty=0.0)
+    _, shipped = plan(model, points, short_contact_penalty=0.0)
+    _, judged = plan(model, points, point_contact_rule='last', point_contact_rims=True,
+                     short_contact_penalty=0.0)
+    assert all(g.details['rim_grasp'] for g in exempt[:5])
+    assert not any(g.details['point_contact'] for g in exempt)
+    # (a non-rim point contact ranked 9th goes beyond the ten returned)
+    assert [g.score for g in exempt[:8]] == pytest.approx([g.score for g in shipped[:8]])
+    flags = [g.details['point_contact'] for g in judged]
+    assert any(flags) and flags == sorted(flags)
+    assert planner.contact_length(judged[0].pose, points, judged[0].opening_width) > 0.002
 
 
 def test_off_is_the_shipped_planner_and_adds_no_detail(model):  # noqa: F811
