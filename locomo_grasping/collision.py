@@ -407,9 +407,10 @@ class HandCollision:
         """Indices (into ``hyp``) of collision-free hypotheses, best first.
 
         The open fingers and the palm (each extended back to the pre-grasp pose when
-        ``check_approach_sweep``) are covered by spheres; a hypothesis is free when every
-        sphere centre is farther than its radius from the observed points (a distance
-        transform of the cloud's voxel grid), no hand box overlaps a basket box and, with
+        ``check_approach_sweep``) are covered by spheres, the fingers' grown by
+        ``finger_margin`` m on every side; a hypothesis is free when every sphere centre is
+        farther than its radius from the observed points (a distance transform of the
+        cloud's voxel grid), no (exact) hand box overlaps a basket box and, with
         ``support_height`` (z, m), every hand box stays ``support_clearance`` above that
         plane (exact: the boxes' lowest corners; the table is usually not in the cloud).
         """
@@ -432,16 +433,19 @@ class HandCollision:
                                                  s.palm_sample_spacing)
         # finger spheres relative to the finger box centre; the centre moves with the opening
         finger_half = boxes[1][1]
-        finger_centres, finger_radius = sphere_cover((0.0, 0.0, 0.0), finger_half,
+        # against the cloud the fingers are grown by ``finger_margin`` (support plane and
+        # basket boxes: the exact boxes)
+        grown_half = finger_half + s.finger_margin
+        finger_centres, finger_radius = sphere_cover((0.0, 0.0, 0.0), grown_half,
                                                      s.collision_voxel * 1.5)
         finger_z = boxes[1][0][2]
         # inscribed spheres: a point in one is certainly a collision (cheap early rejection)
         palm_inner, palm_inner_radius = inscribed_spheres(boxes[0][0], boxes[0][1])
-        finger_inner, finger_inner_radius = inscribed_spheres((0.0, 0.0, 0.0), finger_half)
+        finger_inner, finger_inner_radius = inscribed_spheres((0.0, 0.0, 0.0), grown_half)
         finger_probe = finger_inner[np.linspace(0, len(finger_inner) - 1, 6).astype(int)]
 
         # (which origin: 0 / 1 the fingers, 2 the palm; the spheres), kept for the next plan
-        key = (voxel, sweep, s.collision_voxel, s.palm_sample_spacing)
+        key = (voxel, sweep, s.collision_voxel, s.palm_sample_spacing, s.finger_margin)
         # the cache is replaced in one assignment, never emptied in place: two plans at once
         # (a multi-threaded executor) each see a complete entry
         cache = self.__dict__.get('_sphere_tests', {})

@@ -1,0 +1,83 @@
+"""LoCoMo's finger margin (``finger_margin``): the open fingers, swept to the pre-grasp, are
+checked against the observed cloud as boxes grown by the margin (issue 14, session 8: the
+fingertips met top edges the simulated Kinect had dropped a few mm from the cloud).
+Grasp frame: +z the approach, +y the closing axis; cloud frame z up, metres."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bin_picking.locomo_grasping.pairing import Hypotheses
+from bin_picking.locomo_grasping.planner import LocomoPlanner
+from bin_picking.locomo_grasping.settings import load_locomo_settings
+
+DOWN = np.diag([1.0, -1.0, -1.0])     # approach straight down, closing along -y of the cloud
+
+
+def _one_hypothesis(centre, width: float) -> Hypotheses:
+    """One straight-down hypothesis with its TCP at ``centre`` (m) closing on ``width`` m."""
+    zeros = np.zeros(1)
+    return Hypotheses(first=zeros.astype(int), second=zeros.astype(int) + 1,
+                      centre=np.asarray(centre, dtype=float)[None], rotation=DOWN[None],
+                      width=np.array([width]), probability=np.zeros((1, 2)), ranking=zeros,
+                      score=np.ones(1), tilt=zeros)
+
+
+def _patch(centre, size: float = 0.012, spacing: float = 0.001) -> np.ndarray:
+    """A level square of points (a top surface), ``size`` m wide, centred at ``centre``."""
+    ticks = np.arange(-size / 2, size / 2 + 1e-9, spacing)
+    x, y = np.meshgrid(ticks, ticks, indexing='ij')
+    return np.column_stack([x.ravel() + centre[0], y.ravel() + centre[1],
+                            np.full(x.size, centre[2])])
+
+
+def _free(margin: float, gap: float) -> bool:
+    """Whether the hypothesis is collision free with a top surface ``gap`` m beside the
+    outer face of the +y finger (cloud frame: the finger's outer face at y = -(opening / 2
+    + thickness)), level with the fingertip's path, under the swept finger."""
+    planner = LocomoPlanner(load_locomo_settings(finger_margin=margin, threads=1))
+    hand, s = planner.hand, planner.settings
+    width = 0.02
+    opening = width + 2 * s.finger_clearance
+    tcp = np.array([0.0, 0.0, 0.05])
+    # the grasp frame's +y is the cloud's -y (DOWN): that finger's outer face
+    outer = -(opening / 2 + hand.finger_thickness)
+    # a 12 mm patch whose nearest edge is ``gap`` beyond the outer face, at the TCP's height
+    # (the fingertips pass it on the approach)
+    patch = _patch((0.0, outer - gap - 0.006, tcp[2]))
+    # the object between the fingers (so that the cloud is not only the patch)
+    middle = _patch((0.0, 0.0, tcp[2] - 0.005), size=0.01)
+    cloud = np.vstack([patch, middle])
+    stats = {}
+    free = planner._collision_free(_one_hypothesis(tcp, width), cloud, hand.max_opening,
+                                   None, 0.0, 1e9, stats, support_height=None)
+    return free.size == 1
+
+
+def test_a_top_edge_beside_the_finger_refuses_the_grasp_only_with_a_margin():
+    # 2 mm beside the finger: the exact boxes pass it, fingers grown by 4 mm do not
+    assert _free(0.0, 0.002)
+    assert not _free(0.004, 0.002)
+    # 8 mm beside: free either way (the margin is not a blanket refusal)
+    assert _free(0.0, 0.008)
+    assert _free(0.004, 0.008)
+
+
+def test_the_margin_does_not_grow_the_fingers_against_the_support_plane():
+    # the fingertips 1 mm above the support's clearance: free with a 5 mm margin (the support
+    # test keeps the exact boxes), refused 1 mm lower
+    planner = LocomoPlanner(load_locomo_settings(finger_margin=0.005, threads=1))
+    hand, s = planner.hand, planner.settings
+    support = 0.0
+    tcp_z = support + s.support_clearance + hand.fingertip_z + 0.001
+    cloud = _patch((0.0, 0.0, tcp_z - 0.005), size=0.01)
+    for lower, expected in ((0.0, 1), (0.002, 0)):
+        free = planner._collision_free(_one_hypothesis((0.0, 0.0, tcp_z - lower), 0.01),
+                                       cloud, hand.max_opening, None, 0.0, 1e9, {},
+                                       support_height=support)
+        assert free.size == expected
+
+
+@pytest.mark.parametrize('margin', [0.0, 0.003])
+def test_the_margin_is_a_declared_setting_in_range(margin):
+    assert load_locomo_settings(finger_margin=margin).finger_margin == margin
