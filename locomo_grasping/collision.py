@@ -408,7 +408,7 @@ class HandCollision:
 
         The open fingers and the palm (each extended back to the pre-grasp pose when
         ``check_approach_sweep``) are covered by spheres, the fingers' grown by
-        ``finger_margin`` m on every side; a hypothesis is free when every sphere centre is
+        ``finger_margin`` m across (along the grasp frame's x and y); a hypothesis is free when every sphere centre is
         farther than its radius from the observed points (a distance transform of the
         cloud's voxel grid), no (exact) hand box overlaps a basket box and, with
         ``support_height`` (z, m), every hand box stays ``support_clearance`` above that
@@ -433,9 +433,10 @@ class HandCollision:
                                                  s.palm_sample_spacing)
         # finger spheres relative to the finger box centre; the centre moves with the opening
         finger_half = boxes[1][1]
-        # against the cloud the fingers are grown by ``finger_margin`` (support plane and
-        # basket boxes: the exact boxes)
-        grown_half = finger_half + s.finger_margin
+        # against the cloud the fingers are grown by ``finger_margin`` across (x, y of the
+        # grasp frame), not along the approach (the fingertips' depth is the support's and
+        # the finger poses'); support plane and basket boxes: the exact boxes
+        grown_half = finger_half + np.array([s.finger_margin, s.finger_margin, 0.0])
         finger_centres, finger_radius = sphere_cover((0.0, 0.0, 0.0), grown_half,
                                                      s.collision_voxel * 1.5)
         finger_z = boxes[1][0][2]

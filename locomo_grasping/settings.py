@@ -119,10 +119,11 @@ class LocomoSettings:
     check_approach_sweep: bool = setting('check the hand swept from pre-grasp to grasp')
     finger_margin: float = setting(
         'm, the open fingers (swept to the pre-grasp) are checked against the observed cloud '
-        'and its hidden walls as boxes grown by this on every side (the support plane and '
-        'the basket boxes keep the exact boxes): the simulated Kinect drops the pixels next '
-        'to depth edges, so the top edges the fingertips pass on the approach are missing '
-        'from the cloud by a few mm; 0: off', 0.0, 0.02)
+        'and its hidden walls as boxes grown by this across (grasp frame x and y: finger '
+        'width and thickness, not their length; the support plane and the basket boxes keep '
+        'the exact boxes): the simulated Kinect drops the pixels next to depth edges, so the '
+        'top edges the fingertips pass on the approach are missing from the cloud by a few '
+        'mm; 0: off', 0.0, 0.02)
     collision_voxel: float = setting('m, occupancy grid cube of the observed cloud for '
                                      'collision checks', 0.001, 0.05)
     palm_sample_spacing: float = setting('m, sample spacing of the palm volume (checked on '
