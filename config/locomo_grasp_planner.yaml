@@ -41,6 +41,7 @@ locomo_grasp_planner:
     pre_grasp_distance: 0.07
     check_approach_sweep: true
     finger_margin: 0.0
+    finger_margin_pad_side: true
     collision_voxel: 0.004
     palm_sample_spacing: 0.016
     hypothesis_bin: 0.004

@@ -408,9 +408,11 @@ class HandCollision:
 
         The open fingers and the palm (each extended back to the pre-grasp pose when
         ``check_approach_sweep``) are covered by spheres, the fingers' grown by
-        ``finger_margin`` m across (along the grasp frame's x and y); a hypothesis is free when every sphere centre is
-        farther than its radius from the observed points (a distance transform of the
-        cloud's voxel grid), no (exact) hand box overlaps a basket box and, with
+        ``finger_margin`` m across (along the grasp frame's x, and y on the outer faces,
+        on the pad faces too with ``finger_margin_pad_side``); a hypothesis is free when
+        every sphere centre is farther than its radius from the observed points (a
+        distance transform of the cloud's voxel grid), no (exact) hand box overlaps a
+        basket box and, with
         ``support_height`` (z, m), every hand box stays ``support_clearance`` above that
         plane (exact: the boxes' lowest corners; the table is usually not in the cloud).
         """
@@ -435,8 +437,13 @@ class HandCollision:
         finger_half = boxes[1][1]
         # against the cloud the fingers are grown by ``finger_margin`` across (x, y of the
         # grasp frame), not along the approach (the fingertips' depth is the support's and
-        # the finger poses'); support plane and basket boxes: the exact boxes
-        grown_half = finger_half + np.array([s.finger_margin, s.finger_margin, 0.0])
+        # the finger poses'); without ``finger_margin_pad_side`` not on the pad faces (the
+        # grown boxes' centres move out by half the margin); support plane and basket
+        # boxes: the exact boxes
+        pad_side = s.finger_margin_pad_side
+        grown_half = finger_half + np.array([s.finger_margin, s.finger_margin
+                                             if pad_side else s.finger_margin / 2, 0.0])
+        outward = 0.0 if pad_side else s.finger_margin / 2
         finger_centres, finger_radius = sphere_cover((0.0, 0.0, 0.0), grown_half,
                                                      s.collision_voxel * 1.5)
         finger_z = boxes[1][0][2]
@@ -446,7 +453,8 @@ class HandCollision:
         finger_probe = finger_inner[np.linspace(0, len(finger_inner) - 1, 6).astype(int)]
 
         # (which origin: 0 / 1 the fingers, 2 the palm; the spheres), kept for the next plan
-        key = (voxel, sweep, s.collision_voxel, s.palm_sample_spacing, s.finger_margin)
+        key = (voxel, sweep, s.collision_voxel, s.palm_sample_spacing, s.finger_margin,
+               pad_side)
         # the cache is replaced in one assignment, never emptied in place: two plans at once
         # (a multi-threaded executor) each see a complete entry
         cache = self.__dict__.get('_sphere_tests', {})
@@ -499,6 +507,10 @@ class HandCollision:
                 ok[alive] = ~self._hits_basket(rot[alive], centre[alive], opening[ids][alive],
                                                sweep, basket_boxes)
             rot32 = rot.astype(np.float32)
+            if outward > 0:
+                # the grown boxes' centres, half the margin further out than the fingers'
+                finger_origins = [origin + sign * outward * rot[:, :, 1] for sign, origin
+                                  in zip((-1.0, 1.0), finger_origins)]
             origins = [spheres.to_cells(finger_origins[0]), spheres.to_cells(finger_origins[1]),
                        spheres.to_cells(centre)]
             for which, sphere_set in sphere_tests:

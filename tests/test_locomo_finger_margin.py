@@ -31,11 +31,13 @@ def _patch(centre, size: float = 0.012, spacing: float = 0.001) -> np.ndarray:
                             np.full(x.size, centre[2])])
 
 
-def _free(margin: float, gap: float) -> bool:
+def _free(margin: float, gap: float, pad_side: bool = True, inside: bool = False) -> bool:
     """Whether the hypothesis is collision free with a top surface ``gap`` m beside the
     outer face of the +y finger (cloud frame: the finger's outer face at y = -(opening / 2
-    + thickness)), level with the fingertip's path, under the swept finger."""
-    planner = LocomoPlanner(load_locomo_settings(finger_margin=margin, threads=1))
+    + thickness)), level with the fingertip's path, under the swept finger; ``inside``: the
+    surface's edge ``gap`` m from that finger's pad face, between the pads, instead."""
+    planner = LocomoPlanner(load_locomo_settings(finger_margin=margin,
+                                                 finger_margin_pad_side=pad_side, threads=1))
     hand, s = planner.hand, planner.settings
     width = 0.02
     opening = width + 2 * s.finger_clearance
@@ -45,6 +47,9 @@ def _free(margin: float, gap: float) -> bool:
     # a 12 mm patch whose nearest edge is ``gap`` beyond the outer face, at the TCP's height
     # (the fingertips pass it on the approach)
     patch = _patch((0.0, outer - gap - 0.006, tcp[2]))
+    if inside:
+        # a 4 mm strip whose edge is ``gap`` inside the pad face (at y = -opening / 2)
+        patch = _patch((0.0, -opening / 2 + gap + 0.002, tcp[2]), size=0.004)
     # the object between the fingers (so that the cloud is not only the patch)
     middle = _patch((0.0, 0.0, tcp[2] - 0.005), size=0.01)
     cloud = np.vstack([patch, middle])
@@ -81,3 +86,14 @@ def test_the_margin_does_not_grow_the_fingers_against_the_support_plane():
 @pytest.mark.parametrize('margin', [0.0, 0.003])
 def test_the_margin_is_a_declared_setting_in_range(margin):
     assert load_locomo_settings(finger_margin=margin).finger_margin == margin
+
+
+def test_without_the_pad_side_the_pad_faces_are_not_grown():
+    # an edge 2 mm inside the pad face (closer than finger_clearance to the pad): the exact
+    # boxes pass it, grown pad faces refuse it, the outer-only margin passes it
+    assert _free(0.0, 0.002, inside=True)
+    assert not _free(0.004, 0.002, pad_side=True, inside=True)
+    assert _free(0.004, 0.002, pad_side=False, inside=True)
+    # outside the finger the outer-only margin still refuses (the box grows outwards by it)
+    assert not _free(0.004, 0.002, pad_side=False)
+    assert _free(0.004, 0.006, pad_side=False)
