@@ -408,8 +408,9 @@ class HandCollision:
 
         The open fingers and the palm (each extended back to the pre-grasp pose when
         ``check_approach_sweep``) are covered by spheres, the fingers' grown by
-        ``finger_margin`` m across (along the grasp frame's x, and y on the outer faces,
-        on the pad faces too with ``finger_margin_pad_side``); a hypothesis is free when
+        ``finger_margin`` m across (along the grasp frame's x, and y on the outer faces;
+        on the pad faces too with ``finger_margin_pad_side`` where the pads then keep
+        ``min_finger_clearance``); a hypothesis is free when
         every sphere centre is farther than its radius from the observed points (a
         distance transform of the cloud's voxel grid), no (exact) hand box overlaps a
         basket box and, with
@@ -437,45 +438,62 @@ class HandCollision:
         finger_half = boxes[1][1]
         # against the cloud the fingers are grown by ``finger_margin`` across (x, y of the
         # grasp frame), not along the approach (the fingertips' depth is the support's and
-        # the finger poses'); without ``finger_margin_pad_side`` not on the pad faces (the
-        # grown boxes' centres move out by half the margin); support plane and basket
-        # boxes: the exact boxes
+        # the finger poses'): on every side ('sym'), or on the outer faces and the sides
+        # only ('out': y grown by half the margin, the centres moved out by the other half)
+        # for the hypotheses whose pads would then keep less than min_finger_clearance
+        # (opened to the stroke) or without ``finger_margin_pad_side``; support plane and
+        # basket boxes: the exact boxes
+        margin = s.finger_margin
         pad_side = s.finger_margin_pad_side
-        grown_half = finger_half + np.array([s.finger_margin, s.finger_margin
-                                             if pad_side else s.finger_margin / 2, 0.0])
-        outward = 0.0 if pad_side else s.finger_margin / 2
-        finger_centres, finger_radius = sphere_cover((0.0, 0.0, 0.0), grown_half,
-                                                     s.collision_voxel * 1.5)
+        outward = margin / 2
+        finger_sets = {}
+        for variant, grow_y in (('sym', margin), ('out', margin / 2)):
+            grown_half = finger_half + np.array([margin, grow_y, 0.0])
+            centres, radius = sphere_cover((0.0, 0.0, 0.0), grown_half,
+                                           s.collision_voxel * 1.5)
+            inner_centres, inner_radius = inscribed_spheres((0.0, 0.0, 0.0), grown_half)
+            finger_sets[variant] = (centres, radius, inner_centres, inner_radius)
         finger_z = boxes[1][0][2]
         # inscribed spheres: a point in one is certainly a collision (cheap early rejection)
         palm_inner, palm_inner_radius = inscribed_spheres(boxes[0][0], boxes[0][1])
-        finger_inner, finger_inner_radius = inscribed_spheres((0.0, 0.0, 0.0), grown_half)
-        finger_probe = finger_inner[np.linspace(0, len(finger_inner) - 1, 6).astype(int)]
 
-        # (which origin: 0 / 1 the fingers, 2 the palm; the spheres), kept for the next plan
-        key = (voxel, sweep, s.collision_voxel, s.palm_sample_spacing, s.finger_margin,
-               pad_side)
+        # (which origin: 0 / 1 the fingers, 3 / 4 the fingers moved out by ``outward``, 2
+        # the palm; the spheres; which hypotheses: None all, 'sym' / 'out'), kept for the
+        # next plan
+        key = (voxel, sweep, s.collision_voxel, s.palm_sample_spacing, margin)
         # the cache is replaced in one assignment, never emptied in place: two plans at once
         # (a multi-threaded executor) each see a complete entry
         cache = self.__dict__.get('_sphere_tests', {})
         sphere_tests = cache.get(key)
         if sphere_tests is None:
-            probe = SphereSet(finger_probe, finger_inner_radius, voxel)
-            inner = SphereSet(finger_inner, finger_inner_radius, voxel)
-            cover = SphereSet(finger_centres, finger_radius, voxel)
+            finger_tests = {}
+            for variant, (centres, radius, inner_centres, inner_radius) in finger_sets.items():
+                probe_centres = inner_centres[np.linspace(0, len(inner_centres) - 1,
+                                                          6).astype(int)]
+                finger_tests[variant] = (SphereSet(probe_centres, inner_radius, voxel),
+                                         SphereSet(inner_centres, inner_radius, voxel),
+                                         SphereSet(centres, radius, voxel))
             # cheapest per refusal first (measured on saved household-train requests)
-            sphere_tests = [(2, SphereSet(palm_inner, palm_inner_radius, voxel)),
-                            (0, probe), (1, probe), (0, inner), (1, inner),
-                            (0, cover), (1, cover),
-                            (2, SphereSet(palm_centres, palm_radius, voxel))]
+            sphere_tests = [(2, SphereSet(palm_inner, palm_inner_radius, voxel), None)]
+            for stage in range(3):      # probe, inscribed, cover
+                for variant, first in (('sym', 0), ('out', 3)):
+                    sphere_set = finger_tests[variant][stage]
+                    sphere_tests += [(first, sphere_set, variant),
+                                     (first + 1, sphere_set, variant)]
+            sphere_tests.append((2, SphereSet(palm_centres, palm_radius, voxel), None))
             self.__dict__['_sphere_tests'] = {key: sphere_tests}
         # the feature transform's box: beyond every set's group radius plus sphere radius
         # plus one cube (SphereGrid), two cubes more as margin
         far_cubes = int(np.ceil(max(float(np.max(sphere_set.group_radius))
                                     + sphere_set.radius / voxel
-                                    for _, sphere_set in sphere_tests))) + 3
+                                    for _, sphere_set, _ in sphere_tests))) + 3
         spheres = SphereGrid(nearby, voxel, lower, upper, floor=lowest, far_cubes=far_cubes)
         opening = np.minimum(hyp.width + 2 * s.finger_clearance, stroke)
+        # the hypotheses checked with the outer-only margin (none without a margin)
+        outer_only = np.zeros(hyp.width.size, dtype=bool)
+        if margin > 0:
+            outer_only |= (not pad_side) | ((opening - hyp.width) / 2
+                                            < s.min_finger_clearance + margin - 1e-9)
         basket_boxes = basket.boxes() if basket is not None else []
         free: List[np.ndarray] = []
         found = checked = 0
@@ -507,16 +525,22 @@ class HandCollision:
                 ok[alive] = ~self._hits_basket(rot[alive], centre[alive], opening[ids][alive],
                                                sweep, basket_boxes)
             rot32 = rot.astype(np.float32)
-            if outward > 0:
-                # the grown boxes' centres, half the margin further out than the fingers'
-                finger_origins = [origin + sign * outward * rot[:, :, 1] for sign, origin
-                                  in zip((-1.0, 1.0), finger_origins)]
             origins = [spheres.to_cells(finger_origins[0]), spheres.to_cells(finger_origins[1]),
                        spheres.to_cells(centre)]
-            for which, sphere_set in sphere_tests:
-                alive = np.flatnonzero(ok)
-                if alive.size == 0:
+            out = outer_only[ids]
+            if out.any():
+                # the outer-only boxes' centres, half the margin further out than the fingers'
+                origins += [spheres.to_cells(origin + sign * outward * rot[:, :, 1])
+                            for sign, origin in zip((-1.0, 1.0), finger_origins)]
+            for which, sphere_set, variant in sphere_tests:
+                if not ok.any():
                     break
+                if variant is None:
+                    alive = np.flatnonzero(ok)
+                else:
+                    alive = np.flatnonzero(ok & (out if variant == 'out' else ~out))
+                    if alive.size == 0:
+                        continue
                 ok[alive] = spheres.clear(np.take(rot32, alive, axis=0),
                                           np.take(origins[which], alive, axis=0), sphere_set)
             return ids[ok]

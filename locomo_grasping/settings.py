@@ -125,9 +125,9 @@ class LocomoSettings:
         'top edges the fingertips pass on the approach are missing from the cloud by a few '
         'mm; 0: off', 0.0, 0.02)
     finger_margin_pad_side: bool = setting(
-        'finger_margin also grows the pad faces towards the object (else only the outer '
-        'faces and the sides: between the pads finger_clearance is the margin, and wide '
-        'grasps at the stroke keep their min_finger_clearance)')
+        'finger_margin also grows the pad faces towards the object, on the hypotheses whose '
+        'pads then keep min_finger_clearance from the contacts (the others, opened to the '
+        'stroke, and all when false: only the outer faces and the sides)')
     collision_voxel: float = setting('m, occupancy grid cube of the observed cloud for '
                                      'collision checks', 0.001, 0.05)
     palm_sample_spacing: float = setting('m, sample spacing of the palm volume (checked on '

@@ -31,16 +31,18 @@ def _patch(centre, size: float = 0.012, spacing: float = 0.001) -> np.ndarray:
                             np.full(x.size, centre[2])])
 
 
-def _free(margin: float, gap: float, pad_side: bool = True, inside: bool = False) -> bool:
+def _free(margin: float, gap: float, pad_side: bool = True, inside: bool = False,
+          width: float = 0.02) -> bool:
     """Whether the hypothesis is collision free with a top surface ``gap`` m beside the
     outer face of the +y finger (cloud frame: the finger's outer face at y = -(opening / 2
     + thickness)), level with the fingertip's path, under the swept finger; ``inside``: the
-    surface's edge ``gap`` m from that finger's pad face, between the pads, instead."""
+    surface's edge ``gap`` m from that finger's pad face, between the pads, instead; the
+    hypothesis closes on ``width`` m (opened to width + 2 finger_clearance, at most the
+    stroke)."""
     planner = LocomoPlanner(load_locomo_settings(finger_margin=margin,
                                                  finger_margin_pad_side=pad_side, threads=1))
     hand, s = planner.hand, planner.settings
-    width = 0.02
-    opening = width + 2 * s.finger_clearance
+    opening = min(width + 2 * s.finger_clearance, hand.max_opening)
     tcp = np.array([0.0, 0.0, 0.05])
     # the grasp frame's +y is the cloud's -y (DOWN): that finger's outer face
     outer = -(opening / 2 + hand.finger_thickness)
@@ -90,10 +92,21 @@ def test_the_margin_is_a_declared_setting_in_range(margin):
 
 def test_without_the_pad_side_the_pad_faces_are_not_grown():
     # an edge 2 mm inside the pad face (closer than finger_clearance to the pad): the exact
-    # boxes pass it, grown pad faces refuse it, the outer-only margin passes it
+    # boxes pass it, grown pad faces refuse it (8 mm of pad clearance: room for 3 mm),
+    # the outer-only margin passes it
     assert _free(0.0, 0.002, inside=True)
-    assert not _free(0.004, 0.002, pad_side=True, inside=True)
-    assert _free(0.004, 0.002, pad_side=False, inside=True)
+    assert not _free(0.003, 0.002, pad_side=True, inside=True)
+    assert _free(0.003, 0.002, pad_side=False, inside=True)
     # outside the finger the outer-only margin still refuses (the box grows outwards by it)
     assert not _free(0.004, 0.002, pad_side=False)
     assert _free(0.004, 0.006, pad_side=False)
+
+
+def test_grasps_opened_to_the_stroke_keep_their_pad_clearance():
+    # closing on 57 mm the PG70 opens its 68 mm stroke: 5.5 mm per side, less than
+    # min_finger_clearance (5 mm) plus a 3 mm margin, so its pad faces are not grown; a
+    # 20 mm grasp (8 mm per side) has them grown
+    assert _free(0.003, 0.002, inside=True, width=0.057)
+    assert not _free(0.003, 0.002, inside=True, width=0.02)
+    # the outer faces are grown either way
+    assert not _free(0.003, 0.002, width=0.057)
