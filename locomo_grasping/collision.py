@@ -402,8 +402,8 @@ class HandCollision:
 
     def _collision_free(self, hyp: Hypotheses, cloud: np.ndarray, stroke: float,
                         basket: Optional[BasketModel], started: float, budget: float,
-                        stats: Dict[str, int], support_height: Optional[float] = None
-                        ) -> np.ndarray:
+                        stats: Dict[str, int], support_height: Optional[float] = None,
+                        finger_margin: Optional[float] = None) -> np.ndarray:
         """Indices (into ``hyp``) of collision-free hypotheses, best first.
 
         The open fingers and the palm (each extended back to the pre-grasp pose when
@@ -416,6 +416,7 @@ class HandCollision:
         basket box and, with
         ``support_height`` (z, m), every hand box stays ``support_clearance`` above that
         plane (exact: the boxes' lowest corners; the table is usually not in the cloud).
+        ``finger_margin`` (m): instead of the setting's.
         """
         s = self.settings
         hand = self.hand
@@ -443,12 +444,12 @@ class HandCollision:
         # for the hypotheses whose pads would then keep less than min_finger_clearance
         # (opened to the stroke) or without ``finger_margin_pad_side``; support plane and
         # basket boxes: the exact boxes
-        margin = s.finger_margin
+        grow = s.finger_margin if finger_margin is None else float(finger_margin)
         pad_side = s.finger_margin_pad_side
-        outward = margin / 2
+        outward = grow / 2
         finger_sets = {}
-        for variant, grow_y in (('sym', margin), ('out', margin / 2)):
-            grown_half = finger_half + np.array([margin, grow_y, 0.0])
+        for variant, grow_y in (('sym', grow), ('out', grow / 2)):
+            grown_half = finger_half + np.array([grow, grow_y, 0.0])
             centres, radius = sphere_cover((0.0, 0.0, 0.0), grown_half,
                                            s.collision_voxel * 1.5)
             inner_centres, inner_radius = inscribed_spheres((0.0, 0.0, 0.0), grown_half)
@@ -460,7 +461,7 @@ class HandCollision:
         # (which origin: 0 / 1 the fingers, 3 / 4 the fingers moved out by ``outward``, 2
         # the palm; the spheres; which hypotheses: None all, 'sym' / 'out'), kept for the
         # next plan
-        key = (voxel, sweep, s.collision_voxel, s.palm_sample_spacing, margin)
+        key = (voxel, sweep, s.collision_voxel, s.palm_sample_spacing, grow)
         # the cache is replaced in one assignment, never emptied in place: two plans at once
         # (a multi-threaded executor) each see a complete entry
         cache = self.__dict__.get('_sphere_tests', {})
@@ -481,7 +482,10 @@ class HandCollision:
                     sphere_tests += [(first, sphere_set, variant),
                                      (first + 1, sphere_set, variant)]
             sphere_tests.append((2, SphereSet(palm_centres, palm_radius, voxel), None))
-            self.__dict__['_sphere_tests'] = {key: sphere_tests}
+            # (two keys: with the margin and, for the calls that fall back, without)
+            kept = {k: v for k, v in cache.items() if k[:4] == key[:4]}
+            kept[key] = sphere_tests
+            self.__dict__['_sphere_tests'] = dict(list(kept.items())[-2:])
         # the feature transform's box: beyond every set's group radius plus sphere radius
         # plus one cube (SphereGrid), two cubes more as margin
         far_cubes = int(np.ceil(max(float(np.max(sphere_set.group_radius))
@@ -491,9 +495,9 @@ class HandCollision:
         opening = np.minimum(hyp.width + 2 * s.finger_clearance, stroke)
         # the hypotheses checked with the outer-only margin (none without a margin)
         outer_only = np.zeros(hyp.width.size, dtype=bool)
-        if margin > 0:
+        if grow > 0:
             outer_only |= (not pad_side) | ((opening - hyp.width) / 2
-                                            < s.min_finger_clearance + margin - 1e-9)
+                                            < s.min_finger_clearance + grow - 1e-9)
         basket_boxes = basket.boxes() if basket is not None else []
         free: List[np.ndarray] = []
         found = checked = 0

@@ -198,23 +198,32 @@ class LocomoPlanner(ContactPairing, HandCollision):
         # 5. collisions -------------------------------------------------------------------
         tick = time.perf_counter()
         floor = float(support) if support is not None and s.support_obstacle else None
-        free = self._collision_free(hypotheses, solid, stroke, request.basket,
-                                    started, budget, stats, support_height=floor)
-        times['collision'] = time.perf_counter() - tick
-        if free.size == 0:
-            reason = (f'all {stats.get("collision_checked", 0)} kinematically feasible '
-                      'grasps collide with the observed cloud or the basket'
-                      + (' (time budget reached)' if stats.get('budget_exhausted') else ''))
-        else:
-            # 6. refine the returned grasps on the raw points ------------------------------
+        # with a finger margin, the exact fingers when nothing survives the grown ones (the
+        # margin is a preference: in clutter a neighbour within it may be all there is)
+        margins = [s.finger_margin] + ([0.0] if s.finger_margin > 0 else [])
+        for margin in margins:
+            if margin != margins[0]:
+                stats['finger_margin_dropped'] = 1
+            free = self._collision_free(hypotheses, solid, stroke, request.basket,
+                                        started, budget, stats, support_height=floor,
+                                        finger_margin=margin)
+            times['collision'] = times.get('collision', 0.0) + time.perf_counter() - tick
+            if free.size == 0:
+                reason = (f'all {stats.get("collision_checked", 0)} kinematically feasible '
+                          'grasps collide with the observed cloud or the basket'
+                          + (' (time budget reached)' if stats.get('budget_exhausted')
+                             else ''))
+            else:
+                # 6. refine the returned grasps on the raw points --------------------------
+                tick = time.perf_counter()
+                grasps = self._refine(hypotheses, free, features, solid, stroke, approach,
+                                      max_grasps, request.basket)
+                times['refine'] = times.get('refine', 0.0) + time.perf_counter() - tick
+                if grasps:
+                    return grasps
+                reason = ('every collision-free hypothesis failed the exact check of the '
+                          'open fingers against the raw points')
             tick = time.perf_counter()
-            grasps = self._refine(hypotheses, free, features, solid, stroke, approach,
-                                  max_grasps, request.basket)
-            times['refine'] = time.perf_counter() - tick
-            if grasps:
-                return grasps
-            reason = ('every collision-free hypothesis failed the exact check of the open '
-                      'fingers against the raw points')
 
         # 7. fallback: closing axes turned in the vertical plane, depths fitted ------------
         fallback = self._fallback(features, pairs, approach, max_tilt, stroke, solid,

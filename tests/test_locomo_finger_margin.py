@@ -7,9 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bin_picking.locomo_grasping import synthetic
 from bin_picking.locomo_grasping.pairing import Hypotheses
 from bin_picking.locomo_grasping.planner import LocomoPlanner
 from bin_picking.locomo_grasping.settings import load_locomo_settings
+from bin_picking.planning import PlanRequest
 
 DOWN = np.diag([1.0, -1.0, -1.0])     # approach straight down, closing along -y of the cloud
 
@@ -110,3 +112,36 @@ def test_grasps_opened_to_the_stroke_keep_their_pad_clearance():
     assert not _free(0.003, 0.002, inside=True, width=0.02)
     # the outer faces are grown either way
     assert not _free(0.003, 0.002, width=0.057)
+
+
+def test_a_plan_falls_back_to_the_exact_fingers_when_nothing_clears_the_margin(monkeypatch):
+    # a lying cylinder on the table (seeded); the grown fingers are made to refuse every
+    # hypothesis: the plan still returns the exact fingers' grasps and says it fell back
+    scene = synthetic.single_view_on_table('lying_cylinder', 0.015, seed=0)
+    request = PlanRequest(scene['points'], support_height=0.0)
+    exact = LocomoPlanner(load_locomo_settings(threads=1)).plan(request)
+    assert exact.grasps
+    planner = LocomoPlanner(load_locomo_settings(finger_margin=0.003, threads=1))
+    original = planner._collision_free
+    margins = []
+
+    def refuse_with_margin(*args, finger_margin=None, **kwargs):
+        margins.append(finger_margin)
+        if finger_margin:
+            return np.zeros(0, dtype=np.intp)
+        return original(*args, finger_margin=finger_margin, **kwargs)
+
+    monkeypatch.setattr(planner, '_collision_free', refuse_with_margin)
+    result = planner.plan(request)
+    assert margins == [0.003, 0.0]
+    assert result.extras['stats']['finger_margin_dropped'] == 1
+    assert [g.pose.tolist() for g in result.grasps] == [g.pose.tolist() for g in exact.grasps]
+    # without a margin there is one check only
+    plain = LocomoPlanner(load_locomo_settings(threads=1))
+    calls = []
+    plain_original = plain._collision_free
+    monkeypatch.setattr(plain, '_collision_free',
+                        lambda *a, finger_margin=None, **k: calls.append(finger_margin)
+                        or plain_original(*a, finger_margin=finger_margin, **k))
+    plain.plan(request)
+    assert calls == [0.0]
