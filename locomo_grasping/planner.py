@@ -28,6 +28,7 @@ Stages (each timed in ``PlanResult.stage_times``; 3-4 in ``pairing.py``, 5-6 in
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Dict, Optional
 
@@ -42,7 +43,7 @@ from .collision import HandCollision, PLANNER_NAME
 from .completion import hidden_walls
 from .contact import finger_model
 from .features import compute_features, voxel_downsample
-from .pairing import ContactPairing
+from .pairing import ContactPairing, Hypotheses
 from .settings import LocomoSettings
 
 MIN_TILT = np.radians(2.0)   # rad, smallest tilt allowance (a request for 0 gets this)
@@ -51,6 +52,12 @@ DENSE_CLOUD_POINTS = 80_000  # more raw points than this are reduced to half-vox
 
 class NoGrasp(Exception):
     """Raised inside ``_plan`` for a valid request without a grasp; becomes an empty result."""
+
+
+def _take(hypotheses: Hypotheses, index: np.ndarray) -> Hypotheses:
+    """The hypotheses at ``index`` (in that order)."""
+    return Hypotheses(**{field.name: getattr(hypotheses, field.name)[index]
+                         for field in dataclasses.fields(Hypotheses)})
 
 
 class LocomoPlanner(ContactPairing, HandCollision):
@@ -198,32 +205,41 @@ class LocomoPlanner(ContactPairing, HandCollision):
         # 5. collisions -------------------------------------------------------------------
         tick = time.perf_counter()
         floor = float(support) if support is not None and s.support_obstacle else None
-        # with a finger margin, the exact fingers when nothing survives the grown ones (the
-        # margin is a preference: in clutter a neighbour within it may be all there is)
-        margins = [s.finger_margin] + ([0.0] if s.finger_margin > 0 else [])
-        for margin in margins:
-            if margin != margins[0]:
-                stats['finger_margin_dropped'] = 1
-            free = self._collision_free(hypotheses, solid, stroke, request.basket,
-                                        started, budget, stats, support_height=floor,
-                                        finger_margin=margin)
-            times['collision'] = times.get('collision', 0.0) + time.perf_counter() - tick
-            if free.size == 0:
-                reason = (f'all {stats.get("collision_checked", 0)} kinematically feasible '
-                          'grasps collide with the observed cloud or the basket'
-                          + (' (time budget reached)' if stats.get('budget_exhausted')
-                             else ''))
-            else:
-                # 6. refine the returned grasps on the raw points --------------------------
-                tick = time.perf_counter()
-                grasps = self._refine(hypotheses, free, features, solid, stroke, approach,
-                                      max_grasps, request.basket)
-                times['refine'] = times.get('refine', 0.0) + time.perf_counter() - tick
-                if grasps:
-                    return grasps
-                reason = ('every collision-free hypothesis failed the exact check of the '
-                          'open fingers against the raw points')
+        free = self._collision_free(hypotheses, solid, stroke, request.basket,
+                                    started, budget, stats, support_height=floor,
+                                    finger_margin=0.0)
+        # with a finger margin: of the hypotheses free with the exact fingers, those the
+        # grown fingers clear too are refined first, the others only when these give no
+        # grasp (a preference: in clutter a neighbour within the margin may be all there is)
+        candidates = [free]
+        if s.finger_margin > 0 and free.size:
+            local: Dict[str, int] = {}
+            keep = self._collision_free(_take(hypotheses, free), solid, stroke,
+                                        request.basket, started, budget, local,
+                                        support_height=floor)
+            stats['finger_margin_free'] = int(keep.size)
+            if keep.size:
+                candidates = [free[keep], free]
+        times['collision'] = time.perf_counter() - tick
+        if free.size == 0:
+            reason = (f'all {stats.get("collision_checked", 0)} kinematically feasible '
+                      'grasps collide with the observed cloud or the basket'
+                      + (' (time budget reached)' if stats.get('budget_exhausted') else ''))
+        else:
+            # 6. refine the returned grasps on the raw points ------------------------------
             tick = time.perf_counter()
+            for number, chosen in enumerate(candidates):
+                if number:
+                    stats['finger_margin_dropped'] = 1
+                grasps = self._refine(hypotheses, chosen, features, solid, stroke, approach,
+                                      max_grasps, request.basket)
+                if grasps:
+                    break
+            times['refine'] = time.perf_counter() - tick
+            if grasps:
+                return grasps
+            reason = ('every collision-free hypothesis failed the exact check of the open '
+                      'fingers against the raw points')
 
         # 7. fallback: closing axes turned in the vertical plane, depths fitted ------------
         fallback = self._fallback(features, pairs, approach, max_tilt, stroke, solid,

@@ -115,33 +115,42 @@ def test_grasps_opened_to_the_stroke_keep_their_pad_clearance():
 
 
 def test_a_plan_falls_back_to_the_exact_fingers_when_nothing_clears_the_margin(monkeypatch):
-    # a lying cylinder on the table (seeded); the grown fingers are made to refuse every
-    # hypothesis: the plan still returns the exact fingers' grasps and says it fell back
+    # a lying cylinder on the table (seeded): the exact fingers are checked first, the grown
+    # ones on the exact fingers' free hypotheses only; made to refuse every hypothesis, the
+    # grown fingers leave the plan the exact fingers' grasps, and it says it fell back
     scene = synthetic.single_view_on_table('lying_cylinder', 0.015, seed=0)
     request = PlanRequest(scene['points'], support_height=0.0)
     exact = LocomoPlanner(load_locomo_settings(threads=1)).plan(request)
     assert exact.grasps
     planner = LocomoPlanner(load_locomo_settings(finger_margin=0.003, threads=1))
     original = planner._collision_free
-    margins = []
+    calls = []
 
-    def refuse_with_margin(*args, finger_margin=None, **kwargs):
-        margins.append(finger_margin)
-        if finger_margin:
+    def refuse_with_margin(hyp, *args, finger_margin=None, **kwargs):
+        calls.append((finger_margin, hyp.score.size))
+        if finger_margin is None:       # the setting's margin
             return np.zeros(0, dtype=np.intp)
-        return original(*args, finger_margin=finger_margin, **kwargs)
+        return original(hyp, *args, finger_margin=finger_margin, **kwargs)
 
     monkeypatch.setattr(planner, '_collision_free', refuse_with_margin)
     result = planner.plan(request)
-    assert margins == [0.003, 0.0]
-    assert result.extras['stats']['finger_margin_dropped'] == 1
+    assert [margin for margin, _ in calls] == [0.0, None]
+    # the second check sees only the exact fingers' free hypotheses
+    assert calls[1][1] == result.extras['stats']['collision_free'] < calls[0][1]
+    assert result.extras['stats']['finger_margin_free'] == 0
     assert [g.pose.tolist() for g in result.grasps] == [g.pose.tolist() for g in exact.grasps]
+    # with the real grown fingers the plan prefers their grasps: every returned grasp is
+    # among the grown fingers' free hypotheses, and none needs the fallback
+    planner = LocomoPlanner(load_locomo_settings(finger_margin=0.003, threads=1))
+    grown = planner.plan(request)
+    assert grown.grasps and 'finger_margin_dropped' not in grown.extras['stats']
+    assert grown.extras['stats']['finger_margin_free'] > 0
     # without a margin there is one check only
     plain = LocomoPlanner(load_locomo_settings(threads=1))
-    calls = []
+    plain_calls = []
     plain_original = plain._collision_free
     monkeypatch.setattr(plain, '_collision_free',
-                        lambda *a, finger_margin=None, **k: calls.append(finger_margin)
+                        lambda *a, finger_margin=None, **k: plain_calls.append(finger_margin)
                         or plain_original(*a, finger_margin=finger_margin, **k))
     plain.plan(request)
-    assert calls == [0.0]
+    assert plain_calls == [0.0]
