@@ -220,6 +220,8 @@ class LocomoPlanner(ContactPairing, HandCollision):
             stats['finger_margin_free'] = int(keep.size)
             if keep.size:
                 candidates = [free[keep], free]
+            else:
+                stats['finger_margin_dropped'] = 1
         times['collision'] = time.perf_counter() - tick
         if free.size == 0:
             reason = (f'all {stats.get("collision_checked", 0)} kinematically feasible '
