@@ -40,7 +40,7 @@ locomo_grasp_planner:
     min_grasp_width: 0.005
     pre_grasp_distance: 0.07
     check_approach_sweep: true
-    finger_margin: 0.0
+    finger_margin: 0.003            # session 8: fingertips met top edges missing from the cloud
     finger_margin_pad_side: true
     collision_voxel: 0.004
     palm_sample_spacing: 0.016

@@ -403,7 +403,8 @@ class HandCollision:
     def _collision_free(self, hyp: Hypotheses, cloud: np.ndarray, stroke: float,
                         basket: Optional[BasketModel], started: float, budget: float,
                         stats: Dict[str, int], support_height: Optional[float] = None,
-                        finger_margin: Optional[float] = None) -> np.ndarray:
+                        finger_margin: Optional[float] = None,
+                        shared: Optional[Dict] = None) -> np.ndarray:
         """Indices (into ``hyp``) of collision-free hypotheses, best first.
 
         The open fingers and the palm (each extended back to the pre-grasp pose when
@@ -416,7 +417,10 @@ class HandCollision:
         basket box and, with
         ``support_height`` (z, m), every hand box stays ``support_clearance`` above that
         plane (exact: the boxes' lowest corners; the table is usually not in the cloud).
-        ``finger_margin`` (m): instead of the setting's.
+        ``finger_margin`` (m): instead of the setting's. ``shared``: a dict that keeps the
+        cloud's sphere grid for a later call of the same plan on a subset of ``hyp`` (the
+        grid is built for the hypotheses of the first call, with room for the grown
+        fingers' spheres: the same answers).
         """
         s = self.settings
         hand = self.hand
@@ -491,7 +495,18 @@ class HandCollision:
         far_cubes = int(np.ceil(max(float(np.max(sphere_set.group_radius))
                                     + sphere_set.radius / voxel
                                     for _, sphere_set, _ in sphere_tests))) + 3
-        spheres = SphereGrid(nearby, voxel, lower, upper, floor=lowest, far_cubes=far_cubes)
+        # a grid kept from an earlier call of the plan serves when its feature transform's
+        # box has the room this call's sets need, more than s + r + 1 cubes (SphereGrid:
+        # the same answers); the grown fingers' sets need less than a cube more than the
+        # exact ones, within the margin above
+        if shared is not None and 'grid' in shared and shared['grid'].voxel == voxel \
+                and shared['far_cubes'] >= far_cubes - 1:
+            spheres = shared['grid']
+        else:
+            spheres = SphereGrid(nearby, voxel, lower, upper, floor=lowest,
+                                 far_cubes=far_cubes)
+            if shared is not None:
+                shared.update(grid=spheres, far_cubes=far_cubes)
         opening = np.minimum(hyp.width + 2 * s.finger_clearance, stroke)
         # the hypotheses checked with the outer-only margin (none without a margin)
         outer_only = np.zeros(hyp.width.size, dtype=bool)

@@ -205,9 +205,10 @@ class LocomoPlanner(ContactPairing, HandCollision):
         # 5. collisions -------------------------------------------------------------------
         tick = time.perf_counter()
         floor = float(support) if support is not None and s.support_obstacle else None
+        shared: Dict = {}
         free = self._collision_free(hypotheses, solid, stroke, request.basket,
                                     started, budget, stats, support_height=floor,
-                                    finger_margin=0.0)
+                                    finger_margin=0.0, shared=shared)
         # with a finger margin: of the hypotheses free with the exact fingers, those the
         # grown fingers clear too are refined first, the others only when these give no
         # grasp (a preference: in clutter a neighbour within the margin may be all there is)
@@ -216,7 +217,7 @@ class LocomoPlanner(ContactPairing, HandCollision):
             local: Dict[str, int] = {}
             keep = self._collision_free(_take(hypotheses, free), solid, stroke,
                                         request.basket, started, budget, local,
-                                        support_height=floor)
+                                        support_height=floor, shared=shared)
             stats['finger_margin_free'] = int(keep.size)
             if keep.size:
                 candidates = [free[keep], free]

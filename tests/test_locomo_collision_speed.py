@@ -257,8 +257,9 @@ def test_collision_free_agrees_with_a_hypothesis_by_hypothesis_reference():
     hyp = _random_hypotheses(3000, cloud, 21)
     stats = {}
     stroke = planner.hand.max_opening
+    # the exact fingers (the plan's first check; the grown ones: test_locomo_finger_margin)
     fast = planner._collision_free(hyp, cloud, stroke, basket, 0.0, 1e9, stats,
-                                   support_height=0.0)
+                                   support_height=0.0, finger_margin=0.0)
     assert stats['collision_checked'] == 3000
     reference = _reference_free(planner, hyp, cloud, stroke, basket, 0.0)
     assert 100 < reference.size < 2900
@@ -293,7 +294,7 @@ def test_the_search_stops_after_the_chunk_that_completes_num_hypotheses(stopping
     planner = LocomoPlanner(load_locomo_settings(num_hypotheses=wanted, threads=threads))
     stats = {}
     free = planner._collision_free(hyp, cloud, stroke, basket, 0.0, 1e9, stats,
-                                   support_height=0.0)
+                                   support_height=0.0, finger_margin=0.0)
     np.testing.assert_array_equal(np.sort(free), expected)
     assert stats['collision_checked'] == min(end, hyp.score.size)
 

@@ -9,7 +9,7 @@ import pytest
 
 from bin_picking.locomo_grasping import synthetic
 from bin_picking.locomo_grasping.pairing import Hypotheses
-from bin_picking.locomo_grasping.planner import LocomoPlanner
+from bin_picking.locomo_grasping.planner import _take, LocomoPlanner
 from bin_picking.locomo_grasping.settings import load_locomo_settings
 from bin_picking.planning import PlanRequest
 
@@ -120,7 +120,7 @@ def test_a_plan_falls_back_to_the_exact_fingers_when_nothing_clears_the_margin(m
     # grown fingers leave the plan the exact fingers' grasps, and it says it fell back
     scene = synthetic.single_view_on_table('lying_cylinder', 0.015, seed=0)
     request = PlanRequest(scene['points'], support_height=0.0)
-    exact = LocomoPlanner(load_locomo_settings(threads=1)).plan(request)
+    exact = LocomoPlanner(load_locomo_settings(finger_margin=0.0, threads=1)).plan(request)
     assert exact.grasps
     planner = LocomoPlanner(load_locomo_settings(finger_margin=0.003, threads=1))
     original = planner._collision_free
@@ -146,7 +146,7 @@ def test_a_plan_falls_back_to_the_exact_fingers_when_nothing_clears_the_margin(m
     assert grown.grasps and 'finger_margin_dropped' not in grown.extras['stats']
     assert grown.extras['stats']['finger_margin_free'] > 0
     # without a margin there is one check only
-    plain = LocomoPlanner(load_locomo_settings(threads=1))
+    plain = LocomoPlanner(load_locomo_settings(finger_margin=0.0, threads=1))
     plain_calls = []
     plain_original = plain._collision_free
     monkeypatch.setattr(plain, '_collision_free',
@@ -154,3 +154,39 @@ def test_a_plan_falls_back_to_the_exact_fingers_when_nothing_clears_the_margin(m
                         or plain_original(*a, finger_margin=finger_margin, **k))
     plain.plan(request)
     assert plain_calls == [0.0]
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_the_grown_fingers_answer_the_same_on_the_exact_checks_kept_grid(seed):
+    # a box and a can on a floor, 2,000 seeded hypotheses: the grown fingers' check of the
+    # exact fingers' free hypotheses on the first call's grid (``shared``) equals a check on
+    # a grid of its own
+    rng = np.random.default_rng(seed)
+    spacing = 0.003
+    cloud = np.vstack([synthetic.plane(0.3, 0.2, spacing),
+                       synthetic.box((0.04, 0.04, 0.05), spacing, centre=(0.1, 0.0, 0.025)),
+                       synthetic.cylinder(0.03, 0.07, spacing, centre=(-0.06, 0.03, 0.035))])
+    count = 2000
+    centre = cloud[rng.integers(0, len(cloud), count)] + rng.normal(0.0, 0.02, (count, 3))
+    centre[:, 2] = np.abs(centre[:, 2]) + 0.03
+    yaw = rng.uniform(0.0, np.pi, count)
+    rotation = np.array([[[np.cos(a), np.sin(a), 0.0], [np.sin(a), -np.cos(a), 0.0],
+                          [0.0, 0.0, -1.0]] for a in yaw])
+    zeros = np.zeros(count)
+    hyp = Hypotheses(first=zeros.astype(int), second=zeros.astype(int) + 1, centre=centre,
+                     rotation=rotation, width=rng.uniform(0.005, 0.065, count),
+                     probability=np.zeros((count, 2)), ranking=zeros,
+                     score=np.sort(rng.uniform(0, 1, count))[::-1], tilt=zeros)
+    planner = LocomoPlanner(load_locomo_settings(finger_margin=0.003, num_hypotheses=100000,
+                                                 threads=1))
+    stroke = planner.hand.max_opening
+    shared = {}
+    free = planner._collision_free(hyp, cloud, stroke, None, 0.0, 1e9, {}, support_height=0.0,
+                                   finger_margin=0.0, shared=shared)
+    assert 'grid' in shared and 20 < free.size < count
+    sub = _take(hyp, free)
+    kept = planner._collision_free(sub, cloud, stroke, None, 0.0, 1e9, {}, support_height=0.0,
+                                   shared=shared)
+    own = planner._collision_free(sub, cloud, stroke, None, 0.0, 1e9, {}, support_height=0.0)
+    np.testing.assert_array_equal(kept, own)
+    assert 0 < kept.size < free.size
