@@ -41,6 +41,7 @@ locomo_grasp_planner:
     pre_grasp_distance: 0.07
     check_approach_sweep: true
     finger_margin: 0.003            # session 8: fingertips met top edges missing from the cloud
+    finger_margin_hypotheses: 256
     finger_margin_pad_side: true
     collision_voxel: 0.004
     palm_sample_spacing: 0.016

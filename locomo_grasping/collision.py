@@ -404,7 +404,8 @@ class HandCollision:
                         basket: Optional[BasketModel], started: float, budget: float,
                         stats: Dict[str, int], support_height: Optional[float] = None,
                         finger_margin: Optional[float] = None,
-                        shared: Optional[Dict] = None) -> np.ndarray:
+                        shared: Optional[Dict] = None,
+                        fingers_only: bool = False) -> np.ndarray:
         """Indices (into ``hyp``) of collision-free hypotheses, best first.
 
         The open fingers and the palm (each extended back to the pre-grasp pose when
@@ -420,7 +421,8 @@ class HandCollision:
         ``finger_margin`` (m): instead of the setting's. ``shared``: a dict that keeps the
         cloud's sphere grid for a later call of the same plan on a subset of ``hyp`` (the
         grid is built for the hypotheses of the first call, with room for the grown
-        fingers' spheres: the same answers).
+        fingers' spheres: the same answers). ``fingers_only``: only the fingers' sphere
+        tests (for hypotheses that passed the palm's, the support's and the basket's).
         """
         s = self.settings
         hand = self.hand
@@ -530,7 +532,7 @@ class HandCollision:
                 local = np.column_stack([np.zeros(ids.size), sign * offset_y,
                                          np.full(ids.size, finger_z)])
                 finger_origins.append(centre + np.einsum('hij,hj->hi', rot, local))
-            if support_height is not None:
+            if support_height is not None and not fingers_only:
                 # lowest corner of a box: centre z minus sum_k |R[2, k]| * half_k
                 floor = support_height + s.support_clearance
                 finger_drop = np.abs(rot[:, 2, :]) @ finger_half
@@ -540,7 +542,7 @@ class HandCollision:
                     & (finger_origins[1][:, 2] - finger_drop >= floor) \
                     & (palm_centre[:, 2] - palm_drop >= floor)
             alive = np.flatnonzero(ok)
-            if alive.size and basket_boxes:
+            if alive.size and basket_boxes and not fingers_only:
                 ok[alive] = ~self._hits_basket(rot[alive], centre[alive], opening[ids][alive],
                                                sweep, basket_boxes)
             rot32 = rot.astype(np.float32)
@@ -555,6 +557,8 @@ class HandCollision:
                 if not ok.any():
                     break
                 if variant is None:
+                    if fingers_only:
+                        continue
                     alive = np.flatnonzero(ok)
                 else:
                     alive = np.flatnonzero(ok & (out if variant == 'out' else ~out))

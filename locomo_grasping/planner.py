@@ -209,18 +209,21 @@ class LocomoPlanner(ContactPairing, HandCollision):
         free = self._collision_free(hypotheses, solid, stroke, request.basket,
                                     started, budget, stats, support_height=floor,
                                     finger_margin=0.0, shared=shared)
-        # with a finger margin: of the hypotheses free with the exact fingers, those the
-        # grown fingers clear too are refined first, the others only when these give no
-        # grasp (a preference: in clutter a neighbour within the margin may be all there is)
+        # with a finger margin: of the best ``finger_margin_hypotheses`` free with the
+        # exact fingers, those the grown fingers clear too are refined first, all the exact
+        # fingers' free ones only when these give no grasp (a preference: in clutter a
+        # neighbour within the margin may be all there is)
         candidates = [free]
         if s.finger_margin > 0 and free.size:
             local: Dict[str, int] = {}
-            keep = self._collision_free(_take(hypotheses, free), solid, stroke,
+            best = free[:s.finger_margin_hypotheses]
+            keep = self._collision_free(_take(hypotheses, best), solid, stroke,
                                         request.basket, started, budget, local,
-                                        support_height=floor, shared=shared)
+                                        support_height=floor, shared=shared,
+                                        fingers_only=True)
             stats['finger_margin_free'] = int(keep.size)
             if keep.size:
-                candidates = [free[keep], free]
+                candidates = [best[keep], free]
             else:
                 stats['finger_margin_dropped'] = 1
         times['collision'] = time.perf_counter() - tick

@@ -124,6 +124,10 @@ class LocomoSettings:
         'the exact boxes): the simulated Kinect drops the pixels next to depth edges, so the '
         'top edges the fingertips pass on the approach are missing from the cloud by a few '
         'mm; 0: off', 0.0, 0.02)
+    finger_margin_hypotheses: int = setting(
+        'the grown fingers are checked on this many of the best hypotheses free with the '
+        'exact fingers (the returned grasps are refined from those they clear, best first; '
+        'from all the exact fingers\' free ones when these give none)', 1, 100000)
     finger_margin_pad_side: bool = setting(
         'finger_margin also grows the pad faces towards the object, on the hypotheses whose '
         'pads then keep min_finger_clearance from the contacts (the others, opened to the '
