@@ -135,8 +135,10 @@ def test_a_plan_falls_back_to_the_exact_fingers_when_nothing_clears_the_margin(m
     monkeypatch.setattr(planner, '_collision_free', refuse_with_margin)
     result = planner.plan(request)
     assert [margin for margin, _ in calls] == [0.0, None]
-    # the second check sees only the exact fingers' free hypotheses
-    assert calls[1][1] == result.extras['stats']['collision_free'] < calls[0][1]
+    # the second check sees only the best finger_margin_hypotheses of the exact fingers'
+    # free hypotheses
+    free = result.extras['stats']['collision_free']
+    assert calls[1][1] == min(free, planner.settings.finger_margin_hypotheses) < calls[0][1]
     assert result.extras['stats']['finger_margin_free'] == 0
     assert [g.pose.tolist() for g in result.grasps] == [g.pose.tolist() for g in exact.grasps]
     # with the real grown fingers the plan prefers their grasps: every returned grasp is
