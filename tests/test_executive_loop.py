@@ -433,7 +433,11 @@ def test_both_ranks_by_the_chance_of_holding_in_the_basket(tmp_path):
                                     for name, score in scores[planner].items()
                                     if name in world.objects])
 
-    settings = toy_settings()
+    # session 7's score-only calibration (the default from session 8 also weighs features:
+    # test_both_weighs_hafs_pad_contact_and_locomos_contact_width)
+    settings = toy_settings(merge_haf_calibration=[-0.4894, 1.7832],
+                            merge_locomo_calibration=[-1.6215, 26.1226],
+                            merge_haf_features=[], merge_locomo_features=[])
     loop, _ = make_loop(world, tmp_path, settings=settings, plan=plan)
     result = loop.run(request(settings, planner='both'))
     assert result.stop_reason == 'emptied', result.message
@@ -1101,3 +1105,35 @@ def test_attempt_records_carry_the_grasp_features_of_the_merge(tmp_path):
     assert features['short_contact'] is None        # not a HAF grasp with a contact estimate
     from bin_picking.benchmarks.scenes import _compact_attempt
     assert _compact_attempt(loop.attempt_records[0])['features'] == features
+
+
+def test_both_weighs_hafs_pad_contact_and_locomos_contact_width(tmp_path):
+    """Issue 14, session 8: by default `both` estimates the chance of holding from each
+    grasp's score and one feature per planner (config/executive.yaml, docs/executive.md):
+    HAF's pad-contact estimate below 10 mm (contact_shortfall_mm) and LoCoMo's contact
+    width. A wide LoCoMo grasp (45 mm, 0.91) before HAF's long-contact grasp (score 0.5,
+    0.87) before HAF's best-scored one that touches at a point (1.0, 0.69) before a narrow
+    LoCoMo grasp (8 mm, 0.59). Session 7's score-only calibration ran LoCoMo's two first
+    (0.91 each) and HAF's point contact before its long contact."""
+    world = ToyWorld(4, seed=3)
+    planned = {'haf': [('obj0', 1.0, dict(contact_length=0.0005)),
+                       ('obj1', 0.5, dict(contact_length=0.012))],
+               'locomo': [('obj2', 0.15, dict(contact_width=0.045)),
+                          ('obj3', 0.15, dict(contact_width=0.008))]}
+
+    def plan(planner, perception):
+        grasps = []
+        for name, score, details in planned[planner]:
+            if name in world.objects:
+                grasp = world.grasp_for(name, planner, score)
+                grasp.details = dict(details)
+                grasps.append(grasp)
+        return PlanResult(planner, grasps)
+
+    settings = toy_settings()
+    loop, _ = make_loop(world, tmp_path, settings=settings, plan=plan)
+    result = loop.run(request(settings, planner='both'))
+    assert result.stop_reason == 'emptied', result.message
+    assert [r['object_name'] for r in loop.attempt_records] == ['obj2', 'obj1', 'obj0', 'obj3']
+    merged = [r['merged_score'] for r in loop.attempt_records]
+    assert merged == sorted(merged, reverse=True)
