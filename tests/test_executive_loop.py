@@ -719,6 +719,8 @@ def test_both_tries_the_other_planners_grasp_on_an_object_that_just_failed(
         else:
             grasps = [world.grasp_for('obj0', 'locomo', 1.0),
                       world.grasp_for('obj0', 'locomo', 0.99, roll=np.radians(90))]
+            for grasp in grasps:    # a usual width: the merge (session 8) weighs it
+                grasp.details = dict(contact_width=0.04)
         return PlanResult(planner, [g for g in grasps if world.objects])
 
     settings = toy_settings(failure_other_planner_first=other_first, max_recoveries=0)

@@ -237,12 +237,13 @@ def test_feature_settings_old_pairs_and_the_cross_check():
     assert settings_calibration(chosen)['haf'] == FeatureCalibration(
         -0.5, 1.8, ('short_contact', 'rank'), (-2.0, -0.1))
     # features named but 2 values: the score alone (so a running node can change one at a time)
-    names_only = load_executive_settings(merge_haf_features=['short_contact'])
+    names_only = load_executive_settings(merge_haf_features=['short_contact'],
+                                         merge_haf_calibration=[-0.5, 1.8])
     assert settings_calibration(names_only)['haf'] == tuple(names_only.merge_haf_calibration)
     assert settings_calibration(load_executive_settings(
         merge_locomo_calibration=[0.0, 0.0], merge_locomo_features=['rank'])) == {}
     with pytest.raises(SettingsError, match='takes 2'):
-        load_executive_settings(merge_haf_calibration=[0.0, 1.0, 2.0])
+        load_executive_settings(merge_haf_calibration=[0.0, 1.0, 2.0, 3.0])
     with pytest.raises(SettingsError, match='must be one of'):
         load_executive_settings(merge_haf_features=['no_such_feature'])
     with pytest.raises(SettingsError, match='twice'):
