@@ -1110,8 +1110,8 @@ def test_attempt_records_carry_the_grasp_features_of_the_merge(tmp_path):
 
 
 def test_both_weighs_hafs_pad_contact_and_locomos_contact_width(tmp_path):
-    """Issue 14, session 8: by default `both` estimates the chance of holding from each
-    grasp's score and one feature per planner (config/executive.yaml, docs/executive.md):
+    """Issue 14, session 8: with session 8's fit (declared, off by default: docs/executive.md)
+    `both` estimates the chance of holding from each grasp's score and one feature per planner:
     HAF's pad-contact estimate below 10 mm (contact_shortfall_mm) and LoCoMo's contact
     width. A wide LoCoMo grasp (45 mm, 0.91) before HAF's long-contact grasp (score 0.5,
     0.87) before HAF's best-scored one that touches at a point (1.0, 0.69) before a narrow
@@ -1132,7 +1132,10 @@ def test_both_weighs_hafs_pad_contact_and_locomos_contact_width(tmp_path):
                 grasps.append(grasp)
         return PlanResult(planner, grasps)
 
-    settings = toy_settings()
+    settings = toy_settings(merge_haf_features=['contact_shortfall_mm'],
+                            merge_haf_calibration=[1.2752, 1.3166, -0.1888],
+                            merge_locomo_features=['contact_width_mm'],
+                            merge_locomo_calibration=[-0.4316, 2.4537, 0.0529])
     loop, _ = make_loop(world, tmp_path, settings=settings, plan=plan)
     result = loop.run(request(settings, planner='both'))
     assert result.stop_reason == 'emptied', result.message
