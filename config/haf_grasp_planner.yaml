@@ -47,6 +47,7 @@ haf_grasp_planner:
     com_free_offset_per_contact: 0.0   # + this x the shorter pad contact length (m per m)
     min_contact_length: 0.006       # m, shorter pad contacts (points: corners, rim chords) lose ...
     short_contact_penalty: 0.0      # ... this x the missing fraction; 0 = off (no gain on household-train: docs/haf.md)
+    report_contact_length: false    # true: the pad-contact estimate of every grasp in its details (for merge-calibration --haf-features contact_*); costs planning time
     same_object_contact_penalty: 0.0   # ... this x the missing fraction, only when the same segmented object has a grasp touching over min_contact_length; 0 = off
     point_contact_rule: 'off'      # off | last | drop: grasps with a point contact (<= point_contact_length; not rims, low objects) go after all others / are dropped
     point_contact_length: 0.002     # m, shorter estimated pad contact that counts as a point contact

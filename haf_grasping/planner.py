@@ -358,7 +358,8 @@ class HafPlanner(HafGeometry):
                                                      support_normal, nearby_fixed)
                 if grasped_height < settings.low_object_height:
                     final -= settings.low_object_tilt_penalty * abs(grid.tilt)
-            if settings.min_contact_length > 0:     # estimated for the merge of both too
+            if settings.min_contact_length > 0 and (settings.short_contact_penalty > 0
+                                                    or settings.report_contact_length):
                 # a point contact on either pad (a corner pinch, the chord of a rim, the wide
                 # end of a lying cone) lets the object turn about it or squeeze out: prefer
                 # grasps whose pads both touch along the finger width. Not on low objects

@@ -114,6 +114,13 @@ class HafSettings:
     short_contact_penalty: float = setting(
         'score subtracted x (1 - contact length / min_contact_length) for a grasp whose '
         'shorter pad contact is below min_contact_length; 0 = off', 0.0, 10.0, dynamic=True)
+    report_contact_length: bool = setting(
+        'true: estimate the shorter pad contact (HafGeometry.contact_length) of every refined '
+        'grasp for its details (details contact_length; the records\' grasp features that '
+        'the feature calibration of both reads, bin-picking merge-calibration '
+        '--haf-features contact_*) even when no rule uses it; about 1.3 x the planning time '
+        'of the refinement stage (bench speed), so off unless such a fit is planned',
+        dynamic=True)
     same_object_contact_penalty: float = setting(
         'score subtracted x (1 - contact length / min_contact_length) from a grasp whose '
         'shorter pad contact (HafGeometry.contact_length) is below min_contact_length while '

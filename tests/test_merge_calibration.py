@@ -288,10 +288,11 @@ def test_the_command_fits_features_and_judges_them_on_held_out_runs(tmp_path, ca
     assert 'unknown features' in capsys.readouterr().out
 
 
-def test_haf_grasps_carry_the_pad_contact_estimate_with_the_penalty_off():
-    """The merge of `both` weighs HAF's pad-contact estimate (contact_shortfall_mm): HAF
-    makes it whenever min_contact_length > 0 (shipped 6 mm), also with short_contact_penalty
-    0 (shipped), and the scores are those of the planner without the estimate."""
+def test_haf_grasps_carry_the_pad_contact_estimate_when_asked_with_the_penalty_off():
+    """The feature calibration of `both` can weigh HAF's pad-contact estimate
+    (contact_shortfall_mm): with report_contact_length HAF makes it also with
+    short_contact_penalty 0 (shipped), and the scores are those of the planner without the
+    estimate (shipped: report_contact_length false, no estimate, the same scores)."""
     from bin_picking.haf_grasping.planner import HafPlanner
     from bin_picking.haf_grasping.settings import load_haf_settings
     from bin_picking.haf_grasping.svm import HafModel, default_model_path
@@ -300,14 +301,15 @@ def test_haf_grasps_carry_the_pad_contact_estimate_with_the_penalty_off():
     model = HafModel.load(default_model_path())
     points = box_points((0.05, 0.12, 0.06), 0.0, 0.003, 0)
     answers = {}
-    for label, overrides in (('shipped', {}), ('no estimate', dict(min_contact_length=0.0))):
+    for label, overrides in (('reported', dict(report_contact_length=True)),
+                             ('no estimate', {})):
         settings = load_haf_settings(hand_profile='pg70', time_budget=600.0, **overrides)
         assert settings.short_contact_penalty == 0.0
         planner = HafPlanner(settings, model=model)
         answers[label] = planner.plan(PlanRequest(points=points, support_height=0.0,
                                                   opening=planner.hand.max_opening)).grasps
-    assert answers['shipped']
-    assert [g.score for g in answers['shipped']] == [g.score for g in answers['no estimate']]
-    estimates = [grasp_features(g)['contact_length_mm'] for g in answers['shipped']]
+    assert answers['reported']
+    assert [g.score for g in answers['reported']] == [g.score for g in answers['no estimate']]
+    estimates = [grasp_features(g)['contact_length_mm'] for g in answers['reported']]
     assert all(np.isfinite(estimates)), estimates
     assert all(np.isnan(g.details['contact_length']) for g in answers['no estimate'])
