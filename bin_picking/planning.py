@@ -464,7 +464,7 @@ def calibrated_probability(score: float, offset: float, slope: float) -> float:
     (``offset`` and ``slope`` from :func:`fit_score_calibration`); 0 for a non-finite score."""
     if not np.isfinite(score):
         return 0.0
-    return float(0.5 * (1.0 + math.tanh(0.5 * (offset + slope * score))))
+    return logistic(offset + slope * float(score))
 
 
 def fit_score_calibration(scores: Sequence[float], held: Sequence[bool],
