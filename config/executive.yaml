@@ -72,6 +72,7 @@ executive:
     max_failures_per_object: 3       # failures near one spot since the last removal: skip it
     retry_after_removal: true        # failures before the latest removal may be retried once
     max_recoveries: 3                # recovery pushes per run (0 = off)
+    recoveries_per_removal: 0        # pushes used up: this many more after each removal (0 = off)
     recovery_push_distance: 0.06     # m past the pushed cluster's near edge
     recovery_push_clearance: 0.006   # m, closed fingers to the cluster at the push start
     recovery_push_height: 0.03       # m, highest fingertip height above the floor

@@ -713,9 +713,25 @@ class EmptyBasketLoop:
     def _no_grasp_stop(self) -> StopReason:
         """no_grasps, or recoveries_exhausted when the pushes of the run are used up."""
         if self._recovery is not None and self.settings.max_recoveries > 0 \
-                and self._recoveries >= self.settings.max_recoveries:
+                and not self._pushes_left():
             return StopReason.RECOVERIES_EXHAUSTED
         return StopReason.NO_GRASPS
+
+    def _pushes_left(self) -> bool:
+        """Whether a recovery push may still be made: fewer than ``max_recoveries`` in the
+        run, or, once those are used up, fewer than ``recoveries_per_removal`` since the
+        latest removal (a removal after them changed the pile: household-train LoCoMo
+        seed 101 ended on a mug at a wall with its three pushes spent before the cone
+        they freed was taken)."""
+        if self.settings.max_recoveries <= 0:
+            return False
+        if self._recoveries < self.settings.max_recoveries:
+            return True
+        renewed = self.settings.recoveries_per_removal
+        if renewed <= 0 or self._last_removal <= 0:
+            return False
+        since = sum(1 for attempt, _ in self._pushed_clusters if attempt > self._last_removal)
+        return since < renewed
 
     def _push_first(self, grasp: GraspCandidate, perception: Perception) -> bool:
         """Whether to push the object of the chosen ``grasp`` before grasping it.
@@ -738,7 +754,7 @@ class EmptyBasketLoop:
         after a second push)."""
         limit = self.settings.push_after_object_failures
         if limit <= 0 or self._recovery is None or len(perception.object_points) == 0 \
-                or self._recoveries >= self.settings.max_recoveries \
+                or not self._pushes_left() \
                 or self._targeted_refused == len(self.memory):
             return False
         own = grasp.planner if self.settings.failure_other_planner_first else ''
@@ -768,7 +784,7 @@ class EmptyBasketLoop:
         reason, message) pair when a limit ends the run first, or None when no push is
         possible (recovery off, none left, no object points, no feasible candidate): the
         caller stops with no_grasps / recoveries_exhausted."""
-        if self._recovery is None or self._recoveries >= self.settings.max_recoveries \
+        if self._recovery is None or not self._pushes_left() \
                 or len(perception.object_points) == 0:
             return None
         stop = self._limits(request, failures, consecutive)
@@ -810,6 +826,8 @@ class EmptyBasketLoop:
         trigger = 'no_feasible_grasp' if target is None else 'object_failures'
         self._event('recovery', f'recovery push {self._recoveries} of '
                     f'{self.settings.max_recoveries}'
+                    + (' (recoveries_per_removal: renewed after a removal)'
+                       if self._recoveries > self.settings.max_recoveries else '')
                     + ('' if target is None else ' (the only feasible grasp is on an object '
                        f'that failed {self.settings.push_after_object_failures} times)')
                     + f': cluster of {chosen.cluster_points} '

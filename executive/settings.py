@@ -160,6 +160,11 @@ class ExecutiveSettings:
     max_recoveries: int = setting('recovery pushes per run when objects are seen but no grasp '
                                   'is feasible (0 = stop with no_grasps at once)', 0, 100,
                                   dynamic=True)
+    recoveries_per_removal: int = setting('when the run\'s max_recoveries pushes are used '
+                                          'up, this many more pushes are allowed after each '
+                                          'removal (the pushes since the latest removal '
+                                          'count; the pile has changed since; 0 = the run\'s '
+                                          'max_recoveries only)', 0, 100, dynamic=True)
     recovery_push_distance: float = setting('push length past the near edge of the pushed '
                                             'cluster, m', 0.01, 0.2, dynamic=True)
     recovery_push_clearance: float = setting('gap between the closed fingers and the cluster '

@@ -1087,6 +1087,50 @@ def test_an_object_pushed_clear_of_the_walls_without_a_grasp_is_not_pushed_again
         assert state['pushes'] >= 2, (state, result.message)   # pushed again
 
 
+@pytest.mark.parametrize('renewed', [0, 1])
+def test_a_removal_renews_the_recovery_pushes(tmp_path, renewed):
+    """Household-train LoCoMo seed 101: its three pushes were spent (one on a cone that
+    was then taken), and the run ended with recoveries_exhausted on a mug at a wall that a
+    push had not yet freed. Here neither box has a grasp until it has been pushed; with
+    max_recoveries 1 the first push frees one box, it is taken, and the run ends on the
+    other (recoveries_exhausted); with recoveries_per_removal 1 the removal gives one more
+    push, which frees the other box, and the basket is emptied."""
+    boxes = dict(a=(0.40, 0.0, 0.02, 0.02), b=(0.60, 0.0, 0.02, 0.02))
+
+    def plan_grasps(state):
+        return [('locomo', name, 0.0, 0.0, 1.0) for name in sorted(boxes)
+                if any(np.linalg.norm(c - boxes[name][:2]) < 0.01 for c in state['pushed'])]
+
+    def holds(state, name, planner):
+        return True
+
+    settings = toy_settings(replan_captures=0, max_recoveries=1,
+                            recoveries_per_removal=renewed)
+    result, loop, state = _boxes_scene(tmp_path, settings, boxes, plan_grasps, holds)
+    executed = state['executed']
+    if renewed:
+        assert result.stop_reason == 'emptied', result.message
+        assert executed[0] == 'push' and executed[2] == 'push', executed
+        assert sorted(executed[1::2]) == ['a', 'b'], executed
+        events = [r for r in read_log(loop.log.path) if r.get('event') == 'recovery']
+        assert 'renewed after a removal' in events[-1]['reason'], events[-1]
+    else:
+        assert result.stop_reason == 'recoveries_exhausted', result.message
+        assert len(executed) == 2 and executed[0] == 'push', executed
+
+
+def test_renewed_pushes_need_a_removal_after_them(tmp_path):
+    """recoveries_per_removal counts the pushes since the latest removal: with no removal
+    after the run's pushes (nothing becomes graspable) the run still stops after
+    max_recoveries pushes (recoveries_exhausted), not one push after another."""
+    boxes = dict(a=(0.40, 0.0, 0.02, 0.02), b=(0.60, 0.0, 0.02, 0.02))
+    settings = toy_settings(replan_captures=0, max_recoveries=2, recoveries_per_removal=1)
+    result, loop, state = _boxes_scene(tmp_path, settings, boxes, lambda state: [],
+                                       lambda state, name, planner: True)
+    assert state['executed'] == ['push', 'push'], state['executed']
+    assert result.stop_reason == 'recoveries_exhausted', result.message
+
+
 def test_attempt_records_carry_the_grasp_features_of_the_merge(tmp_path):
     """Session 8: every executed grasp's record holds the named features the calibration of
     `both` can weigh (bin_picking.planning.grasp_features; JSON: NaN as null), among them
