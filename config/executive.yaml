@@ -70,6 +70,7 @@ executive:
     merge_locomo_features: []
     focus_max_clusters: 4            # clusters planned alone when nothing is feasible (0 = off)
     max_failures_per_object: 3       # failures near one spot since the last removal: skip it
+    focus_before_failed_object: false   # the chosen grasp's object failed 3 times: plan the others alone first
     retry_after_removal: true        # failures before the latest removal may be retried once
     max_recoveries: 3                # recovery pushes per run (0 = off)
     recoveries_per_removal: 0        # pushes used up: this many more after each removal (0 = off)

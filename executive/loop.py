@@ -483,7 +483,22 @@ class EmptyBasketLoop:
                     grasp.planner)
         return grasp, feasibility, info, 0.0, []
 
-    def _focused_choice(self, request: RunRequest, perception: Perception):
+    def _on_failed_object(self, grasp: GraspCandidate, perception: Perception) -> bool:
+        """Whether ``focus_before_failed_object`` asks to plan the other objects alone
+        before ``grasp``: it lies on an object that failed ``max_failures_per_object``
+        times (failures still counted, _counted_failures, within failure_near_radius of
+        its TCP or in its cluster) and other clusters are seen. Household-train HAF seed
+        502: a compound failed 13 times, the last 8 in a row, while a rod and a cylinder
+        were never tried: HAF's whole-cloud list held only the compound's grasps."""
+        limit = self.settings.max_failures_per_object
+        if not self.settings.focus_before_failed_object or limit <= 0 \
+                or self.settings.focus_max_clusters <= 0 or perception.objects_seen < 2:
+            return False
+        return self._failures_on_object(np.asarray(grasp.position, dtype=float),
+                                        perception) >= limit
+
+    def _focused_choice(self, request: RunRequest, perception: Perception,
+                        skip: Optional[np.ndarray] = None):
         """Plan on each object cluster alone when the whole cloud gave nothing feasible.
 
         The planners rank the whole cloud, so their few best grasps can all lie on objects
@@ -494,7 +509,9 @@ class EmptyBasketLoop:
         each as a cloud of its own, and the hypotheses are checked in the *whole*
         perception (collisions with every other object, motion plan, failure memory).
         Returns (grasp, feasibility, check info, plan time s, plan results) of the first
-        feasible one, or None (off, a single object, nothing feasible)."""
+        feasible one, or None (off, a single object, nothing feasible). ``skip`` (3,)
+        world m: the clusters with a point horizontally within OBJECT_TCP_DISTANCE of it
+        are not planned on (the object that keeps failing, focus_before_failed_object)."""
         limit = self.settings.focus_max_clusters
         points = np.asarray(perception.object_points, dtype=float).reshape(-1, 3)
         if limit <= 0 or len(points) == 0:
@@ -503,6 +520,11 @@ class EmptyBasketLoop:
                                  self.settings.cluster_min_points)
         if len(groups) < 2:
             return None     # one object: its own cloud is the cloud already planned on
+        if skip is not None:
+            groups = [g for g in groups if float(np.min(np.linalg.norm(
+                points[g][:, :2] - skip[:2], axis=1))) > OBJECT_TCP_DISTANCE]
+            if not groups:
+                return None
         recent = self.memory.recent_positions(self._attempt + 1)
 
         def order(group: np.ndarray) -> Tuple[bool, int]:
@@ -621,6 +643,19 @@ class EmptyBasketLoop:
                         stop_reason, message, cause = self._stop_after_recovery(
                             recovered, message, stuck_cause)
                         break
+                elif not focus_tried and self._on_failed_object(grasp, perception):
+                    focus_tried = True      # once per capture episode, as above
+                    self._event('focus_before_failed_object', 'the chosen grasp lies on an '
+                                f'object that failed {self.settings.max_failures_per_object} '
+                                'times: the other clusters are planned alone first',
+                                grasp.planner)
+                    focused = self._focused_choice(request, perception,
+                                                   skip=np.asarray(grasp.position, dtype=float))
+                    if focused is not None:
+                        grasp, feasibility, check_info, focus_time, focus_results = focused
+                        check_info = dict(check_info, focused_before_failed_object=True)
+                        plan_time += focus_time
+                        plan_results = list(plan_results) + focus_results
                 if self._push_first(grasp, perception):
                     pushed = self._recover(request, perception, failures, consecutive,
                                            target=grasp.position)

@@ -144,6 +144,14 @@ class ExecutiveSettings:
                                       'alone; checked in the whole scene) before fresh '
                                       'captures and recovery pushes (0 = off)', 0, 50,
                                       dynamic=True)
+    focus_before_failed_object: bool = setting('when the grasp chosen on the whole cloud lies '
+                                               'on an object (cluster) that failed '
+                                               'max_failures_per_object times since the '
+                                               'latest removal, first plan the other '
+                                               'clusters alone (as focus_max_clusters) and '
+                                               'take a feasible grasp of theirs (the '
+                                               'planners\' lists can hold only that object)',
+                                               dynamic=True)
     max_failures_per_object: int = setting('hypotheses within failure_near_radius of this '
                                            'many failures since the latest removal (and not '
                                            'on a cluster pushed since; any '

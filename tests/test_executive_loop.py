@@ -1087,6 +1087,64 @@ def test_an_object_pushed_clear_of_the_walls_without_a_grasp_is_not_pushed_again
         assert state['pushes'] >= 2, (state, result.message)   # pushed again
 
 
+@pytest.mark.parametrize('focus', [False, True])
+def test_the_other_objects_are_planned_alone_before_a_failed_object_again(tmp_path, focus):
+    """Household-train HAF seed 502: a compound failed 13 times, the last 8 in a row (the
+    run's limit), while a rod and a cylinder were never tried: the planner's list on the
+    whole cloud held only the compound's grasps (each 3-12 cm from the others, so the
+    failure memory only sent them last). Here a bar's grasps on the whole cloud all slip and
+    a box is proposed only when it is planned alone; with focus_before_failed_object the
+    loop plans the other clusters alone once the bar has failed max_failures_per_object (3)
+    times, and the box is taken; without it the bar is grasped until the limit."""
+    floor = BASKET.pose[2, 3]
+    xs, ys = np.meshgrid(np.linspace(-0.08, 0.08, 41), np.linspace(-0.02, 0.02, 11))
+    bar = np.column_stack([xs.ravel() + 0.5, ys.ravel() - 0.06, np.full(xs.size, floor + 0.05)])
+    bx, by = np.meshgrid(np.linspace(-0.02, 0.02, 11), np.linspace(-0.02, 0.02, 11))
+    box = np.column_stack([bx.ravel() + 0.5, by.ravel() + 0.08, np.full(bx.size, floor + 0.05)])
+    along = [-0.06, 0.0, 0.06, -0.03, 0.03, -0.07, 0.07, 0.015, -0.015, 0.045]
+    state = dict(box=True, tries=0, executed=[])
+
+    def perceive():
+        points = np.concatenate([bar, box]) if state['box'] else bar.copy()
+        return Perception(object_points=points, basket=BASKET, support_height=floor,
+                          duration=0.001, objects_seen=2 if state['box'] else 1)
+
+    def candidate(planner, centre, closing):
+        pose = grasp_pose(centre, (0, 0, -1), closing)
+        return GraspCandidate(pose=pose, opening_width=0.06, score=1.0, planner=planner,
+                              finger_points=finger_points_of(pose, 0.04))
+
+    def plan(planner, perception):
+        points = perception.object_points
+        if state['box'] and len(points) and float(points[:, 1].min()) > 0.0:  # the box alone
+            return PlanResult(planner, [candidate(planner, (0.5, 0.08, floor + 0.035),
+                                                  (1, 0, 0))])
+        x = 0.5 + along[state['tries'] % len(along)]
+        return PlanResult(planner, [candidate(planner, (x, -0.06, floor + 0.035), (0, 1, 0))])
+
+    def execute(grasp):
+        state['tries'] += 1
+        if grasp.position[1] > 0.0:
+            state['box'] = False
+            state['executed'].append('box')
+            return ExecutionResult('success', ['box'], 'held', 0.01)
+        state['executed'].append('bar')
+        return ExecutionResult('slipped', [], 'slipped', 0.01)
+
+    settings = toy_settings(replan_captures=0, focus_before_failed_object=focus,
+                            max_consecutive_failures=5)
+    check = feasibility_from_settings(settings, HAND, reachable=None)
+    loop = EmptyBasketLoop(settings, perceive, plan, check, execute,
+                           AttemptLog.new_run(tmp_path))
+    loop.run(request(settings))
+    executed = state['executed']
+    if focus:
+        assert executed[:4] == ['bar'] * 3 + ['box'], executed
+        assert loop.attempt_records[3]['feasibility']['focused_before_failed_object']
+    else:
+        assert 'box' not in executed and executed[:5] == ['bar'] * 5, executed
+
+
 @pytest.mark.parametrize('renewed', [0, 1])
 def test_a_removal_renews_the_recovery_pushes(tmp_path, renewed):
     """Household-train LoCoMo seed 101: its three pushes were spent (one on a cone that
