@@ -40,6 +40,9 @@ SINGLE_PLANNERS = ('haf', 'locomo')
 # (the TCP lies between the pads, over the object's footprint as the camera sees it from
 # above; a slipped object lies a few cm from where it was grasped)
 OBJECT_TCP_DISTANCE = 0.025
+# m: a push candidate whose cluster centroid lies this close to a cluster's centroid pushes
+# that cluster (the same points, the perception noise of a centroid is a few mm)
+TARGET_CENTROID = 0.01
 # a push moved its cluster when fewer than this share of the cluster's points have a point of
 # the fresh capture within PUSH_MOVED_DISTANCE m (household-train seeds 100 and 101, two
 # captures of the same scene: 0.996-1.0 per cluster; a cluster shifted 14 mm: 0.65-0.92)
@@ -656,6 +659,18 @@ class EmptyBasketLoop:
                         check_info = dict(check_info, focused_before_failed_object=True)
                         plan_time += focus_time
                         plan_results = list(plan_results) + focus_results
+                    elif not self._push_first(grasp, perception):
+                        # nothing feasible on the others: push one of them (not the
+                        # failing object) when pushes are left, else the grasp goes ahead
+                        pushed = self._recover(request, perception, failures, consecutive,
+                                               skip=np.asarray(grasp.position, dtype=float))
+                        if isinstance(pushed, Perception):
+                            perception, replans_left = pushed, self.settings.replan_captures
+                            focus_tried = False
+                            continue
+                        if pushed is not None:      # a limit came first
+                            stop_reason, message = pushed
+                            break
                 if self._push_first(grasp, perception):
                     pushed = self._recover(request, perception, failures, consecutive,
                                            target=grasp.position)
@@ -811,14 +826,17 @@ class EmptyBasketLoop:
         return True
 
     def _recover(self, request: RunRequest, perception: Perception, failures: int,
-                 consecutive: int, target: Optional[np.ndarray] = None):
+                 consecutive: int, target: Optional[np.ndarray] = None,
+                 skip: Optional[np.ndarray] = None):
         """A recovery push when objects are seen and none of the grasps is feasible, or
         (``target``, a world point) of the object there that keeps failing (_push_first).
 
         Returns the fresh Perception after an executed push (the loop goes on), a (stop
         reason, message) pair when a limit ends the run first, or None when no push is
         possible (recovery off, none left, no object points, no feasible candidate): the
-        caller stops with no_grasps / recoveries_exhausted."""
+        caller stops with no_grasps / recoveries_exhausted. ``skip`` (a world point): a
+        push of another cluster than the one there (focus_before_failed_object: the object
+        that keeps failing; trigger ``failed_object_others``)."""
         if self._recovery is None or not self._pushes_left() \
                 or len(perception.object_points) == 0:
             return None
@@ -833,6 +851,8 @@ class EmptyBasketLoop:
             return None
         if target is None:
             candidates = self._unmoved_again(candidates)
+        if skip is not None:
+            candidates = self._other_clusters(candidates, perception, skip)
         chosen: Optional[PushCandidate] = None
         chosen_reason = ''
         rejections: List[str] = []
@@ -859,6 +879,8 @@ class EmptyBasketLoop:
             return StopReason.CANCELED, 'canceled before the next motion'
         self._recoveries += 1
         trigger = 'no_feasible_grasp' if target is None else 'object_failures'
+        if skip is not None:
+            trigger = 'failed_object_others'
         self._event('recovery', f'recovery push {self._recoveries} of '
                     f'{self.settings.max_recoveries}'
                     + (' (recoveries_per_removal: renewed after a removal)'
@@ -909,6 +931,25 @@ class EmptyBasketLoop:
                             object_name=record['object_name'],
                             objects_seen_left=fresh.objects_seen, elapsed=record['elapsed']))
         return fresh
+
+    def _other_clusters(self, candidates: List[PushCandidate], perception: Perception,
+                        skip: np.ndarray) -> List[PushCandidate]:
+        """The push candidates without those of the cluster(s) of ``perception`` with a
+        point horizontally within OBJECT_TCP_DISTANCE of ``skip`` (world m): their pushed
+        cluster's centroid lies within TARGET_CENTROID m of such a cluster's centroid."""
+        points = np.asarray(perception.object_points, dtype=float).reshape(-1, 3)
+        try:
+            groups = object_clusters(points, self.settings.cluster_voxel,
+                                     self.settings.cluster_min_points) if len(points) else []
+        except ValueError:      # a cloud too large to grid
+            return []
+        centres = [points[g].mean(axis=0)[:2] for g in groups
+                   if float(np.min(np.linalg.norm(points[g][:, :2] - skip[:2], axis=1)))
+                   <= OBJECT_TCP_DISTANCE]
+        return [c for c in candidates
+                if all(float(np.linalg.norm(np.asarray(c.cluster_centroid, dtype=float)[:2]
+                                            - centre)) > TARGET_CENTROID
+                       for centre in centres)]
 
     def _unmoved_again(self, candidates: List[PushCandidate]) -> List[PushCandidate]:
         """The push candidates (no feasible grasp) without those of a cluster at least

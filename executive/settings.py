@@ -150,7 +150,11 @@ class ExecutiveSettings:
                                                'latest removal, first plan the other '
                                                'clusters alone (as focus_max_clusters) and '
                                                'take a feasible grasp of theirs (the '
-                                               'planners\' lists can hold only that object)',
+                                               'planners\' lists can hold only that object); '
+                                               'none feasible: push one of the others (a '
+                                               'recovery push, not that object, when pushes '
+                                               'are left and it is not pushed itself), '
+                                               'else the grasp goes ahead',
                                                dynamic=True)
     max_failures_per_object: int = setting('hypotheses within failure_near_radius of this '
                                            'many failures since the latest removal (and not '

@@ -1145,6 +1145,69 @@ def test_the_other_objects_are_planned_alone_before_a_failed_object_again(tmp_pa
         assert 'box' not in executed and executed[:5] == ['bar'] * 5, executed
 
 
+@pytest.mark.parametrize('focus', [False, True])
+def test_another_object_is_pushed_before_a_failed_object_again(tmp_path, focus):
+    """The same bar and box, but the box has no grasp, even planned alone, until it has
+    been pushed (an object at a wall; HAF seed 502's rod and cylinder had none planned
+    alone). With focus_before_failed_object, once the bar has failed 3 times and nothing
+    on the others is feasible, the box is pushed (a recovery push, trigger
+    failed_object_others; not the bar) and then taken; without it the bar is grasped until
+    the limit (push_after_object_failures off here: no push of the bar itself)."""
+    floor = BASKET.pose[2, 3]
+    xs, ys = np.meshgrid(np.linspace(-0.08, 0.08, 41), np.linspace(-0.02, 0.02, 11))
+    bar = np.column_stack([xs.ravel() + 0.5, ys.ravel() - 0.06, np.full(xs.size, floor + 0.05)])
+    bx, by = np.meshgrid(np.linspace(-0.02, 0.02, 11), np.linspace(-0.02, 0.02, 11))
+    box = np.column_stack([bx.ravel() + 0.5, by.ravel() + 0.08, np.full(bx.size, floor + 0.05)])
+    along = [-0.06, 0.0, 0.06, -0.03, 0.03, -0.07, 0.07, 0.015, -0.015, 0.045]
+    state = dict(box=True, pushed=[], tries=0, executed=[])
+
+    def perceive():
+        points = np.concatenate([bar, box]) if state['box'] else bar.copy()
+        return Perception(object_points=points, basket=BASKET, support_height=floor,
+                          duration=0.001)
+
+    def candidate(planner, centre, closing):
+        pose = grasp_pose(centre, (0, 0, -1), closing)
+        return GraspCandidate(pose=pose, opening_width=0.06, score=1.0, planner=planner,
+                              finger_points=finger_points_of(pose, 0.04))
+
+    def plan(planner, perception):
+        points = perception.object_points
+        if state['box'] and len(points) and float(points[:, 1].min()) > 0.0:  # the box alone
+            if not any(c[1] > 0.0 for c in state['pushed']):
+                return PlanResult(planner, [], 'nothing')
+            return PlanResult(planner, [candidate(planner, (0.5, 0.08, floor + 0.035),
+                                                  (1, 0, 0))])
+        x = 0.5 + along[state['tries'] % len(along)]
+        return PlanResult(planner, [candidate(planner, (x, -0.06, floor + 0.035), (0, 1, 0))])
+
+    def execute(grasp):
+        state['tries'] += 1
+        if grasp.position[1] > 0.0:
+            state['box'] = False
+            state['executed'].append('box')
+            return ExecutionResult('success', ['box'], 'held', 0.01)
+        state['executed'].append('bar')
+        return ExecutionResult('slipped', [], 'slipped', 0.01)
+
+    def push(candidate):
+        state['pushed'].append(np.asarray(candidate.cluster_centroid)[:2].copy())
+        state['executed'].append('push')
+        return ExecutionResult('pushed', [], 'pushed', 0.01)
+
+    settings = toy_settings(replan_captures=0, focus_before_failed_object=focus,
+                            max_consecutive_failures=5, push_after_object_failures=0)
+    loop = push_loop(settings, perceive, plan, execute, push, tmp_path)
+    loop.run(request(settings))
+    executed = state['executed']
+    if focus:
+        assert executed[:5] == ['bar'] * 3 + ['push', 'box'], executed
+        assert np.linalg.norm(state['pushed'][0] - [0.5, 0.08]) < 0.01, state['pushed']
+        assert loop.attempt_records[3]['trigger'] == 'failed_object_others'
+    else:
+        assert 'box' not in executed and executed[:5] == ['bar'] * 5, executed
+
+
 @pytest.mark.parametrize('renewed', [0, 1])
 def test_a_removal_renews_the_recovery_pushes(tmp_path, renewed):
     """Household-train LoCoMo seed 101: its three pushes were spent (one on a cone that
