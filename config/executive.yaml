@@ -56,18 +56,18 @@ executive:
     failure_retry_angle: 0.5         # rad: same roll/approach + planner = near-identical retry
     failure_recent_attempts: 3       # failures of the last 3 attempts order the next (0 = off)
     # `both`: rank HAF's and LoCoMo's grasps by an estimated chance of holding in the basket,
-    # a logistic of each planner's score (bin-picking merge-calibration) fitted on the
-    # executed grasps of household-train empty-basket 3 x 7, --planner haf and locomo, seeds
-    # 200, 300, 400, 600, 700 (146 HAF, 108 LoCoMo; docs/executive.md, session 7); a slope of
-    # 0 = rank by relative score and rank instead. Session 8's fit with grasp features
-    # (docs/executive.md) is left off: on main 943c879 (LoCoMo's finger margin on) it lost
-    # household-train seed 100 (16/21 vs 19/21); it was
-    # [1.2752, 1.3166, -0.1888] [contact_shortfall_mm], [-0.4316, 2.4537, 0.0529] [contact_width_mm]
-    merge_haf_calibration: [-0.4894, 1.7832]
-    merge_locomo_calibration: [-1.6215, 26.1226]
+    # a logistic of each planner's score and named grasp features (bin-picking
+    # merge-calibration) fitted on the executed grasps of empty-basket 3 x 7, --planner haf
+    # and locomo, main fb2142a (LoCoMo's finger margin on): household-train seeds 200, 300,
+    # 400, 600 (+ 700 LoCoMo) and default-set seeds 200, 300 (158 HAF, 151 LoCoMo;
+    # docs/executive.md, session 9): HAF's score alone, LoCoMo's score and contact width
+    # (its misses are narrow grasps of rods). A slope of 0 = rank by relative score and rank.
+    # Before: session 7's [-0.4894, 1.7832], [-1.6215, 26.1226], no features.
+    merge_haf_calibration: [-0.4183, 2.4561]
+    merge_locomo_calibration: [-1.6429, 11.6822, 0.0700]
     # names of the grasp features whose weights follow offset and slope above (none: the score)
     merge_haf_features: []
-    merge_locomo_features: []
+    merge_locomo_features: [contact_width_mm]
     focus_max_clusters: 4            # clusters planned alone when nothing is feasible (0 = off)
     max_failures_per_object: 3       # failures near one spot since the last removal: skip it
     focus_before_failed_object: false   # the chosen grasp's object failed 3 times: plan the others alone first

@@ -313,3 +313,37 @@ def test_haf_grasps_carry_the_pad_contact_estimate_when_asked_with_the_penalty_o
     estimates = [grasp_features(g)['contact_length_mm'] for g in answers['reported']]
     assert all(np.isfinite(estimates)), estimates
     assert all(np.isnan(g.details['contact_length']) for g in answers['no estimate'])
+
+
+def test_a_shipped_haf_contact_feature_has_its_estimate_made():
+    """A merge that weighs a HAF pad-contact feature needs HAF to make the estimate
+    (report_contact_length or the penalty on; b286a3e): a missing feature counts 0, so
+    without it every HAF grasp would be estimated as touching along the pads (session 9)."""
+    from bin_picking.haf_grasping.settings import load_haf_settings
+    contact = {'contact_length_mm', 'short_contact', 'contact_shortfall_mm'}
+    settings = load_executive_settings()
+    if contact & set(settings.merge_haf_features) and len(settings.merge_haf_calibration) > 2:
+        haf = load_haf_settings()
+        assert haf.min_contact_length > 0
+        assert haf.report_contact_length or haf.short_contact_penalty > 0
+
+
+def test_the_default_merge_weighs_locomos_contact_width():
+    """Issue 14, session 9: the default merge of `both` is the refit on the current planners
+    (LoCoMo with its finger margin; docs/executive.md, session 9): HAF's score alone, LoCoMo's
+    score with its contact width (LoCoMo's misses are narrow grasps of rods). A wide LoCoMo
+    grasp (score 0.15, 45 mm: 0.96) before HAF's best (1.0: 0.89) before a weak but wide
+    LoCoMo grasp (0.05, 40 mm: 0.85) before HAF's second (0.5: 0.69) before a narrow LoCoMo
+    grasp (5 mm; below its planner's 0.05 in rank: 0.33). Session 7's score-only calibration
+    ran HAF's 0.5 (0.60) before LoCoMo's 0.05 (0.42)."""
+    calibration = settings_calibration(load_executive_settings())
+    assert calibration['locomo'].features == ('contact_width_mm',)
+    haf = PlanResult('haf', [feature_grasp('haf', 1.0, 0.0), feature_grasp('haf', 0.5, 0.1)])
+    locomo = PlanResult('locomo', [feature_grasp('locomo', 0.15, 0.2, contact_width=0.045),
+                                   feature_grasp('locomo', 0.05, 0.3, contact_width=0.040),
+                                   feature_grasp('locomo', 0.15, 0.4, contact_width=0.005)])
+    merged = merge_ranked([haf, locomo], calibration=calibration)
+    assert [(g.planner, g.details['planner_rank']) for g in merged] == [
+        ('locomo', 0), ('haf', 0), ('locomo', 1), ('haf', 1), ('locomo', 2)]
+    estimates = [g.details['merged_score'] for g in merged]
+    assert estimates == [pytest.approx(v, abs=0.01) for v in (0.963, 0.885, 0.851, 0.692, 0.330)]
