@@ -559,8 +559,14 @@ class EmptyBasketLoop:
                             f'{grasp.planner} grasp', request.planner,
                             focused_cluster=index, focused_points=int(len(group)))
                 return grasp, feasibility, check_info, self._clock() - started, results
-        self._event('no_feasible_grasp', f'none of the {tried} object clusters planned alone '
-                    'has a feasible grasp', request.planner, focused_clusters_tried=tried)
+        if skip is None:
+            self._event('no_feasible_grasp', f'none of the {tried} object clusters planned '
+                        'alone has a feasible grasp', request.planner,
+                        focused_clusters_tried=tried)
+        else:       # the whole cloud's grasp is feasible and goes ahead (or a push first)
+            self._event('no_feasible_other_object', f'none of the {tried} other object '
+                        'clusters planned alone has a feasible grasp', request.planner,
+                        focused_clusters_tried=tried)
         return None
 
     # ------------------------------------------------------------------------------------
@@ -881,10 +887,11 @@ class EmptyBasketLoop:
         trigger = 'no_feasible_grasp' if target is None else 'object_failures'
         if skip is not None:
             trigger = 'failed_object_others'
-        self._event('recovery', f'recovery push {self._recoveries} of '
-                    f'{self.settings.max_recoveries}'
-                    + (' (recoveries_per_removal: renewed after a removal)'
-                       if self._recoveries > self.settings.max_recoveries else '')
+        renewed = self._recoveries > self.settings.max_recoveries
+        self._event('recovery', f'recovery push {self._recoveries} '
+                    + (f'({self.settings.max_recoveries} per run, recoveries_per_removal: '
+                       'renewed after a removal)' if renewed
+                       else f'of {self.settings.max_recoveries}')
                     + ('' if target is None else ' (the only feasible grasp is on an object '
                        f'that failed {self.settings.push_after_object_failures} times)')
                     + f': cluster of {chosen.cluster_points} '

@@ -154,7 +154,9 @@ class ExecutiveSettings:
                                                'none feasible: push one of the others (a '
                                                'recovery push, not that object, when pushes '
                                                'are left and it is not pushed itself), '
-                                               'else the grasp goes ahead',
+                                               'else the grasp goes ahead (needs '
+                                               'focus_max_clusters > 0 and '
+                                               'max_failures_per_object > 0)',
                                                dynamic=True)
     max_failures_per_object: int = setting('hypotheses within failure_near_radius of this '
                                            'many failures since the latest removal (and not '
@@ -175,7 +177,8 @@ class ExecutiveSettings:
     recoveries_per_removal: int = setting('when the run\'s max_recoveries pushes are used '
                                           'up, this many more pushes are allowed after each '
                                           'removal (the pushes since the latest removal '
-                                          'count; the pile has changed since; 0 = the run\'s '
+                                          'count; the pile has changed since; needs '
+                                          'max_recoveries > 0; 0 = the run\'s '
                                           'max_recoveries only)', 0, 100, dynamic=True)
     recovery_push_distance: float = setting('push length past the near edge of the pushed '
                                             'cluster, m', 0.01, 0.2, dynamic=True)

@@ -1241,14 +1241,39 @@ def test_a_removal_renews_the_recovery_pushes(tmp_path, renewed):
 
 
 def test_renewed_pushes_need_a_removal_after_them(tmp_path):
-    """recoveries_per_removal counts the pushes since the latest removal: with no removal
-    after the run's pushes (nothing becomes graspable) the run still stops after
+    """A regression guard (it passes on the code before recoveries_per_removal too): with
+    no removal after the run's pushes (nothing becomes graspable) the run still stops after
     max_recoveries pushes (recoveries_exhausted), not one push after another."""
     boxes = dict(a=(0.40, 0.0, 0.02, 0.02), b=(0.60, 0.0, 0.02, 0.02))
     settings = toy_settings(replan_captures=0, max_recoveries=2, recoveries_per_removal=1)
     result, loop, state = _boxes_scene(tmp_path, settings, boxes, lambda state: [],
                                        lambda state, name, planner: True)
     assert state['executed'] == ['push', 'push'], state['executed']
+    assert result.stop_reason == 'recoveries_exhausted', result.message
+
+
+def test_renewed_pushes_are_counted_since_the_latest_removal(tmp_path):
+    """recoveries_per_removal 1 allows one push after each removal, not one push after
+    another once any removal happened: the first push frees one box (taken), the renewed
+    push after that removal frees nothing, and the run then stops (recoveries_exhausted)
+    with two boxes left, although pushes of them would still be feasible."""
+    boxes = dict(a=(0.35, 0.0, 0.02, 0.02), b=(0.50, 0.0, 0.02, 0.02),
+                 c=(0.65, 0.0, 0.02, 0.02))
+
+    def plan_grasps(state):
+        if not state['pushed']:
+            return []
+        first = state['pushed'][0]
+        return [('locomo', name, 0.0, 0.0, 1.0) for name in sorted(boxes)
+                if np.linalg.norm(first - boxes[name][:2]) < 0.01]
+
+    settings = toy_settings(replan_captures=0, max_recoveries=1, recoveries_per_removal=1)
+    result, loop, state = _boxes_scene(tmp_path, settings, boxes, plan_grasps,
+                                       lambda state, name, planner: True)
+    executed = state['executed']
+    assert executed[0] == 'push' and executed[1] in boxes and executed[2:] == ['push'], \
+        executed
+    assert len(state['present']) == 2, state['present']
     assert result.stop_reason == 'recoveries_exhausted', result.message
 
 

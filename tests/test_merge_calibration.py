@@ -315,17 +315,31 @@ def test_haf_grasps_carry_the_pad_contact_estimate_when_asked_with_the_penalty_o
     assert all(np.isnan(g.details['contact_length']) for g in answers['no estimate'])
 
 
+def _haf_contact_feature_without_estimate(executive, haf) -> bool:
+    """Whether the merge weighs a HAF pad-contact feature that HAF does not compute
+    (neither report_contact_length nor the penalty on, or no contact length at all)."""
+    contact = {'contact_length_mm', 'short_contact', 'contact_shortfall_mm'}
+    if not (contact & set(executive.merge_haf_features)
+            and len(executive.merge_haf_calibration) > 2):
+        return False
+    return not (haf.min_contact_length > 0
+                and (haf.report_contact_length or haf.short_contact_penalty > 0))
+
+
 def test_a_shipped_haf_contact_feature_has_its_estimate_made():
     """A merge that weighs a HAF pad-contact feature needs HAF to make the estimate
     (report_contact_length or the penalty on; b286a3e): a missing feature counts 0, so
-    without it every HAF grasp would be estimated as touching along the pads (session 9)."""
+    without it every HAF grasp would be estimated as touching along the pads (session 9).
+    The check flags such a pair of configurations, and the shipped pair passes it."""
     from bin_picking.haf_grasping.settings import load_haf_settings
-    contact = {'contact_length_mm', 'short_contact', 'contact_shortfall_mm'}
-    settings = load_executive_settings()
-    if contact & set(settings.merge_haf_features) and len(settings.merge_haf_calibration) > 2:
-        haf = load_haf_settings()
-        assert haf.min_contact_length > 0
-        assert haf.report_contact_length or haf.short_contact_penalty > 0
+    weighed = load_executive_settings(merge_haf_features=['contact_shortfall_mm'],
+                                      merge_haf_calibration=[1.0, 1.0, -0.2])
+    assert _haf_contact_feature_without_estimate(
+        weighed, load_haf_settings(report_contact_length=False, short_contact_penalty=0.0))
+    assert not _haf_contact_feature_without_estimate(
+        weighed, load_haf_settings(report_contact_length=True))
+    assert not _haf_contact_feature_without_estimate(load_executive_settings(),
+                                                     load_haf_settings())
 
 
 def test_the_default_merge_weighs_locomos_contact_width():
