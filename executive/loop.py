@@ -297,7 +297,12 @@ class EmptyBasketLoop:
             if record['outcome'] not in REMOVAL_OUTCOMES:
                 failures_by_planner[record['planner']] = \
                     failures_by_planner.get(record['planner'], 0) + 1
-        merged = merge_ranked(results, failures_by_planner, merge_calibration(self.settings),
+        # the features of both's calibration weigh only a merge of both planners (session
+        # 9's fit was made and A/B-tested for both; with one planner asked they would
+        # re-order its own list: household-train LoCoMo seeds 100/500/800, see
+        # docs/executive.md); a score-only calibration keeps a planner's order
+        calibration = merge_calibration(self.settings, features=len(wanted) > 1)
+        merged = merge_ranked(results, failures_by_planner, calibration,
                               support_height=perception.support_height)
         return merged, results, self._clock() - started
 

@@ -276,10 +276,11 @@ class ExecutiveSettings:
                                     f'{list(names)}')
 
 
-def merge_calibration(settings: ExecutiveSettings) -> Dict[str, Any]:
+def merge_calibration(settings: ExecutiveSettings, features: bool = True) -> Dict[str, Any]:
     """planner -> (offset, slope), or a FeatureCalibration when weights of named features
     follow them, of the calibration of ``both`` (empty when a slope is 0: then the merge
-    falls back to relative scores and ranks)."""
+    falls back to relative scores and ranks). ``features`` False: (offset, slope) only,
+    for one planner alone, whose own order a score-only calibration keeps."""
 
     calibrations: Dict[str, Any] = {}
     for planner in ('haf', 'locomo'):
@@ -287,7 +288,7 @@ def merge_calibration(settings: ExecutiveSettings) -> Dict[str, Any]:
         names = tuple(getattr(settings, f'merge_{planner}_features'))
         if len(values) < 2 or values[1] == 0:
             return {}
-        if len(values) == 2 + len(names) and names:
+        if features and len(values) == 2 + len(names) and names:
             calibrations[planner] = FeatureCalibration(float(values[0]), float(values[1]),
                                                        names, tuple(map(float, values[2:])))
         else:

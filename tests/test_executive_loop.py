@@ -1299,6 +1299,38 @@ def test_attempt_records_carry_the_grasp_features_of_the_merge(tmp_path):
     assert _compact_attempt(loop.attempt_records[0])['features'] == features
 
 
+@pytest.mark.parametrize('planner', ['locomo', 'both'])
+def test_the_merge_features_reorder_only_a_merge_of_both(tmp_path, planner):
+    """Session 9: the shipped calibration of `both` weighs LoCoMo's contact width. Merged
+    with HAF's grasps (`both`) a wide LoCoMo grasp goes before LoCoMo's higher-scored narrow
+    one; LoCoMo asked alone keeps its own order (the fit was made and A/B-tested for
+    `both`; on household-train LoCoMo alone it removed fewer objects)."""
+    world = ToyWorld(3, seed=3)
+    planned = {'haf': [('obj2', 0.2, {})],
+               'locomo': [('obj0', 0.30, dict(contact_width=0.006)),
+                          ('obj1', 0.25, dict(contact_width=0.045))]}
+
+    def plan(which, perception):
+        grasps = []
+        for name, score, details in planned[which]:
+            if name in world.objects:
+                grasp = world.grasp_for(name, which, score)
+                grasp.details = dict(details)
+                grasps.append(grasp)
+        return PlanResult(which, grasps)
+
+    settings = toy_settings(merge_locomo_features=['contact_width_mm'],
+                            merge_locomo_calibration=[-1.6429, 11.6822, 0.0700],
+                            merge_haf_calibration=[-0.4183, 2.4561])
+    loop, _ = make_loop(world, tmp_path, settings=settings, plan=plan)
+    loop.run(request(settings, planner=planner))
+    names = [r['object_name'] for r in loop.attempt_records]
+    if planner == 'both':
+        assert names[:2] == ['obj1', 'obj0'], names
+    else:
+        assert names == ['obj0', 'obj1'], names
+
+
 def test_both_weighs_hafs_pad_contact_and_locomos_contact_width(tmp_path):
     """Issue 14, session 8: with session 8's fit (declared, off by default: docs/executive.md)
     `both` estimates the chance of holding from each grasp's score and one feature per planner:
