@@ -2,11 +2,15 @@
 
 Generated from the nodes' settings dataclasses and the defaults in config/*.yaml, so the
 reference cannot drift from what the nodes declare. Run in the venv:
-``python tools/parameter_reference.py``.
+``python tools/parameter_reference.py`` (``--check``: only say whether the file is stale).
+It imports the installed ``bin_picking``; to render a working tree's changes before
+reinstalling, run it with ``PYTHONPATH=. BIN_PICKING_CONFIG_DIR=$PWD/config``.
 """
+import argparse
 import importlib
 import sys
 from pathlib import Path
+from typing import List, Optional
 
 from bin_picking.settings import default_values, field_specs
 
@@ -60,9 +64,22 @@ def render() -> str:
     return '\n'.join(lines)
 
 
-def main() -> int:
-    """Write the reference to docs/parameters.md."""
-    OUTPUT.write_text(render())
+def main(argv: Optional[List[str]] = None) -> int:
+    """Write the reference to docs/parameters.md (or, with ``--check``, exit 1 when it is
+    stale and write nothing)."""
+    parser = argparse.ArgumentParser(
+        description='Write docs/parameters.md from the installed bin_picking settings '
+                    'dataclasses and config/*.yaml (to render a working tree: '
+                    'PYTHONPATH=. BIN_PICKING_CONFIG_DIR=$PWD/config).')
+    parser.add_argument('--check', action='store_true',
+                        help='write nothing; exit 1 when docs/parameters.md is stale')
+    args = parser.parse_args(argv)
+    text = render()
+    if args.check:
+        stale = not OUTPUT.exists() or OUTPUT.read_text() != text
+        print(f'{OUTPUT} is {"stale" if stale else "up to date"}')
+        return 1 if stale else 0
+    OUTPUT.write_text(text)
     print(f'wrote {OUTPUT}')
     return 0
 
